@@ -1,0 +1,230 @@
+"""Navigation: the O4A agent (Algorithm 1) and one evaluator for any agent in any world.
+
+An agent is ``init(params, goal_obs, key) -> agent_state`` and
+``act(params, agent_state, obs, free_actions) -> (action, agent_state)``, both for one episode.
+A world (duck-typed; see ``sims/world.py``) provides ``reset_to(start)``,
+``goal_observation(goal)``, ``observe``, ``free_actions``, ``step``, ``at_goal``, ``geodesic``,
+``travelled`` and ``stop_action``. :func:`evaluate` vmaps episodes and runs their steps in one
+``lax.while_loop`` capped at ``max_steps``; STOP ends an episode.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Protocol
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from o4a_jax import potential as pot
+from o4a_jax.losses import local_distance
+from o4a_jax.metrics import EpisodeRecord
+from o4a_jax.nets import Network
+
+
+class Agent(Protocol):
+    def init(self, params: Any, goal_obs: jax.Array, key: jax.Array) -> Any: ...
+
+    def act(
+        self, params: Any, state: Any, obs: jax.Array, free_actions: jax.Array
+    ) -> tuple[jax.Array, Any]: ...
+
+
+@dataclasses.dataclass(frozen=True)
+class NavigationConfig:
+    """Algorithm 1's settings; the thesis's maze values are the defaults (4.3.1.2).
+
+    Attributes:
+      buffer_size: |B|, visited codes kept for the repulsors.
+      repulsor_radius: m_r of Eq. 4.2.4.
+      stop_threshold: call STOP when d_h(x, x_goal) < this.
+      use_attractor: include p+ (False: the "O4A w/o p+" ablation).
+      use_repulsors: include the p- terms (False: the "O4A w/o p-" ablation).
+      blocked_penalty: added to the potential of actions outside A_free (authors' code: 1e4).
+    """
+
+    buffer_size: int = 20
+    repulsor_radius: float = 1.0
+    stop_threshold: float = 0.5
+    use_attractor: bool = True
+    use_repulsors: bool = True
+    blocked_penalty: float = 1e4
+
+
+@struct.dataclass
+class O4AParams:
+    backbone: Any  # {"params", "batch_stats"} of h
+    dynamics: Any  # params of f
+    geodesic: Any  # params of p+ for the world being navigated
+
+
+@struct.dataclass
+class O4AState:
+    x_goal: jax.Array  # (n,) code of the goal image
+    buffer: pot.VisitedBuffer
+    x_last: jax.Array  # (n,) code of the latest observation (for logging)
+
+
+@dataclasses.dataclass(frozen=True)
+class O4AAgent:
+    """Greedy minimisation of P over the collision-free actions, through forward dynamics f."""
+
+    backbone: Network
+    dynamics: Network
+    geodesic: Network
+    config: NavigationConfig
+    num_actions: int
+    code_dim: int
+    stop_action: int = 0
+
+    def encode(self, params: O4AParams, obs: jax.Array) -> jax.Array:
+        """x = h(o) for one observation (K, H, W, 3)."""
+        return self.backbone.apply(params.backbone, obs[None])[0]
+
+    def init(self, params: O4AParams, goal_obs: jax.Array, key: jax.Array) -> O4AState:
+        del key  # the agent is deterministic
+        x_goal = self.encode(params, goal_obs)
+        return O4AState(
+            x_goal=x_goal,
+            buffer=pot.empty_buffer(self.config.buffer_size, self.code_dim),
+            x_last=x_goal,
+        )
+
+    def candidate_potentials(self, params: O4AParams, state: O4AState, x: jax.Array):
+        """(A,) P(f(x, a), x_goal, B) for every action a (STOP's entry is meaningless)."""
+        cfg = self.config
+
+        def p_plus(x_s, x_t):
+            return self.geodesic.apply({"params": params.geodesic}, x_s, x_t)
+
+        def one(a):
+            x_next = self.dynamics.apply({"params": params.dynamics}, x, a)
+            return pot.potential(
+                p_plus,
+                x_next,
+                state.x_goal,
+                state.buffer,
+                cfg.repulsor_radius,
+                cfg.use_attractor,
+                cfg.use_repulsors,
+            )
+
+        return jax.vmap(one)(jnp.arange(self.num_actions))
+
+    def act(self, params: O4AParams, state: O4AState, obs: jax.Array, free_actions: jax.Array):
+        x = self.encode(params, obs)
+        buffer = pot.push(state.buffer, x)
+        state = state.replace(buffer=buffer, x_last=x)
+        p = self.candidate_potentials(params, state, x)
+        moves = jnp.arange(self.num_actions) != self.stop_action
+        p = p + jnp.where(free_actions, 0.0, self.config.blocked_penalty)
+        p = jnp.where(moves, p, jnp.inf)
+        best = jnp.argmin(p).astype(jnp.int32)
+        at_goal = local_distance(x, state.x_goal) < self.config.stop_threshold
+        return jnp.where(at_goal, jnp.int32(self.stop_action), best), state
+
+
+@struct.dataclass
+class _Loop:
+    t: jax.Array  # () int32
+    env: Any  # world states (E, ...)
+    agent: Any  # agent states (E, ...)
+    done: jax.Array  # (E,) bool
+    success: jax.Array  # (E,) bool
+    soft: jax.Array  # (E,) bool
+    path: jax.Array  # (E,) float32
+    steps: jax.Array  # (E,) int32
+
+
+def evaluate(
+    world: Any,
+    agent: Agent,
+    params: Any,
+    starts: jax.Array,
+    goals: jax.Array,
+    key: jax.Array,
+    max_steps: int,
+) -> EpisodeRecord:
+    """Runs one episode per (start, goal), all at once; returns their records.
+
+    Args:
+      world: the world (a pytree with the methods listed in the module docstring).
+      agent: any agent; ``params`` are its parameters.
+      starts, goals: (E,) episode starts and goals in the world's own encoding.
+      key: split into one key per episode for ``agent.init`` (stochastic agents keep theirs
+        in their state).
+      max_steps: the step cap; an episode without STOP by then fails.
+
+    Jit this function with ``agent`` and ``max_steps`` static (see :func:`make_evaluate`).
+    """
+    num = starts.shape[0]
+    env = jax.vmap(world.reset_to)(starts)
+    goal_obs = jax.vmap(world.goal_observation)(goals)
+    agent_state = jax.vmap(agent.init, in_axes=(None, 0, 0))(
+        params, goal_obs, jax.random.split(key, num)
+    )
+    soft0 = jax.vmap(world.at_goal)(env, goals)
+    loop = _Loop(
+        t=jnp.int32(0),
+        env=env,
+        agent=agent_state,
+        done=jnp.zeros(num, bool),
+        success=jnp.zeros(num, bool),
+        soft=soft0,
+        path=jnp.zeros(num, jnp.float32),
+        steps=jnp.zeros(num, jnp.int32),
+    )
+
+    def cond(s: _Loop):
+        return (s.t < max_steps) & ~jnp.all(s.done)
+
+    def body(s: _Loop):
+        obs = jax.vmap(world.observe)(s.env)
+        free = jax.vmap(world.free_actions)(s.env)
+        action, agent_next = jax.vmap(agent.act, in_axes=(None, 0, 0, 0))(
+            params, s.agent, obs, free
+        )
+        stop = action == world.stop_action
+        env_next = jax.vmap(world.step)(s.env, action)
+        active = ~s.done
+        here = jax.vmap(world.at_goal)(s.env, goals)
+        there = jax.vmap(world.at_goal)(env_next, goals)
+        moved = jax.vmap(world.travelled)(s.env, env_next)
+
+        def keep(new, old):
+            mask = active.reshape(active.shape + (1,) * (new.ndim - 1))
+            return jnp.where(mask, new, old)
+
+        return _Loop(
+            t=s.t + 1,
+            env=jax.tree.map(keep, env_next, s.env),
+            agent=jax.tree.map(keep, agent_next, s.agent),
+            done=s.done | stop,
+            success=s.success | (active & stop & here),
+            soft=s.soft | (active & there),
+            path=s.path + jnp.where(active, moved, 0.0),
+            steps=s.steps + active.astype(jnp.int32),
+        )
+
+    s = jax.lax.while_loop(cond, body, loop)
+    return EpisodeRecord(
+        success=s.success,
+        soft_success=s.soft,
+        path_length=s.path,
+        shortest=jax.vmap(world.geodesic)(env, goals),
+        final_distance=jax.vmap(world.geodesic)(s.env, goals),
+        collisions=s.env.collisions,
+        steps=s.steps,
+        stopped=s.done,
+    )
+
+
+def make_evaluate(agent: Agent, max_steps: int):
+    """``jit(evaluate)`` for one agent: ``(world, params, starts, goals, key) -> records``."""
+
+    @jax.jit
+    def run(world, params, starts, goals, key):
+        return evaluate(world, agent, params, starts, goals, key, max_steps)
+
+    return run

@@ -1,0 +1,28 @@
+"""Networks as pure ``(init, apply)`` pairs (see :class:`o4a_jax.nets.common.Network`)."""
+
+from o4a_jax.nets.backbone import BackboneConfig, ConvBackbone, make_backbone
+from o4a_jax.nets.common import MLP, Network
+from o4a_jax.nets.heads import (
+    ForwardDynamics,
+    GeodesicRegressor,
+    HeadsConfig,
+    LocomotionHead,
+    make_forward_dynamics,
+    make_geodesic_regressor,
+    make_locomotion_head,
+)
+
+__all__ = [
+    "MLP",
+    "BackboneConfig",
+    "ConvBackbone",
+    "ForwardDynamics",
+    "GeodesicRegressor",
+    "HeadsConfig",
+    "LocomotionHead",
+    "Network",
+    "make_backbone",
+    "make_forward_dynamics",
+    "make_geodesic_regressor",
+    "make_locomotion_head",
+]

@@ -1,0 +1,356 @@
+"""The One-4-All pipeline, written once for every world: data -> h, f-dagger -> graphs -> f, p+.
+
+The pipeline sees only datasets (``o4a_jax.data.Dataset``) and the role of each world:
+``train`` worlds train h, f-dagger and f; ``val`` worlds select h's checkpoint; every world named
+in ``geodesic_worlds`` (the test worlds, typically) gets its own graph and p+, from its own data,
+which h, f-dagger and f never saw. Each stage checkpoints under ``workdir`` and a rerun resumes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from o4a_jax import data as data_lib
+from o4a_jax import graph as graph_lib
+from o4a_jax import train
+from o4a_jax.navigate import NavigationConfig, O4AAgent, O4AParams
+from o4a_jax.nets import (
+    BackboneConfig,
+    HeadsConfig,
+    make_backbone,
+    make_forward_dynamics,
+    make_geodesic_regressor,
+    make_locomotion_head,
+)
+
+ProgressFn = Callable[[int, dict[str, float]], None]
+
+
+@dataclasses.dataclass(frozen=True)
+class O4AConfig:
+    """Everything that defines an O4A run (defaults: the thesis's maze settings, 4.3.1.2).
+
+    Attributes:
+      backbone, heads: network sizes.
+      local: the siamese + locomotion objective and batch.
+      local_fit, dynamics_fit, geodesic_fit: steps per stage (thesis: 100k, 45k, 10k).
+      optim: Adam, lr 5e-4.
+      dynamics_batch_size: edges per step for f.
+      geodesic: p+ batch and input noise.
+      navigation: Algorithm 1's settings.
+      graph_max_sources: Dijkstra sources per world for p+ targets (all vertices if fewer).
+      encode_batch: images per device call when encoding datasets.
+    """
+
+    backbone: BackboneConfig = BackboneConfig()
+    heads: HeadsConfig = HeadsConfig()
+    local: train.LocalConfig = train.LocalConfig()
+    local_fit: train.FitConfig = train.FitConfig(100_000, 500, 5_000, 5_000)
+    dynamics_fit: train.FitConfig = train.FitConfig(45_000, 500, 5_000, 5_000)
+    geodesic_fit: train.FitConfig = train.FitConfig(10_000, 500, 0, 5_000)
+    optim: train.OptimConfig = train.OptimConfig()
+    dynamics_batch_size: int = 256
+    geodesic: train.GeodesicConfig = train.GeodesicConfig()
+    navigation: NavigationConfig = NavigationConfig()
+    graph_max_sources: int = 4096
+    encode_batch: int = 1024
+
+
+@dataclasses.dataclass
+class O4AModel:
+    """A trained O4A system: shared h, f-dagger, f and one p+ per navigated world."""
+
+    config: O4AConfig
+    num_actions: int
+    obs_shape: tuple[int, ...]
+    backbone: Any  # {"params", "batch_stats"}
+    locomotion: Any  # params of f-dagger
+    dynamics: Any  # params of f
+    geodesic: dict[str, Any]  # world name -> params of its p+
+    graphs: dict[str, graph_lib.Graph]
+    timings: dict[str, float]
+    history: list[dict[str, float]]
+
+    def networks(self):
+        cfg = self.config
+        n = cfg.backbone.code_dim
+        return (
+            make_backbone(cfg.backbone, self.obs_shape),
+            make_locomotion_head(cfg.heads, n, self.num_actions + 1),
+            make_forward_dynamics(cfg.heads, n, self.num_actions),
+            make_geodesic_regressor(cfg.heads, n),
+        )
+
+    def agent(self, navigation: NavigationConfig | None = None, stop_action: int = 0) -> O4AAgent:
+        backbone, _, dynamics, geodesic = self.networks()
+        return O4AAgent(
+            backbone=backbone,
+            dynamics=dynamics,
+            geodesic=geodesic,
+            config=navigation or self.config.navigation,
+            num_actions=self.num_actions,
+            code_dim=self.config.backbone.code_dim,
+            stop_action=stop_action,
+        )
+
+    def agent_params(self, world: str) -> O4AParams:
+        if world not in self.geodesic:
+            raise KeyError(f"no geodesic regressor for world {world!r}; have {list(self.geodesic)}")
+        return O4AParams(
+            backbone=self.backbone, dynamics=self.dynamics, geodesic=self.geodesic[world]
+        )
+
+
+def encode(backbone, variables, obs: np.ndarray, batch: int = 1024) -> np.ndarray:
+    """h over (N, K, H, W, 3) uint8 in fixed-size device batches (one compile)."""
+    fn = jax.jit(lambda v, o: backbone.apply(v, o))
+    n = obs.shape[0]
+    batch = min(batch, max(n, 1))
+    out = []
+    for i in range(0, n, batch):
+        chunk = obs[i : i + batch]
+        pad = batch - chunk.shape[0]
+        if pad:
+            chunk = np.concatenate([chunk, np.zeros((pad, *chunk.shape[1:]), chunk.dtype)])
+        out.append(np.asarray(fn(variables, jnp.asarray(chunk)))[: batch - pad])
+    return np.concatenate(out) if out else np.zeros((0,), np.float32)
+
+
+def world_graph(
+    ds: data_lib.Dataset, backbone, backbone_vars, pair_fn, num_actions: int, encode_batch: int
+) -> graph_lib.Graph:
+    """The graph of one world's dataset (all of its samples, both splits)."""
+    first, inverse = graph_lib.unique_observations(ds.obs)
+    codes = encode(backbone, backbone_vars, ds.obs[first], encode_batch)
+    return graph_lib.build_graph(
+        pair_fn,
+        codes,
+        node_of_sample=inverse,
+        first_sample=first,
+        transitions=ds.transitions(),
+        observed_action=ds.action,
+        not_connected=num_actions,
+    )
+
+
+def _edge_data(graphs: Sequence[graph_lib.Graph]) -> train.EdgeData:
+    src = np.concatenate([g.codes[g.src] for g in graphs])
+    dst = np.concatenate([g.codes[g.dst] for g in graphs])
+    act = np.concatenate([g.action for g in graphs])
+    if len(src) == 0:
+        raise ValueError("the training graphs have no edge to train forward dynamics on")
+    return train.EdgeData(jnp.asarray(src), jnp.asarray(act, jnp.int32), jnp.asarray(dst))
+
+
+def _geodesic_data(graphs: Sequence[graph_lib.Graph], max_sources: int, key) -> train.GeodesicData:
+    """Stacks worlds' distance tables, padded to common sizes, for vmapped p+ training."""
+    u_max = max(g.num_nodes for g in graphs)
+    per_world = []
+    for i, g in enumerate(graphs):
+        if g.num_nodes > max_sources:
+            rng = np.random.default_rng(np.asarray(jax.random.key_data(key))[-1] + i)
+            sources = np.sort(rng.choice(g.num_nodes, max_sources, replace=False))
+        else:
+            sources = np.arange(g.num_nodes)
+        per_world.append((g, sources.astype(np.int32), graph_lib.shortest_paths(g, sources)))
+    s_max = max(len(s) for _, s, _ in per_world)
+    codes, sources, dists, n_nodes, n_sources = [], [], [], [], []
+    for g, src, d in per_world:
+        codes.append(np.pad(g.codes, ((0, u_max - g.num_nodes), (0, 0))))
+        sources.append(np.pad(src, (0, s_max - len(src))))
+        dists.append(
+            np.pad(d, ((0, s_max - len(src)), (0, u_max - g.num_nodes)), constant_values=np.inf)
+        )
+        n_nodes.append(g.num_nodes)
+        n_sources.append(len(src))
+    return train.GeodesicData(
+        codes=jnp.asarray(np.stack(codes)),
+        num_nodes=jnp.asarray(n_nodes, jnp.int32),
+        sources=jnp.asarray(np.stack(sources)),
+        num_sources=jnp.asarray(n_sources, jnp.int32),
+        dist=jnp.asarray(np.stack(dists)),
+    )
+
+
+def run(
+    dataset: data_lib.Dataset,
+    roles: dict[str, str],
+    config: O4AConfig,
+    key: jax.Array,
+    workdir: str | Path | None = None,
+    geodesic_worlds: Sequence[str] | None = None,
+    progress_fn: ProgressFn | None = None,
+) -> O4AModel:
+    """Trains O4A on a multi-world dataset.
+
+    Args:
+      dataset: every world's data (``data.concatenate`` of per-world datasets).
+      roles: world name -> "train", "val" or "test". Only train worlds' train split trains h,
+        f-dagger and f; val worlds select h; test worlds only feed their own p+.
+      config: the run's settings.
+      key: the run's key.
+      workdir: checkpoints per stage (``local/``, ``dynamics/``, ``geodesic/``); resumes.
+      geodesic_worlds: worlds that get a graph and p+ (default: the test worlds).
+      progress_fn: ``(step, metrics)`` after every chunk of every stage.
+
+    Returns:
+      The trained O4AModel.
+    """
+    names = dataset.world_names
+    unknown = set(roles) - set(names)
+    if unknown:
+        raise ValueError(f"roles name worlds not in the dataset: {sorted(unknown)}")
+    for w, r in roles.items():
+        if r not in ("train", "val", "test"):
+            raise ValueError(f"world {w!r}: role must be train, val or test, got {r!r}")
+    by_role = {r: [w for w in names if roles.get(w) == r] for r in ("train", "val", "test")}
+    if not by_role["train"]:
+        raise ValueError("no train world: O4A needs at least one world to train h on")
+    geodesic_worlds = list(geodesic_worlds or by_role["test"])
+    workdir = Path(workdir) if workdir is not None else None
+    num_actions = len(dataset.action_names)
+    obs_shape = tuple(dataset.obs.shape[1:])
+    cfg = config
+    k_local, k_dyn, k_geo, k_val = jax.random.split(key, 4)
+    timings: dict[str, float] = {}
+    history: list[dict[str, float]] = []
+
+    def report(step, metrics):
+        history.append(dict(metrics, step=step))
+        if progress_fn:
+            progress_fn(step, metrics)
+
+    def world_ds(w):
+        return dataset.select(dataset.world == names.index(w))
+
+    backbone = make_backbone(cfg.backbone, obs_shape)
+    head = make_locomotion_head(cfg.heads, cfg.backbone.code_dim, num_actions + 1)
+    dynamics = make_forward_dynamics(cfg.heads, cfg.backbone.code_dim, num_actions)
+    regressor = make_geodesic_regressor(cfg.heads, cfg.backbone.code_dim)
+
+    # --- Stage 1: h and f-dagger ----------------------------------------------------------
+    t0 = time.perf_counter()
+    train_mask = np.isin(dataset.world, [names.index(w) for w in by_role["train"]])
+    local_ds = dataset.select(train_mask & (dataset.split == 0))
+    local_data = train.make_local_data(
+        local_ds.obs, local_ds.action, local_ds.world, local_ds.transitions()
+    )
+    opt = cfg.optim.make(cfg.local_fit.num_steps)
+    local_step = train.make_local_step(backbone, head, cfg.local, num_actions, opt)
+    eval_fn = None
+    if by_role["val"]:
+        val_mask = np.isin(dataset.world, [names.index(w) for w in by_role["val"]])
+        val_ds = dataset.select(val_mask)
+        val_data = train.make_local_data(
+            val_ds.obs, val_ds.action, val_ds.world, val_ds.transitions()
+        )
+        eval_fn = train.make_local_eval(backbone, head, cfg.local, num_actions, val_data, k_val)
+    state = train.init_local_state(backbone, head, opt, k_local)
+    result = train.fit(
+        "local",
+        state,
+        local_step,
+        local_data,
+        k_local,
+        cfg.local_fit,
+        eval_fn=eval_fn,
+        checkpoint_dir=str(workdir / "local") if workdir else None,
+        progress_fn=report,
+    )
+    backbone_vars = {
+        "params": result.best["params"]["backbone"],
+        "batch_stats": result.best["batch_stats"],
+    }
+    head_params = result.best["params"]["head"]
+    del local_data
+    timings["local_s"] = time.perf_counter() - t0
+
+    def pair_fn(x_s, x_t):
+        return head.apply({"params": head_params}, x_s, x_t)
+
+    # --- Graphs ------------------------------------------------------------------------
+    t0 = time.perf_counter()
+    graphs = {}
+    for w in dict.fromkeys(by_role["train"] + by_role["val"] + geodesic_worlds):
+        graphs[w] = world_graph(
+            world_ds(w), backbone, backbone_vars, pair_fn, num_actions, cfg.encode_batch
+        )
+        report(
+            0, {f"graph/{w}/nodes": graphs[w].num_nodes, f"graph/{w}/edges": graphs[w].num_edges}
+        )
+    timings["graph_s"] = time.perf_counter() - t0
+
+    # --- Stage 2: forward dynamics f on the train worlds' edges ------------------------------
+    t0 = time.perf_counter()
+    opt = cfg.optim.make(cfg.dynamics_fit.num_steps)
+    dyn_step = train.make_dynamics_step(dynamics, cfg.dynamics_batch_size, opt)
+    dyn_eval = None
+    if by_role["val"]:
+        dyn_eval = train.make_dynamics_eval(
+            dynamics, _edge_data([graphs[w] for w in by_role["val"]]), k_val
+        )
+    result = train.fit(
+        "dynamics",
+        train.init_params_state(dynamics, opt, k_dyn),
+        dyn_step,
+        _edge_data([graphs[w] for w in by_role["train"]]),
+        k_dyn,
+        cfg.dynamics_fit,
+        eval_fn=dyn_eval,
+        checkpoint_dir=str(workdir / "dynamics") if workdir else None,
+        progress_fn=report,
+    )
+    dynamics_params = result.best["params"]
+    timings["dynamics_s"] = time.perf_counter() - t0
+
+    # --- Stage 3: one p+ per navigated world, trained together by vmap ------------------------
+    t0 = time.perf_counter()
+    geo_data = _geodesic_data([graphs[w] for w in geodesic_worlds], cfg.graph_max_sources, k_geo)
+    opt = cfg.optim.make(cfg.geodesic_fit.num_steps)
+    geo_step = train.make_geodesic_step(regressor, cfg.geodesic, opt)
+    num_geo = len(geodesic_worlds)
+
+    def vstep(state, data, key):
+        return jax.vmap(geo_step)(state, data, jax.random.split(key, num_geo))
+
+    geo_state = jax.vmap(lambda k: train.init_params_state(regressor, opt, k))(
+        jax.random.split(k_geo, num_geo)
+    )
+    result = train.fit(
+        "geodesic",
+        geo_state,
+        vstep,
+        geo_data,
+        k_geo,
+        cfg.geodesic_fit,
+        checkpoint_dir=str(workdir / "geodesic") if workdir else None,
+        progress_fn=report,
+    )
+    geodesic = {
+        w: jax.tree.map(lambda x, i=i: x[i], result.state.params)
+        for i, w in enumerate(geodesic_worlds)
+    }
+    timings["geodesic_s"] = time.perf_counter() - t0
+    if workdir is not None:
+        (workdir / "timings.json").write_text(json.dumps(timings, indent=1))
+    return O4AModel(
+        config=cfg,
+        num_actions=num_actions,
+        obs_shape=obs_shape,
+        backbone=backbone_vars,
+        locomotion=head_params,
+        dynamics=dynamics_params,
+        geodesic=geodesic,
+        graphs=graphs,
+        timings=timings,
+        history=history,
+    )

@@ -1,0 +1,499 @@
+"""Training: one resumable loop (:func:`fit`) and the jitted steps of the three O4A stages.
+
+Every step is a pure ``step(state, data, key) -> (state, metrics)``; :func:`fit` runs chunks of
+steps as one ``lax.scan`` inside ``jit`` (donating the state), derives the key of step ``s`` as
+``fold_in(key, s)`` so a resumed run draws exactly the batches the uninterrupted one would, saves
+orbax checkpoints, reports through ``progress_fn(step, metrics)`` and stops with
+:class:`NonFiniteLossError` when a loss goes NaN or infinite.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+from collections.abc import Callable
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from flax import struct
+
+from o4a_jax import losses
+from o4a_jax.checkpoint import Checkpointer
+from o4a_jax.nets import Network
+
+Metrics = dict[str, jax.Array]
+StepFn = Callable[[Any, Any, jax.Array], tuple[Any, Metrics]]
+
+
+class NonFiniteLossError(FloatingPointError):
+    """A training loss became NaN or infinite."""
+
+
+@struct.dataclass
+class TrainState:
+    step: jax.Array  # () int32, steps taken
+    params: Any
+    opt_state: Any
+    batch_stats: Any  # the backbone's batch-norm statistics; {} for networks without
+
+
+@dataclasses.dataclass(frozen=True)
+class OptimConfig:
+    """Adam as in the thesis (4.3.1.2: learning rate 5e-4)."""
+
+    learning_rate: float = 5e-4
+    clip_norm: float | None = None
+    warmup_steps: int = 0
+
+    def make(self, num_steps: int) -> optax.GradientTransformation:
+        lr: Any = self.learning_rate
+        if self.warmup_steps:
+            lr = optax.warmup_constant_schedule(0.0, self.learning_rate, self.warmup_steps)
+        opt = optax.adam(lr)
+        if self.clip_norm:
+            opt = optax.chain(optax.clip_by_global_norm(self.clip_norm), opt)
+        return opt
+
+
+@dataclasses.dataclass(frozen=True)
+class FitConfig:
+    """Length and rhythm of a training run.
+
+    Attributes:
+      num_steps: gradient steps in all.
+      chunk_size: steps per jitted ``lax.scan`` call (the rhythm of progress reports).
+      eval_every: run ``eval_fn`` every this many steps (a multiple of ``chunk_size``).
+      save_every: save a checkpoint every this many steps (a multiple of ``chunk_size``).
+      scan: run a chunk as one ``lax.scan`` (True), as jitted steps in a Python loop (False),
+        or pick by backend (None: scan everywhere but on CPU).
+    """
+
+    num_steps: int
+    chunk_size: int = 100
+    eval_every: int = 1000
+    save_every: int = 1000
+    scan: bool | None = None
+
+    def __post_init__(self):
+        if self.num_steps < 1 or self.chunk_size < 1:
+            raise ValueError(f"FitConfig needs positive num_steps and chunk_size, got {self}")
+        for name in ("eval_every", "save_every"):
+            v = getattr(self, name)
+            if v and v % self.chunk_size:
+                raise ValueError(f"FitConfig.{name}={v} must be a multiple of chunk_size")
+
+
+@dataclasses.dataclass
+class FitResult:
+    state: Any  # the final TrainState
+    best: Any  # {"params", "batch_stats"} with the best validation loss (final without eval_fn)
+    best_val: float
+    history: list[dict[str, float]]
+
+
+def _step_key(key: jax.Array, state) -> jax.Array:
+    """The key of the state's current step (vmapped stages share one step count)."""
+    return jax.random.fold_in(key, jnp.ravel(state.step)[0])
+
+
+def _chunk_runner(step_fn: StepFn, scan: bool):
+    """``run(state, data, key, length) -> (state, mean metrics)`` over ``length`` steps.
+
+    With ``scan`` the chunk is one ``lax.scan`` (one dispatch; the fast path on GPU/TPU).
+    Without it, each step is its own jitted call: XLA's CPU backend runs convolution gradients
+    inside loops far slower than outside (measured here: 19 s against 0.58 s per backbone step).
+    """
+    if scan:
+
+        def run(state, data, key, length):
+            def body(state, _):
+                state, metrics = step_fn(state, data, _step_key(key, state))
+                return state, metrics
+
+            state, metrics = jax.lax.scan(body, state, None, length=length)
+            return state, jax.tree.map(jnp.mean, metrics)
+
+        return jax.jit(run, static_argnames="length", donate_argnums=0)
+
+    @functools.partial(jax.jit, donate_argnums=0)
+    def one(state, data, key):
+        return step_fn(state, data, _step_key(key, state))
+
+    def run_loop(state, data, key, length):
+        records = []
+        for _ in range(length):
+            state, metrics = one(state, data, key)
+            records.append(metrics)
+        return state, jax.tree.map(lambda *xs: jnp.mean(jnp.stack(xs), axis=0), *records)
+
+    return run_loop
+
+
+def _step_of(state) -> int:
+    steps = np.asarray(state.step)
+    return int(steps.reshape(-1)[0])
+
+
+def fit(
+    name: str,
+    state: Any,
+    step_fn: StepFn,
+    data: Any,
+    key: jax.Array,
+    config: FitConfig,
+    *,
+    eval_fn: Callable[[Any], dict[str, float]] | None = None,
+    checkpoint_dir: str | None = None,
+    progress_fn: Callable[[int, dict[str, float]], None] | None = None,
+) -> FitResult:
+    """Runs ``step_fn`` for ``config.num_steps`` steps, resuming from a checkpoint if present.
+
+    Args:
+      name: the stage's name, used in messages and metrics.
+      state: the initial state (a pytree with a ``step`` field; leading axes allowed for
+        vmapped stages, whose steps advance together).
+      step_fn: ``(state, data, key) -> (state, metrics)``, pure.
+      data: device arrays the step samples from (passed to jit, not baked in as constants).
+      key: the stage's key; step ``s`` uses ``fold_in(key, s)``.
+      config: length and rhythm.
+      eval_fn: ``state -> {"val_loss": ..., ...}``; the params (and batch statistics) with the
+        lowest ``val_loss`` are returned as ``best``.
+      checkpoint_dir: where to save and resume; no checkpoints when None.
+      progress_fn: called as ``progress_fn(step, metrics)`` after every chunk.
+
+    Raises:
+      NonFiniteLossError: a metric went NaN or infinite (the last checkpoint stays usable).
+    """
+    scan = config.scan if config.scan is not None else jax.default_backend() != "cpu"
+    run = _chunk_runner(step_fn, scan)
+    ckpt = Checkpointer(checkpoint_dir, config.save_every) if checkpoint_dir else None
+
+    def snapshot(state):  # a copy: the state's own buffers are donated to the next chunk
+        return jax.tree.map(jnp.copy, {"params": state.params, "batch_stats": state.batch_stats})
+
+    best, best_val = snapshot(state), math.inf
+    if ckpt is not None and ckpt.latest_step() is not None:
+        target = {"state": state, "best": best, "best_val": jnp.float32(0)}
+        restored = ckpt.restore(target)
+        state, best, best_val = restored["state"], restored["best"], float(restored["best_val"])
+        if progress_fn:
+            progress_fn(_step_of(state), {f"{name}/resumed_from": float(_step_of(state))})
+    history: list[dict[str, float]] = []
+    while (step := _step_of(state)) < config.num_steps:
+        length = min(config.chunk_size - step % config.chunk_size, config.num_steps - step)
+        state, metrics = run(state, data, key, length)
+        step = _step_of(state)
+        record = {f"{name}/{k}": float(np.mean(v)) for k, v in metrics.items()}
+        bad = [k for k, v in record.items() if not math.isfinite(v)]
+        if bad:
+            raise NonFiniteLossError(
+                f"{name}: {', '.join(bad)} became non-finite at step {step}; "
+                f"the last good checkpoint is in {checkpoint_dir or '(no checkpoint_dir)'}"
+            )
+        if eval_fn is not None and (
+            step == config.num_steps or (config.eval_every and step % config.eval_every == 0)
+        ):
+            val = {f"{name}/{k}": float(v) for k, v in eval_fn(state).items()}
+            record.update(val)
+            if val[f"{name}/val_loss"] < best_val:
+                best_val = val[f"{name}/val_loss"]
+                best = snapshot(state)
+        record["step"] = step
+        history.append(record)
+        if progress_fn:
+            progress_fn(step, record)
+        if ckpt is not None and (ckpt.due(step) or step == config.num_steps):
+            ckpt.save(step, {"state": state, "best": best, "best_val": jnp.float32(best_val)})
+    if eval_fn is None:
+        best = snapshot(state)
+    if ckpt is not None:
+        ckpt.close()
+    return FitResult(state=state, best=best, best_val=best_val, history=history)
+
+
+# ---------------------------------------------------------------------------------------------
+# Stage 1: the local backbone h and the locomotion head f-dagger, trained jointly.
+
+
+@dataclasses.dataclass(frozen=True)
+class LocalConfig:
+    """The local stage's objective and batches (thesis maze values by default).
+
+    Attributes:
+      batch_size: anchors per step.
+      negatives_same_world: negatives per anchor drawn from the anchor's own world.
+      negatives_any_world: negatives per anchor drawn from all the data (other worlds too).
+      margin_pos: m+ of Eq. 4.2.2.
+      margin_neg: m- of Eq. 4.2.2.
+      locomotion_weight: weight of f-dagger's cross-entropy beside the siamese loss.
+      stop_on_self: also train f-dagger to answer STOP on (x, x) pairs, so loop closures
+        between views of one place are recognised.
+    """
+
+    batch_size: int = 256
+    negatives_same_world: int = 1
+    negatives_any_world: int = 1
+    margin_pos: float = 1.0
+    margin_neg: float = 2.0
+    locomotion_weight: float = 1.0
+    stop_on_self: bool = True
+
+    def __post_init__(self):
+        if not 0 < self.margin_pos < self.margin_neg:
+            raise ValueError(
+                f"LocalConfig needs 0 < margin_pos < margin_neg, got {self.margin_pos}, "
+                f"{self.margin_neg}"
+            )
+        if self.negatives_same_world + self.negatives_any_world < 1:
+            raise ValueError("LocalConfig needs at least one negative per anchor")
+
+
+@struct.dataclass
+class LocalData:
+    """Trajectories the local stage samples from; samples are grouped by world."""
+
+    obs: jax.Array  # (N, K, H, W, 3) uint8
+    action: jax.Array  # (N,) int32
+    world: jax.Array  # (N,) int32, 0..W-1, non-decreasing
+    anchors: jax.Array  # (A,) int32, samples whose successor i + 1 is recorded
+    world_start: jax.Array  # (W,) int32, first sample of each world
+    world_count: jax.Array  # (W,) int32, samples of each world
+
+
+def make_local_data(obs, action, world, has_next) -> LocalData:
+    """Builds LocalData from numpy arrays; ``world`` is renumbered to 0..W-1 in order."""
+    world = np.asarray(world)
+    order = np.argsort(world, kind="stable")
+    if not np.array_equal(order, np.arange(len(world))):
+        raise ValueError("local-stage samples must be grouped by world (sorted world ids)")
+    _, world, counts = np.unique(world, return_inverse=True, return_counts=True)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    anchors = np.flatnonzero(has_next)
+    if len(anchors) == 0:
+        raise ValueError("local-stage data has no transition (no sample with a successor)")
+    return LocalData(
+        obs=jnp.asarray(obs),
+        action=jnp.asarray(action, jnp.int32),
+        world=jnp.asarray(world, jnp.int32),
+        anchors=jnp.asarray(anchors, jnp.int32),
+        world_start=jnp.asarray(starts, jnp.int32),
+        world_count=jnp.asarray(counts, jnp.int32),
+    )
+
+
+def sample_local_batch(data: LocalData, key: jax.Array, config: LocalConfig):
+    """Indices (anchor (B,), positive (B,), negatives (B, M)) into ``data``."""
+    k_a, k_same, k_any = jax.random.split(key, 3)
+    b = config.batch_size
+    anchor = data.anchors[jax.random.randint(k_a, (b,), 0, data.anchors.shape[0])]
+    w = data.world[anchor]
+    same = jax.random.randint(
+        k_same, (b, config.negatives_same_world), 0, data.world_count[w, None]
+    )
+    same = same + data.world_start[w, None]
+    other = jax.random.randint(k_any, (b, config.negatives_any_world), 0, data.obs.shape[0])
+    return anchor, anchor + 1, jnp.concatenate([same, other], axis=1)
+
+
+def local_loss(
+    backbone: Network,
+    head: Network,
+    config: LocalConfig,
+    num_actions: int,
+    params,
+    batch_stats,
+    data: LocalData,
+    key: jax.Array,
+    train: bool,
+):
+    """The joint loss of h and f-dagger on one sampled batch; returns (loss, (stats, metrics))."""
+    anchor, pos, neg = sample_local_batch(data, key, config)
+    b, m = neg.shape
+    idx = jnp.concatenate([anchor, pos, neg.reshape(-1)])
+    variables = {"params": params["backbone"], "batch_stats": batch_stats}
+    if train:
+        codes, batch_stats = backbone.apply(variables, data.obs[idx], train=True)
+    else:
+        codes = backbone.apply(variables, data.obs[idx])
+    x_t, x_pos, x_neg = codes[:b], codes[b : 2 * b], codes[2 * b :].reshape(b, m, -1)
+    siamese = jax.vmap(losses.siamese_loss, in_axes=(0, 0, 0, None, None))(
+        x_t, x_pos, x_neg, config.margin_pos, config.margin_neg
+    )
+    not_connected = num_actions  # the extra class after the actions
+    f_dagger = jax.vmap(lambda s, t: head.apply({"params": params["head"]}, s, t))
+    pairs = [(x_t, x_pos, data.action[anchor]), (x_t, x_neg[:, 0], jnp.full(b, not_connected))]
+    if config.stop_on_self:
+        pairs.append((x_t, x_t, jnp.zeros(b, jnp.int32)))
+    ce, acc = [], []
+    for s, t, label in pairs:
+        logits = f_dagger(s, t)
+        ce.append(losses.classification_loss(logits, label))
+        acc.append(jnp.argmax(logits, -1) == label)
+    loc = jnp.concatenate(ce).mean()
+    loss = siamese.mean() + config.locomotion_weight * loc
+    d_pos = losses.local_distance(x_t, x_pos)
+    d_neg = losses.local_distance(x_t[:, None], x_neg)
+    metrics = {
+        "loss": loss,
+        "siamese": siamese.mean(),
+        "locomotion_ce": loc,
+        "action_acc": acc[0].mean(),
+        "not_connected_acc": acc[1].mean(),
+        "d_pos": d_pos.mean(),
+        "d_neg": d_neg.mean(),
+    }
+    return loss, (batch_stats, metrics)
+
+
+def make_local_step(
+    backbone: Network,
+    head: Network,
+    config: LocalConfig,
+    num_actions: int,
+    optimizer: optax.GradientTransformation,
+) -> StepFn:
+    """The jitted-able train step of (h, f-dagger)."""
+
+    def step(state: TrainState, data: LocalData, key: jax.Array):
+        grad_fn = jax.grad(local_loss, argnums=4, has_aux=True)
+        grads, (batch_stats, metrics) = grad_fn(
+            backbone, head, config, num_actions, state.params, state.batch_stats, data, key, True
+        )
+        updates, opt_state = optimizer.update(grads, state.opt_state, state.params)
+        params = optax.apply_updates(state.params, updates)
+        return (
+            TrainState(state.step + 1, params, opt_state, batch_stats),
+            metrics,
+        )
+
+    return step
+
+
+def make_local_eval(backbone, head, config, num_actions, data: LocalData, key, num_batches=4):
+    """``state -> metrics`` on fixed validation batches (eval-mode batch norm)."""
+
+    @jax.jit
+    def evaluate(params, batch_stats, data):
+        def one(k):
+            _, (_, m) = local_loss(
+                backbone, head, config, num_actions, params, batch_stats, data, k, False
+            )
+            return m
+
+        return jax.tree.map(jnp.mean, jax.lax.map(one, jax.random.split(key, num_batches)))
+
+    def eval_fn(state):
+        m = evaluate(state.params, state.batch_stats, data)
+        return {"val_loss": m["loss"], "val_action_acc": m["action_acc"]}
+
+    return eval_fn
+
+
+def init_local_state(backbone, head, optimizer, key) -> TrainState:
+    k_b, k_h = jax.random.split(key)
+    variables = backbone.init(k_b)
+    params = {"backbone": variables["params"], "head": head.init(k_h)["params"]}
+    return TrainState(jnp.int32(0), params, optimizer.init(params), variables["batch_stats"])
+
+
+# ---------------------------------------------------------------------------------------------
+# Stage 2: forward dynamics f on graph edges (co-training, 4.2.2.5).
+
+
+@struct.dataclass
+class EdgeData:
+    src: jax.Array  # (E, n) codes of edge starts
+    action: jax.Array  # (E,) int32, f-dagger's action label of the edge
+    dst: jax.Array  # (E, n) codes of edge ends
+
+
+def make_dynamics_step(
+    dynamics: Network, batch_size: int, optimizer: optax.GradientTransformation
+) -> StepFn:
+    def loss_fn(params, data: EdgeData, key):
+        idx = jax.random.randint(key, (batch_size,), 0, data.src.shape[0])
+        pred = jax.vmap(lambda x, a: dynamics.apply({"params": params}, x, a))(
+            data.src[idx], data.action[idx]
+        )
+        return jax.vmap(losses.dynamics_loss)(pred, data.dst[idx]).mean()
+
+    def step(state: TrainState, data: EdgeData, key):
+        loss, grads = jax.value_and_grad(loss_fn)(state.params, data, key)
+        updates, opt_state = optimizer.update(grads, state.opt_state, state.params)
+        params = optax.apply_updates(state.params, updates)
+        return TrainState(state.step + 1, params, opt_state, state.batch_stats), {"loss": loss}
+
+    return step
+
+
+def make_dynamics_eval(dynamics: Network, data: EdgeData, key, batch_size: int = 1024):
+    @jax.jit
+    def evaluate(params, data):
+        idx = jax.random.randint(key, (batch_size,), 0, data.src.shape[0])
+        pred = jax.vmap(lambda x, a: dynamics.apply({"params": params}, x, a))(
+            data.src[idx], data.action[idx]
+        )
+        return jax.vmap(losses.dynamics_loss)(pred, data.dst[idx]).mean()
+
+    return lambda state: {"val_loss": evaluate(state.params, data)}
+
+
+def init_params_state(network: Network, optimizer, key) -> TrainState:
+    params = network.init(key)["params"]
+    return TrainState(jnp.int32(0), params, optimizer.init(params), {})
+
+
+# ---------------------------------------------------------------------------------------------
+# Stage 3: a geodesic regressor p+ per world (Eq. 4.2.3), all worlds trained at once by vmap.
+
+
+@struct.dataclass
+class GeodesicData:
+    """One world's graph distances; vmapped stages stack worlds on a leading axis."""
+
+    codes: jax.Array  # (U, n) codes of the graph's nodes, real nodes first
+    num_nodes: jax.Array  # () int32, real nodes (the rest is padding)
+    sources: jax.Array  # (S, ) int32 node index of each row of ``dist``
+    num_sources: jax.Array  # () int32, real sources
+    dist: jax.Array  # (S, U) float32 shortest-path lengths; inf where unreachable or padded
+
+
+@dataclasses.dataclass(frozen=True)
+class GeodesicConfig:
+    """p+ training: batch size and the Gaussian noise added to input codes (authors' code)."""
+
+    batch_size: int = 256
+    input_noise: float = 0.1
+
+
+def make_geodesic_step(
+    regressor: Network, config: GeodesicConfig, optimizer: optax.GradientTransformation
+) -> StepFn:
+    """The step for ONE world; ``jax.vmap`` it (and its state) over worlds."""
+
+    def loss_fn(params, data: GeodesicData, key):
+        k_s, k_t, k_n1, k_n2 = jax.random.split(key, 4)
+        b = config.batch_size
+        row = jax.random.randint(k_s, (b,), 0, data.num_sources)
+        col = jax.random.randint(k_t, (b,), 0, data.num_nodes)
+        target = data.dist[row, col]
+        valid = jnp.isfinite(target)
+        x_s = data.codes[data.sources[row]]
+        x_t = data.codes[col]
+        x_s = x_s + config.input_noise * jax.random.normal(k_n1, x_s.shape)
+        x_t = x_t + config.input_noise * jax.random.normal(k_n2, x_t.shape)
+        pred = jax.vmap(lambda s, t: regressor.apply({"params": params}, s, t))(x_s, x_t)
+        err = losses.geodesic_loss(pred, jnp.where(valid, target, 0.0))
+        return jnp.sum(jnp.where(valid, err, 0.0)) / jnp.maximum(valid.sum(), 1)
+
+    def step(state: TrainState, data: GeodesicData, key):
+        loss, grads = jax.value_and_grad(loss_fn)(state.params, data, key)
+        updates, opt_state = optimizer.update(grads, state.opt_state, state.params)
+        params = optax.apply_updates(state.params, updates)
+        return TrainState(state.step + 1, params, opt_state, state.batch_stats), {"loss": loss}
+
+    return step

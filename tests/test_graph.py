@@ -1,0 +1,94 @@
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from o4a_jax import graph
+from o4a_jax.nets import HeadsConfig, make_locomotion_head
+
+NOT_CONNECTED = 3
+
+
+@pytest.fixture
+def pair_fn():
+    head = make_locomotion_head(HeadsConfig(locomotion_hidden=(16, 16)), 4, NOT_CONNECTED + 1)
+    params = head.init(jax.random.key(0))
+    return lambda s, t: head.apply(params, s, t)
+
+
+def test_blockwise_matches_naive_double_loop(pair_fn):
+    codes = np.asarray(jax.random.normal(jax.random.key(1), (23, 4)))
+    naive = graph.naive_connections(pair_fn, codes, NOT_CONNECTED)
+    # Block sizes that do not divide the node count, and a tiny pair budget.
+    classes = graph.predict_classes_blockwise(
+        pair_fn, codes, codes, block_rows=5, pairs_per_chunk=50
+    )
+    r, c = np.nonzero(classes < NOT_CONNECTED)
+    fast = {(int(a), int(b), int(classes[a, b])) for a, b in zip(r, c, strict=True) if a != b}
+    assert fast == naive
+    assert len(naive) > 0  # the random head connects some pairs: the check is not vacuous
+
+
+def test_build_graph_keeps_chain_and_predicted_edges(pair_fn):
+    codes = np.asarray(jax.random.normal(jax.random.key(2), (12, 4)))
+    node_of_sample = np.array([0, 1, 2, 3, 1, 4, 5, 6, 7, 8, 9, 10, 11], np.int32)
+    first = np.array([0, 1, 2, 3, 5, 6, 7, 8, 9, 10, 11, 12], np.int32)
+    transitions = np.ones(13, bool)
+    transitions[-1] = False
+    g = graph.build_graph(
+        pair_fn,
+        codes,
+        node_of_sample,
+        first,
+        transitions,
+        np.ones(13, np.int32),
+        NOT_CONNECTED,
+        block_rows=4,
+    )
+    pairs = set(zip(g.src.tolist(), g.dst.tolist(), strict=True))
+    chain = {(int(node_of_sample[i]), int(node_of_sample[i + 1])) for i in range(12)}
+    assert chain <= pairs
+    assert {(s, t) for s, t, _ in graph.naive_connections(pair_fn, codes, NOT_CONNECTED)} <= pairs
+    assert len(pairs) == g.num_edges  # no duplicates
+    assert (g.src != g.dst).all() and (g.weight >= graph.MIN_WEIGHT).all()
+    np.testing.assert_allclose(
+        g.weight, np.maximum(np.linalg.norm(codes[g.src] - codes[g.dst], axis=1), 1e-6), rtol=1e-5
+    )
+    assert g.is_chain.sum() == len(chain)
+
+
+def test_unique_observations_merges_identical_images():
+    obs = np.zeros((5, 1, 2, 2, 3), np.uint8)
+    obs[1] = 1
+    obs[3] = 1
+    obs[4] = 2
+    first, inverse = graph.unique_observations(obs)
+    assert first.tolist() == [0, 1, 4]
+    assert inverse.tolist() == [0, 1, 0, 1, 2]
+
+
+def test_shortest_paths_directed():
+    g = graph.Graph(
+        codes=np.zeros((3, 2), np.float32),
+        node_of_sample=np.arange(3, dtype=np.int32),
+        first_sample=np.arange(3, dtype=np.int32),
+        src=np.array([0, 1], np.int32),
+        dst=np.array([1, 2], np.int32),
+        weight=np.array([1.0, 2.5], np.float32),
+        action=np.zeros(2, np.int32),
+        is_chain=np.ones(2, bool),
+    )
+    d = graph.shortest_paths(g)
+    np.testing.assert_allclose(d[0], [0.0, 1.0, 3.5])
+    assert np.isinf(d[2, 0])  # directed: no way back
+    np.testing.assert_allclose(graph.shortest_paths(g, np.array([1])), [[np.inf, 0.0, 2.5]])
+
+
+def test_blockwise_scales_without_quadratic_logits(pair_fn):
+    # 3,000 nodes: 9M pairs would be 144 MB of float32 logits; blocks keep device memory small.
+    codes = jnp.zeros((3000, 4))
+    seen = 0
+    for _, block in graph.iter_class_blocks(pair_fn, codes[:64], codes, block_rows=32):
+        assert block.dtype == np.int8 and block.shape[1] == 3000
+        seen += block.shape[0]
+    assert seen == 64
