@@ -1,0 +1,30 @@
+"""The World contract of DESIGN.md as a typing Protocol (no simulator is imported here)."""
+
+from __future__ import annotations
+
+from typing import Any, Protocol, runtime_checkable
+
+import jax
+
+
+@runtime_checkable
+class World(Protocol):
+    """What every world offers; all functions are pure and vmappable.
+
+    ``reset(key, params) -> state``; ``step(state, action) -> state``; ``observe(state) ->
+    uint8[K, H, W, 3]``; ``free_actions(state) -> bool[A]``; ``action_names``; and, for
+    evaluation only, ``geodesic(state, goal) -> metres or steps``.
+    """
+
+    @property
+    def action_names(self) -> tuple[str, ...]: ...
+
+    def reset(self, key: jax.Array, params: Any = None) -> Any: ...
+
+    def step(self, state: Any, action: jax.Array) -> Any: ...
+
+    def observe(self, state: Any) -> jax.Array: ...
+
+    def free_actions(self, state: Any) -> jax.Array: ...
+
+    def geodesic(self, state: Any, goal: jax.Array) -> jax.Array: ...

@@ -1,0 +1,170 @@
+"""Floor-plan loaders, the procedural generator, wall merging, MJCF and the geodesic oracle."""
+
+from pathlib import Path
+
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from sims.indoor import (
+    FloorPlanError,
+    ProcgenConfig,
+    build_scene,
+    dijkstra,
+    distance_field,
+    generate,
+    load_map_server,
+    load_scene,
+    load_text_grid,
+    merge_boxes,
+    parse_text_grid,
+    robot_free_space,
+    scene_xml,
+    to_text_grid,
+    write_mjcf,
+)
+
+SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
+FLOORPLANS = SHARED / "floorplans"
+MAP_YAMLS = sorted(p for p in FLOORPLANS.glob("*/*.yaml") if p.name != "navigation_goals.yaml")
+
+
+@pytest.mark.skipif(not FLOORPLANS.is_dir(), reason=f"shared floor plans not found at {FLOORPLANS}")
+@pytest.mark.parametrize("yaml_path", MAP_YAMLS, ids=lambda p: p.parent.name)
+def test_map_server_loader_on_shared_maps(yaml_path, tmp_path):
+    plan = load_map_server(yaml_path, resolution=0.2)
+    assert plan.resolution == pytest.approx(0.2, rel=0.05)
+    assert plan.free_area() > 10.0
+    scene = build_scene(plan)
+    # merging: far fewer boxes than wall cells (noisy scans still need hundreds)
+    assert 4 <= len(scene.boxes) < 0.5 * (~plan.free).sum()
+    path = write_mjcf(tmp_path / "scene.xml", scene)
+    model = mujoco.MjModel.from_xml_path(str(path))
+    assert model.ngeom == 2 + len(scene.boxes) + 1 + 3
+
+
+def _write_map(tmp_path, yaml_text, image=True):
+    from PIL import Image
+
+    if image:
+        img = np.full((20, 30), 254, np.uint8)
+        img[0, :] = img[-1, :] = img[:, 0] = img[:, -1] = 0
+        Image.fromarray(img).save(tmp_path / "m.pgm")
+    (tmp_path / "m.yaml").write_text(yaml_text)
+    return tmp_path / "m.yaml"
+
+
+GOOD = (
+    "image: m.pgm\nresolution: 0.1\norigin: [1.0, 2.0, 0.0]\nnegate: 0\n"
+    "occupied_thresh: 0.65\nfree_thresh: 0.196\n"
+)
+
+
+def test_map_server_small_map_geometry(tmp_path):
+    plan = load_map_server(_write_map(tmp_path, GOOD), margin=10.0)
+    assert plan.shape == (20, 30) and plan.origin == (1.0, 2.0)
+    assert plan.free_area() == pytest.approx(18 * 28 * 0.01)
+
+
+@pytest.mark.parametrize(
+    "text, image, match",
+    [
+        ("image: m.pgm\nresolution: [1\n", True, "invalid YAML"),
+        ("- a\n- b\n", True, "mapping"),
+        (GOOD.replace("image: m.pgm\n", ""), True, "'image'"),
+        (GOOD.replace("resolution: 0.1", "resolution: -1"), True, "'resolution'"),
+        (GOOD.replace("resolution: 0.1", "resolution: fast"), True, "'resolution'"),
+        (GOOD.replace("origin: [1.0, 2.0, 0.0]", "origin: [1.0]"), True, "'origin'"),
+        (GOOD.replace("negate: 0", "negate: 2"), True, "'negate'"),
+        (GOOD.replace("free_thresh: 0.196", "free_thresh: 0.9"), True, "free_thresh"),
+        (GOOD, False, "does not exist"),
+    ],
+)
+def test_malformed_maps_raise_clear_errors(tmp_path, text, image, match):
+    path = _write_map(tmp_path, text, image)
+    with pytest.raises(FloorPlanError, match=match) as info:
+        load_map_server(path)
+    assert str(tmp_path) in str(info.value)
+
+
+def test_unreadable_image_is_named(tmp_path):
+    path = _write_map(tmp_path, GOOD, image=False)
+    (tmp_path / "m.pgm").write_text("not an image")
+    with pytest.raises(FloorPlanError, match="m.pgm"):
+        load_map_server(path)
+
+
+def test_text_grids(tmp_path):
+    plan = parse_text_grid("#####\n#..?#\n#####\n", 0.5)
+    assert plan.shape == (3, 5) and plan.free_area() == pytest.approx(0.5)
+    assert to_text_grid(plan) == "#####\n#..?#\n#####\n"
+    (tmp_path / "bad.txt").write_text("####\n#.x#\n####\n")
+    with pytest.raises(FloorPlanError, match=r"bad.txt: line 2, column 3"):
+        load_text_grid(tmp_path / "bad.txt")
+    with pytest.raises(FloorPlanError, match="line 2 has"):
+        parse_text_grid("####\n#.#\n####\n")
+    with pytest.raises(FloorPlanError, match="no free cell"):
+        parse_text_grid("###\n###\n###\n")
+
+
+@pytest.mark.parametrize("style", ["apartment", "office"])
+def test_procedural_scenes(style):
+    config = ProcgenConfig(style=style)
+    a, obs_a = generate(5, config)
+    b, obs_b = generate(5, config)
+    assert np.array_equal(a.cells, b.cells) and obs_a == obs_b
+    for seed in range(4):
+        plan, obstacles = generate(seed, config)
+        scene = build_scene(plan, obstacles, seed=seed)
+        free = plan.free & ~scene.occupied
+        area = free.sum() * plan.resolution**2
+        assert 67.0 <= area <= 121.0
+        assert len(plan.room_kinds) >= 3
+        reach = robot_free_space(free, plan.resolution, 0.2)
+        # every room is reachable by the robot
+        for room in np.unique(plan.rooms[plan.rooms >= 0]):
+            assert reach[plan.rooms == room].any(), (seed, room)
+        assert len(scene.boxes) < 80
+    assert not np.array_equal(generate(0, config)[0].cells, generate(1, config)[0].cells)
+
+
+def test_merge_boxes_covers_exactly():
+    rng = np.random.default_rng(0)
+    solid = rng.random((17, 23)) < 0.4
+    cover = np.zeros(solid.shape, int)
+    rects = merge_boxes(solid, max_len=5)
+    for r0, r1, c0, c1 in rects:
+        assert r1 - r0 <= 5 and c1 - c0 <= 5
+        cover[r0:r1, c0:c1] += 1
+    assert np.array_equal(cover, solid.astype(int))
+    assert len(merge_boxes(np.ones((10, 10), bool))) == 1
+
+
+def test_scene_mjcf_loads_and_load_scene(tmp_path):
+    scene = load_scene("office_1")
+    xml = scene_xml(scene)
+    model = mujoco.MjModel.from_xml_string(xml)
+    assert model.nu == 3 and model.njnt == 3
+    assert scene.name == "office_1"
+    grid = tmp_path / "g.txt"
+    grid.write_text("#####\n#...#\n#####\n")
+    assert load_scene(str(grid), resolution=0.5).plan.shape == (3, 5)
+    with pytest.raises(FloorPlanError, match="not a scene name"):
+        load_scene("castle_3")
+
+
+def test_geodesic_field_matches_dijkstra():
+    rng = np.random.default_rng(1)
+    free = rng.random((14, 18)) > 0.25
+    free[7, :] = True
+    goal = tuple(int(v) for v in np.argwhere(free)[5])
+    ours = np.asarray(distance_field(jnp.asarray(free), jnp.asarray(goal), 0.1))
+    ref = dijkstra(free, goal, 0.1)
+    np.testing.assert_array_equal(np.isinf(ours), np.isinf(ref))
+    np.testing.assert_allclose(ours[np.isfinite(ref)], ref[np.isfinite(ref)], rtol=1e-5)
+    # in open space the 16-neighbour distance is within 3% of the straight line
+    open_field = np.asarray(distance_field(jnp.ones((40, 40), bool), jnp.array([0, 0]), 1.0))
+    rr, cc = np.mgrid[0:40, 0:40]
+    euclid = np.hypot(rr, cc)
+    assert np.all(open_field <= euclid * 1.03 + 1e-4) and np.all(open_field >= euclid - 1e-4)
