@@ -1,0 +1,106 @@
+"""Experiment configs: frozen dataclasses, one per table of the thesis, with named presets."""
+
+from __future__ import annotations
+
+import dataclasses
+
+from o4a_jax.navigate import NavigationConfig
+from o4a_jax.nets import BackboneConfig, HeadsConfig
+from o4a_jax.pipeline import O4AConfig
+from o4a_jax.train import FitConfig, GeodesicConfig, LocalConfig, OptimConfig
+from sims.maze.explore import ExploreConfig
+
+
+@dataclasses.dataclass(frozen=True)
+class MazeExperiment:
+    """Table 4.1: O4A on the thesis's mazes (train 9 / val 3 / test 3).
+
+    Attributes:
+      o4a: the O4A pipeline's settings.
+      explore: exploration data per maze (thesis: 5,000 observations, 50/50 split).
+      episodes: evaluation episodes per test maze (thesis: 500).
+      max_steps: the step cap of an episode (thesis: 250).
+      image_size: the top-down camera's resolution (thesis: 64).
+      seed: the run's seed.
+    """
+
+    o4a: O4AConfig = O4AConfig()
+    explore: ExploreConfig = ExploreConfig()
+    episodes: int = 500
+    max_steps: int = 250
+    image_size: int = 64
+    seed: int = 0
+
+
+def maze_paper() -> MazeExperiment:
+    """The thesis's schedule (4.3.1.2): h + f-dagger 100k steps at batch 256, f 45k, p+ 10k.
+
+    Command: ``o4a maze --preset paper --out runs/maze_paper`` (one GPU).
+    Expected (thesis Table 4.1): SR 0.94, SPL 0.78 averaged over omaze, room, random_shape4.
+    """
+    return MazeExperiment(
+        o4a=O4AConfig(
+            backbone=BackboneConfig(),
+            heads=HeadsConfig(),
+            local=LocalConfig(batch_size=256, margin_pos=1.0, margin_neg=2.0),
+            local_fit=FitConfig(100_000, 1_000, 5_000, 5_000),
+            dynamics_fit=FitConfig(45_000, 1_000, 5_000, 5_000),
+            geodesic_fit=FitConfig(10_000, 1_000, 0, 5_000),
+            optim=OptimConfig(5e-4),
+            dynamics_batch_size=256,
+            geodesic=GeodesicConfig(batch_size=256, input_noise=0.1),
+            navigation=NavigationConfig(buffer_size=20, repulsor_radius=1.0, stop_threshold=0.5),
+        ),
+        explore=ExploreConfig(num_trajectories=10, steps_per_trajectory=500),
+        episodes=500,
+        max_steps=250,
+    )
+
+
+def maze_quick() -> MazeExperiment:
+    """A CPU-sized run of the same pipeline: smaller networks, data and schedules.
+
+    Command: ``o4a maze --out runs/maze_quick`` (the README's default, 2 CPU cores).
+    Expected: under 10 minutes on 2 cores, SR >= 0.8 on the test trio (README has the table).
+    """
+    return MazeExperiment(
+        o4a=O4AConfig(
+            backbone=BackboneConfig(
+                channels=(8, 8, 16, 16, 32, 32), hidden=(128, 128), code_dim=32
+            ),
+            heads=HeadsConfig((128,) * 3, (128,) * 3, (128,) * 5),
+            local=LocalConfig(batch_size=32),
+            local_fit=FitConfig(1_500, 100, 500, 500),
+            dynamics_fit=FitConfig(2_000, 500, 1_000, 1_000),
+            geodesic_fit=FitConfig(2_000, 500, 0, 1_000),
+            dynamics_batch_size=256,
+            navigation=NavigationConfig(buffer_size=20, repulsor_radius=1.0, stop_threshold=0.5),
+        ),
+        explore=ExploreConfig(num_trajectories=4, steps_per_trajectory=500),
+        episodes=500,
+        max_steps=250,
+    )
+
+
+def maze_tiny() -> MazeExperiment:
+    """For tests: a few steps of everything, to exercise the whole path in seconds."""
+    return MazeExperiment(
+        o4a=O4AConfig(
+            backbone=BackboneConfig(channels=(4, 8), strides=(4, 2), hidden=(32,), code_dim=8),
+            heads=HeadsConfig((32,), (32,), (32, 32)),
+            local=LocalConfig(batch_size=8),
+            local_fit=FitConfig(4, 2, 2, 2),
+            dynamics_fit=FitConfig(4, 2, 2, 2),
+            geodesic_fit=FitConfig(4, 2, 0, 2),
+            dynamics_batch_size=16,
+            geodesic=GeodesicConfig(batch_size=16),
+            encode_batch=64,
+        ),
+        explore=ExploreConfig(num_trajectories=2, steps_per_trajectory=30),
+        episodes=8,
+        max_steps=10,
+        image_size=32,
+    )
+
+
+MAZE_PRESETS = {"quick": maze_quick, "paper": maze_paper, "tiny": maze_tiny}
