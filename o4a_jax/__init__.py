@@ -10,7 +10,7 @@ potential -> rollouts -> metrics):
 - graph: :func:`build_graph`, :func:`shortest_paths`;
 - training: :func:`fit` and the stage steps in :mod:`o4a_jax.train`; the whole chain in
   :func:`run_pipeline`;
-- navigation: :func:`potential`, :class:`O4AAgent`, :func:`evaluate`;
+- navigation: :func:`o4a_jax.potential.potential`, :class:`O4AAgent`, :func:`evaluate`;
 - metrics: :func:`summarize`.
 """
 
@@ -33,7 +33,7 @@ from o4a_jax.nets import (
 )
 from o4a_jax.pipeline import O4AConfig, O4AModel
 from o4a_jax.pipeline import run as run_pipeline
-from o4a_jax.potential import VisitedBuffer, potential, repulsor
+from o4a_jax.potential import VisitedBuffer, repulsor
 from o4a_jax.train import FitConfig, LocalConfig, NonFiniteLossError, fit
 
 __all__ = [

@@ -12,6 +12,7 @@ O(block x N) and never holds N^2 logits.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Callable
 
 import jax
@@ -23,7 +24,10 @@ from scipy.sparse.csgraph import dijkstra
 # Edge weights below this become this: scipy reads an explicit 0 as a missing edge.
 MIN_WEIGHT = 1e-6
 
-PairFn = Callable[[jax.Array, jax.Array], jax.Array]  # (x_s (n,), x_t (n,)) -> logits (C,)
+# f-dagger for one pair: (params, x_s (n,), x_t (n,)) -> logits (C,). The parameters are an
+# argument, not a closure, so one compiled block function serves every world of a run.
+PairFn = Callable[[object, jax.Array, jax.Array], jax.Array]
+_COLUMN_BUCKET = 256  # pad the columns to a multiple of this so worlds share compiles
 
 
 @dataclasses.dataclass(frozen=True)
@@ -39,6 +43,7 @@ class Graph:
       action: (E,) int32 f-dagger's action for the edge (the observed one where f-dagger
         answered NOT_CONNECTED on a recorded transition).
       is_chain: (E,) bool whether the edge was recorded in the trajectories (E_o).
+      observed_action: (E,) int32 the recorded action of chain edges (-1 for loop closures).
     """
 
     codes: np.ndarray
@@ -49,6 +54,7 @@ class Graph:
     weight: np.ndarray
     action: np.ndarray
     is_chain: np.ndarray
+    observed_action: np.ndarray
 
     @property
     def num_nodes(self) -> int:
@@ -82,6 +88,7 @@ def unique_observations(obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def predict_classes_blockwise(
     pair_fn: PairFn,
+    params,
     codes_src: jax.Array,
     codes_dst: jax.Array,
     block_rows: int = 256,
@@ -90,7 +97,8 @@ def predict_classes_blockwise(
     """f-dagger's class for every (src, dst) pair, computed in blocks on the device.
 
     Args:
-      pair_fn: f-dagger for one pair, ``(x_s, x_t) -> logits``.
+      pair_fn: f-dagger for one pair, ``(params, x_s, x_t) -> logits``.
+      params: its parameters.
       codes_src: (R, n) codes of the rows.
       codes_dst: (U, n) codes of the columns.
       block_rows: rows per device call.
@@ -101,40 +109,51 @@ def predict_classes_blockwise(
       that, use :func:`iter_class_blocks` and reduce each block.
     """
     out = np.empty((codes_src.shape[0], codes_dst.shape[0]), np.int8)
-    for r0, block in iter_class_blocks(pair_fn, codes_src, codes_dst, block_rows, pairs_per_chunk):
+    blocks = iter_class_blocks(pair_fn, params, codes_src, codes_dst, block_rows, pairs_per_chunk)
+    for r0, block in blocks:
         out[r0 : r0 + block.shape[0]] = block
     return out
 
 
-def iter_class_blocks(pair_fn, codes_src, codes_dst, block_rows=256, pairs_per_chunk=1 << 18):
-    """Yields ``(row0, (rows, U) int8 classes)`` blocks of f-dagger's all-pairs classes."""
-    codes_src = jnp.asarray(codes_src)
-    codes_dst = jnp.asarray(codes_dst)
-    n_dst = codes_dst.shape[0]
-    sub = max(1, min(block_rows, pairs_per_chunk // max(n_dst, 1)))
-    block_rows = max(sub, block_rows // sub * sub)
-
+@functools.lru_cache(maxsize=64)
+def _block_classifier(pair_fn: PairFn, sub: int):
     @jax.jit
-    def block_fn(rows, dst):
+    def block_fn(params, rows, dst):
         def one_chunk(chunk):  # (sub, n) -> (sub, U)
-            logits = jax.vmap(jax.vmap(pair_fn, in_axes=(None, 0)), in_axes=(0, None))(chunk, dst)
+            per_pair = functools.partial(pair_fn, params)
+            logits = jax.vmap(jax.vmap(per_pair, in_axes=(None, 0)), in_axes=(0, None))(chunk, dst)
             return jnp.argmax(logits, -1).astype(jnp.int8)
 
         chunks = rows.reshape(-1, sub, rows.shape[-1])
         return jax.lax.map(one_chunk, chunks).reshape(-1, dst.shape[0])
 
+    return block_fn
+
+
+def iter_class_blocks(
+    pair_fn: PairFn, params, codes_src, codes_dst, block_rows=256, pairs_per_chunk=1 << 18
+):
+    """Yields ``(row0, (rows, U) int8 classes)`` blocks of f-dagger's all-pairs classes."""
+    codes_src = jnp.asarray(codes_src)
+    n_dst = codes_dst.shape[0]
+    pad_cols = (-n_dst) % _COLUMN_BUCKET
+    codes_dst = jnp.pad(jnp.asarray(codes_dst), ((0, pad_cols), (0, 0)))
+    sub = max(1, min(block_rows, pairs_per_chunk // codes_dst.shape[0]))
+    block_rows = max(sub, block_rows // sub * sub)
+    block_fn = _block_classifier(pair_fn, sub)
     n_src = codes_src.shape[0]
     for r0 in range(0, n_src, block_rows):
         rows = codes_src[r0 : r0 + block_rows]
-        pad = (-rows.shape[0]) % sub
+        pad = block_rows - rows.shape[0]  # every call has the same shape: one compile
         if pad:
             rows = jnp.concatenate([rows, jnp.zeros((pad, rows.shape[1]), rows.dtype)])
-        cls = np.asarray(block_fn(rows, codes_dst))
-        yield r0, cls[: min(block_rows, n_src - r0)]
+        cls = np.asarray(block_fn(params, rows, codes_dst))
+        yield r0, cls[: min(block_rows, n_src - r0), :n_dst]
 
 
 def build_graph(
     pair_fn: PairFn,
+    params,
     codes: np.ndarray,
     node_of_sample: np.ndarray,
     first_sample: np.ndarray,
@@ -146,7 +165,9 @@ def build_graph(
     """Builds G = (vertices, E_o u E_p) for one world.
 
     Args:
-      pair_fn: f-dagger for one pair, ``(x_s, x_t) -> logits`` over actions + NOT_CONNECTED.
+      pair_fn: f-dagger for one pair, ``(params, x_s, x_t) -> logits`` over actions +
+        NOT_CONNECTED.
+      params: its parameters.
       codes: (U, n) code of each vertex.
       node_of_sample: (N,) vertex of each sample.
       first_sample: (U,) a sample of each vertex.
@@ -164,7 +185,7 @@ def build_graph(
     chain_src, chain_dst, chain_act = chain_src[keep], chain_dst[keep], observed_action[i][keep]
     # E_p: every pair f-dagger calls traversable.
     srcs, dsts, acts = [], [], []
-    for r0, cls in iter_class_blocks(pair_fn, codes, codes, block_rows):
+    for r0, cls in iter_class_blocks(pair_fn, params, codes, codes, block_rows):
         r, c = np.nonzero(cls < not_connected)
         srcs.append(r + r0)
         dsts.append(c)
@@ -177,6 +198,7 @@ def build_graph(
     # Label chain edges with f-dagger's action where it predicts one (co-training labels).
     predicted = dict(zip((pred_src * n_nodes + pred_dst).tolist(), pred_act.tolist(), strict=True))
     chain_key = chain_src.astype(np.int64) * n_nodes + chain_dst
+    recorded = dict(zip(chain_key.tolist(), chain_act.tolist(), strict=True))
     chain_act = np.array(
         [predicted.get(k, a) for k, a in zip(chain_key.tolist(), chain_act.tolist(), strict=True)],
         np.int32,
@@ -189,6 +211,7 @@ def build_graph(
     _, uniq = np.unique(key, return_index=True)
     src, dst, act = src[uniq], dst[uniq], act[uniq]
     is_chain = np.isin(key[uniq], chain_key)
+    observed = np.array([recorded.get(k, -1) for k in key[uniq].tolist()], np.int32)
     weight = np.maximum(np.linalg.norm(codes[src] - codes[dst], axis=-1), MIN_WEIGHT)
     return Graph(
         codes=codes,
@@ -199,12 +222,13 @@ def build_graph(
         weight=weight.astype(np.float32),
         action=act,
         is_chain=is_chain,
+        observed_action=observed,
     )
 
 
-def naive_connections(pair_fn: PairFn, codes: np.ndarray, not_connected: int) -> set:
+def naive_connections(pair_fn: PairFn, params, codes: np.ndarray, not_connected: int) -> set:
     """The loop-closure edges by a plain double loop: the oracle for tests."""
-    fn = jax.jit(pair_fn)
+    fn = jax.jit(functools.partial(pair_fn, params))
     edges = set()
     for s in range(codes.shape[0]):
         for t in range(codes.shape[0]):

@@ -9,6 +9,7 @@ which h, f-dagger and f never saw. Each stage checkpoints under ``workdir`` and 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import time
 from collections.abc import Callable, Sequence
@@ -47,6 +48,10 @@ class O4AConfig:
       dynamics_batch_size: edges per step for f.
       geodesic: p+ batch and input noise.
       navigation: Algorithm 1's settings.
+      dynamics_edges: the edges f trains on: ``"all"`` (E_o and E_p labelled by f-dagger, the
+        thesis's co-training) or ``"chain"`` (the recorded transitions E_o with their recorded
+        actions only, for when f-dagger's loop closures are still imprecise).
+      dynamics_shift_noise: std of the shift added to both ends of f's training edges.
       graph_max_sources: Dijkstra sources per world for p+ targets (all vertices if fewer).
       encode_batch: images per device call when encoding datasets.
     """
@@ -61,8 +66,16 @@ class O4AConfig:
     dynamics_batch_size: int = 256
     geodesic: train.GeodesicConfig = train.GeodesicConfig()
     navigation: NavigationConfig = NavigationConfig()
+    dynamics_edges: str = "all"
+    dynamics_shift_noise: float = 0.0
     graph_max_sources: int = 4096
     encode_batch: int = 1024
+
+    def __post_init__(self):
+        if self.dynamics_edges not in ("all", "chain"):
+            raise ValueError(
+                f"dynamics_edges must be 'all' or 'chain', got {self.dynamics_edges!r}"
+            )
 
 
 @dataclasses.dataclass
@@ -110,11 +123,15 @@ class O4AModel:
         )
 
 
+@functools.lru_cache(maxsize=16)
+def _encoder(backbone):
+    return jax.jit(backbone.apply)
+
+
 def encode(backbone, variables, obs: np.ndarray, batch: int = 1024) -> np.ndarray:
-    """h over (N, K, H, W, 3) uint8 in fixed-size device batches (one compile)."""
-    fn = jax.jit(lambda v, o: backbone.apply(v, o))
+    """h over (N, K, H, W, 3) uint8 in fixed-size device batches (one compile per run)."""
+    fn = _encoder(backbone)
     n = obs.shape[0]
-    batch = min(batch, max(n, 1))
     out = []
     for i in range(0, n, batch):
         chunk = obs[i : i + batch]
@@ -126,13 +143,20 @@ def encode(backbone, variables, obs: np.ndarray, batch: int = 1024) -> np.ndarra
 
 
 def world_graph(
-    ds: data_lib.Dataset, backbone, backbone_vars, pair_fn, num_actions: int, encode_batch: int
+    ds: data_lib.Dataset,
+    backbone,
+    backbone_vars,
+    pair_fn,
+    pair_params,
+    num_actions: int,
+    encode_batch: int,
 ) -> graph_lib.Graph:
     """The graph of one world's dataset (all of its samples, both splits)."""
     first, inverse = graph_lib.unique_observations(ds.obs)
     codes = encode(backbone, backbone_vars, ds.obs[first], encode_batch)
     return graph_lib.build_graph(
         pair_fn,
+        pair_params,
         codes,
         node_of_sample=inverse,
         first_sample=first,
@@ -142,10 +166,24 @@ def world_graph(
     )
 
 
-def _edge_data(graphs: Sequence[graph_lib.Graph]) -> train.EdgeData:
-    src = np.concatenate([g.codes[g.src] for g in graphs])
-    dst = np.concatenate([g.codes[g.dst] for g in graphs])
-    act = np.concatenate([g.action for g in graphs])
+@functools.lru_cache(maxsize=16)
+def _pair_fn(head):
+    def pair_fn(params, x_s, x_t):
+        return head.apply({"params": params}, x_s, x_t)
+
+    return pair_fn
+
+
+def _edge_data(graphs: Sequence[graph_lib.Graph], which: str = "all") -> train.EdgeData:
+    keep = [np.ones(g.num_edges, bool) if which == "all" else g.is_chain for g in graphs]
+    src = np.concatenate([g.codes[g.src[k]] for g, k in zip(graphs, keep, strict=True)])
+    dst = np.concatenate([g.codes[g.dst[k]] for g, k in zip(graphs, keep, strict=True)])
+    act = np.concatenate(
+        [
+            (g.action if which == "all" else g.observed_action)[k]
+            for g, k in zip(graphs, keep, strict=True)
+        ]
+    )
     if len(src) == 0:
         raise ValueError("the training graphs have no edge to train forward dynamics on")
     return train.EdgeData(jnp.asarray(src), jnp.asarray(act, jnp.int32), jnp.asarray(dst))
@@ -189,6 +227,7 @@ def run(
     workdir: str | Path | None = None,
     geodesic_worlds: Sequence[str] | None = None,
     progress_fn: ProgressFn | None = None,
+    mesh: jax.sharding.Mesh | None = None,
 ) -> O4AModel:
     """Trains O4A on a multi-world dataset.
 
@@ -201,6 +240,7 @@ def run(
       workdir: checkpoints per stage (``local/``, ``dynamics/``, ``geodesic/``); resumes.
       geodesic_worlds: worlds that get a graph and p+ (default: the test worlds).
       progress_fn: ``(step, metrics)`` after every chunk of every stage.
+      mesh: train h, f-dagger and f data-parallel on this mesh (``o4a_jax.sharding``).
 
     Returns:
       The trained O4AModel.
@@ -245,7 +285,7 @@ def run(
         local_ds.obs, local_ds.action, local_ds.world, local_ds.transitions()
     )
     opt = cfg.optim.make(cfg.local_fit.num_steps)
-    local_step = train.make_local_step(backbone, head, cfg.local, num_actions, opt)
+    local_step = train.make_local_step(backbone, head, cfg.local, num_actions, opt, mesh)
     eval_fn = None
     if by_role["val"]:
         val_mask = np.isin(dataset.world, [names.index(w) for w in by_role["val"]])
@@ -265,6 +305,7 @@ def run(
         eval_fn=eval_fn,
         checkpoint_dir=str(workdir / "local") if workdir else None,
         progress_fn=report,
+        mesh=mesh,
     )
     backbone_vars = {
         "params": result.best["params"]["backbone"],
@@ -274,15 +315,20 @@ def run(
     del local_data
     timings["local_s"] = time.perf_counter() - t0
 
-    def pair_fn(x_s, x_t):
-        return head.apply({"params": head_params}, x_s, x_t)
+    pair_fn = _pair_fn(head)
 
     # --- Graphs ------------------------------------------------------------------------
     t0 = time.perf_counter()
     graphs = {}
     for w in dict.fromkeys(by_role["train"] + by_role["val"] + geodesic_worlds):
         graphs[w] = world_graph(
-            world_ds(w), backbone, backbone_vars, pair_fn, num_actions, cfg.encode_batch
+            world_ds(w),
+            backbone,
+            backbone_vars,
+            pair_fn,
+            head_params,
+            num_actions,
+            cfg.encode_batch,
         )
         report(
             0, {f"graph/{w}/nodes": graphs[w].num_nodes, f"graph/{w}/edges": graphs[w].num_edges}
@@ -292,22 +338,25 @@ def run(
     # --- Stage 2: forward dynamics f on the train worlds' edges ------------------------------
     t0 = time.perf_counter()
     opt = cfg.optim.make(cfg.dynamics_fit.num_steps)
-    dyn_step = train.make_dynamics_step(dynamics, cfg.dynamics_batch_size, opt)
+    dyn_step = train.make_dynamics_step(
+        dynamics, cfg.dynamics_batch_size, opt, cfg.dynamics_shift_noise, mesh
+    )
     dyn_eval = None
     if by_role["val"]:
         dyn_eval = train.make_dynamics_eval(
-            dynamics, _edge_data([graphs[w] for w in by_role["val"]]), k_val
+            dynamics, _edge_data([graphs[w] for w in by_role["val"]], cfg.dynamics_edges), k_val
         )
     result = train.fit(
         "dynamics",
         train.init_params_state(dynamics, opt, k_dyn),
         dyn_step,
-        _edge_data([graphs[w] for w in by_role["train"]]),
+        _edge_data([graphs[w] for w in by_role["train"]], cfg.dynamics_edges),
         k_dyn,
         cfg.dynamics_fit,
         eval_fn=dyn_eval,
         checkpoint_dir=str(workdir / "dynamics") if workdir else None,
         progress_fn=report,
+        mesh=mesh,
     )
     dynamics_params = result.best["params"]
     timings["dynamics_s"] = time.perf_counter() - t0

@@ -22,6 +22,7 @@ import optax
 from flax import struct
 
 from o4a_jax import losses
+from o4a_jax import sharding as shard_lib
 from o4a_jax.checkpoint import Checkpointer
 from o4a_jax.nets import Network
 
@@ -100,7 +101,7 @@ def _step_key(key: jax.Array, state) -> jax.Array:
     return jax.random.fold_in(key, jnp.ravel(state.step)[0])
 
 
-def _chunk_runner(step_fn: StepFn, scan: bool):
+def _chunk_runner(step_fn: StepFn, scan: bool, mesh=None):
     """``run(state, data, key, length) -> (state, mean metrics)`` over ``length`` steps.
 
     With ``scan`` the chunk is one ``lax.scan`` (one dispatch; the fast path on GPU/TPU).
@@ -117,9 +118,14 @@ def _chunk_runner(step_fn: StepFn, scan: bool):
             state, metrics = jax.lax.scan(body, state, None, length=length)
             return state, jax.tree.map(jnp.mean, metrics)
 
-        return jax.jit(run, static_argnames="length", donate_argnums=0)
+        if mesh is None:
+            return jax.jit(run, static_argnames="length", donate_argnums=0)
+        rep = shard_lib.replicated(mesh)
+        return jax.jit(run, static_argnames="length", donate_argnums=0, out_shardings=(rep, rep))
 
-    @functools.partial(jax.jit, donate_argnums=0)
+    out_shardings = None if mesh is None else (shard_lib.replicated(mesh),) * 2
+
+    @functools.partial(jax.jit, donate_argnums=0, out_shardings=out_shardings)
     def one(state, data, key):
         return step_fn(state, data, _step_key(key, state))
 
@@ -149,6 +155,7 @@ def fit(
     eval_fn: Callable[[Any], dict[str, float]] | None = None,
     checkpoint_dir: str | None = None,
     progress_fn: Callable[[int, dict[str, float]], None] | None = None,
+    mesh: jax.sharding.Mesh | None = None,
 ) -> FitResult:
     """Runs ``step_fn`` for ``config.num_steps`` steps, resuming from a checkpoint if present.
 
@@ -164,12 +171,16 @@ def fit(
         lowest ``val_loss`` are returned as ``best``.
       checkpoint_dir: where to save and resume; no checkpoints when None.
       progress_fn: called as ``progress_fn(step, metrics)`` after every chunk.
+      mesh: run data-parallel on this mesh (state and data replicated, the step shards its
+        batch; build the step with the same mesh). None: the default device.
 
     Raises:
       NonFiniteLossError: a metric went NaN or infinite (the last checkpoint stays usable).
     """
     scan = config.scan if config.scan is not None else jax.default_backend() != "cpu"
-    run = _chunk_runner(step_fn, scan)
+    run = _chunk_runner(step_fn, scan, mesh)
+    state = shard_lib.put_replicated(state, mesh)
+    data = shard_lib.put_replicated(data, mesh)
     ckpt = Checkpointer(checkpoint_dir, config.save_every) if checkpoint_dir else None
 
     def snapshot(state):  # a copy: the state's own buffers are donated to the next chunk
@@ -178,7 +189,7 @@ def fit(
     best, best_val = snapshot(state), math.inf
     if ckpt is not None and ckpt.latest_step() is not None:
         target = {"state": state, "best": best, "best_val": jnp.float32(0)}
-        restored = ckpt.restore(target)
+        restored = shard_lib.put_replicated(ckpt.restore(target), mesh)
         state, best, best_val = restored["state"], restored["best"], float(restored["best_val"])
         if progress_fn:
             progress_fn(_step_of(state), {f"{name}/resumed_from": float(_step_of(state))})
@@ -227,6 +238,11 @@ class LocalConfig:
       batch_size: anchors per step.
       negatives_same_world: negatives per anchor drawn from the anchor's own world.
       negatives_any_world: negatives per anchor drawn from all the data (other worlds too).
+      negatives_temporal: negatives per anchor drawn from the anchor's own trajectory,
+        ``temporal_offsets`` steps away (before or after): hard negatives that teach f-dagger
+        where one step ends. Not in the thesis (its negatives are random); 0 disables them.
+        Some are false negatives (a walk can come back), the same noise the thesis accepts.
+      temporal_offsets: (min, max) steps between an anchor and its temporal negatives.
       margin_pos: m+ of Eq. 4.2.2.
       margin_neg: m- of Eq. 4.2.2.
       locomotion_weight: weight of f-dagger's cross-entropy beside the siamese loss.
@@ -237,6 +253,8 @@ class LocalConfig:
     batch_size: int = 256
     negatives_same_world: int = 1
     negatives_any_world: int = 1
+    negatives_temporal: int = 0
+    temporal_offsets: tuple[int, int] = (2, 6)
     margin_pos: float = 1.0
     margin_neg: float = 2.0
     locomotion_weight: float = 1.0
@@ -248,8 +266,11 @@ class LocalConfig:
                 f"LocalConfig needs 0 < margin_pos < margin_neg, got {self.margin_pos}, "
                 f"{self.margin_neg}"
             )
-        if self.negatives_same_world + self.negatives_any_world < 1:
+        if self.negatives_same_world + self.negatives_any_world + self.negatives_temporal < 1:
             raise ValueError("LocalConfig needs at least one negative per anchor")
+        lo, hi = self.temporal_offsets
+        if not 2 <= lo <= hi:
+            raise ValueError(f"LocalConfig.temporal_offsets must be 2 <= min <= max, got {lo, hi}")
 
 
 @struct.dataclass
@@ -262,10 +283,15 @@ class LocalData:
     anchors: jax.Array  # (A,) int32, samples whose successor i + 1 is recorded
     world_start: jax.Array  # (W,) int32, first sample of each world
     world_count: jax.Array  # (W,) int32, samples of each world
+    traj_first: jax.Array  # (N,) int32, first sample of each sample's trajectory
+    traj_last: jax.Array  # (N,) int32, last sample of each sample's trajectory
 
 
 def make_local_data(obs, action, world, has_next) -> LocalData:
-    """Builds LocalData from numpy arrays; ``world`` is renumbered to 0..W-1 in order."""
+    """Builds LocalData from numpy arrays; ``world`` is renumbered to 0..W-1 in order.
+
+    Trajectories are the maximal runs of recorded transitions (``has_next``).
+    """
     world = np.asarray(world)
     order = np.argsort(world, kind="stable")
     if not np.array_equal(order, np.arange(len(world))):
@@ -275,6 +301,11 @@ def make_local_data(obs, action, world, has_next) -> LocalData:
     anchors = np.flatnonzero(has_next)
     if len(anchors) == 0:
         raise ValueError("local-stage data has no transition (no sample with a successor)")
+    has_next = np.asarray(has_next, bool)
+    n = len(has_next)
+    starts_traj = np.flatnonzero(np.concatenate([[True], ~has_next[:-1]])) if n else np.zeros(0)
+    traj_id = np.cumsum(np.isin(np.arange(n), starts_traj)) - 1
+    ends_traj = np.concatenate([starts_traj[1:] - 1, [n - 1]]) if n else np.zeros(0)
     return LocalData(
         obs=jnp.asarray(obs),
         action=jnp.asarray(action, jnp.int32),
@@ -282,6 +313,8 @@ def make_local_data(obs, action, world, has_next) -> LocalData:
         anchors=jnp.asarray(anchors, jnp.int32),
         world_start=jnp.asarray(starts, jnp.int32),
         world_count=jnp.asarray(counts, jnp.int32),
+        traj_first=jnp.asarray(starts_traj[traj_id], jnp.int32),
+        traj_last=jnp.asarray(ends_traj[traj_id], jnp.int32),
     )
 
 
@@ -309,11 +342,17 @@ def local_loss(
     data: LocalData,
     key: jax.Array,
     train: bool,
+    mesh: jax.sharding.Mesh | None = None,
 ):
-    """The joint loss of h and f-dagger on one sampled batch; returns (loss, (stats, metrics))."""
+    """The joint loss of h and f-dagger on one sampled batch; returns (loss, (stats, metrics)).
+
+    With a ``mesh`` the batch is split over its devices (batch norm still sees the global
+    batch: XLA computes its statistics across devices).
+    """
     anchor, pos, neg = sample_local_batch(data, key, config)
     b, m = neg.shape
     idx = jnp.concatenate([anchor, pos, neg.reshape(-1)])
+    idx = shard_lib.constrain_batch(idx, mesh)
     variables = {"params": params["backbone"], "batch_stats": batch_stats}
     if train:
         codes, batch_stats = backbone.apply(variables, data.obs[idx], train=True)
@@ -325,7 +364,11 @@ def local_loss(
     )
     not_connected = num_actions  # the extra class after the actions
     f_dagger = jax.vmap(lambda s, t: head.apply({"params": params["head"]}, s, t))
-    pairs = [(x_t, x_pos, data.action[anchor]), (x_t, x_neg[:, 0], jnp.full(b, not_connected))]
+    x_rep = jnp.broadcast_to(x_t[:, None], x_neg.shape).reshape(b * m, -1)
+    pairs = [
+        (x_t, x_pos, data.action[anchor]),
+        (x_rep, x_neg.reshape(b * m, -1), jnp.full(b * m, not_connected)),
+    ]
     if config.stop_on_self:
         pairs.append((x_t, x_t, jnp.zeros(b, jnp.int32)))
     ce, acc = [], []
@@ -333,7 +376,7 @@ def local_loss(
         logits = f_dagger(s, t)
         ce.append(losses.classification_loss(logits, label))
         acc.append(jnp.argmax(logits, -1) == label)
-    loc = jnp.concatenate(ce).mean()
+    loc = jnp.mean(jnp.stack([c.mean() for c in ce]))  # each pair type weighs the same
     loss = siamese.mean() + config.locomotion_weight * loc
     d_pos = losses.local_distance(x_t, x_pos)
     d_neg = losses.local_distance(x_t[:, None], x_neg)
@@ -355,13 +398,24 @@ def make_local_step(
     config: LocalConfig,
     num_actions: int,
     optimizer: optax.GradientTransformation,
+    mesh: jax.sharding.Mesh | None = None,
 ) -> StepFn:
-    """The jitted-able train step of (h, f-dagger)."""
+    """The train step of (h, f-dagger); data-parallel over ``mesh`` when given."""
+    shard_lib.check_divisible(config.batch_size, mesh, "LocalConfig.batch_size")
 
     def step(state: TrainState, data: LocalData, key: jax.Array):
         grad_fn = jax.grad(local_loss, argnums=4, has_aux=True)
         grads, (batch_stats, metrics) = grad_fn(
-            backbone, head, config, num_actions, state.params, state.batch_stats, data, key, True
+            backbone,
+            head,
+            config,
+            num_actions,
+            state.params,
+            state.batch_stats,
+            data,
+            key,
+            True,
+            mesh,
         )
         updates, opt_state = optimizer.update(grads, state.opt_state, state.params)
         params = optax.apply_updates(state.params, updates)
@@ -412,14 +466,25 @@ class EdgeData:
 
 
 def make_dynamics_step(
-    dynamics: Network, batch_size: int, optimizer: optax.GradientTransformation
+    dynamics: Network,
+    batch_size: int,
+    optimizer: optax.GradientTransformation,
+    shift_noise: float = 0.0,
+    mesh: jax.sharding.Mesh | None = None,
 ) -> StepFn:
+    """The step of f. ``shift_noise`` adds one Gaussian shift to both ends of each edge, which
+    teaches f that a small move of x moves f(x, a) alike (a regulariser against overfitting
+    the train worlds' codes; 0 is the plain MSE of the thesis)."""
+
     def loss_fn(params, data: EdgeData, key):
-        idx = jax.random.randint(key, (batch_size,), 0, data.src.shape[0])
+        k_idx, k_noise = jax.random.split(key)
+        idx = jax.random.randint(k_idx, (batch_size,), 0, data.src.shape[0])
+        idx = shard_lib.constrain_batch(idx, mesh)
+        shift = shift_noise * jax.random.normal(k_noise, data.src[idx].shape)
         pred = jax.vmap(lambda x, a: dynamics.apply({"params": params}, x, a))(
-            data.src[idx], data.action[idx]
+            data.src[idx] + shift, data.action[idx]
         )
-        return jax.vmap(losses.dynamics_loss)(pred, data.dst[idx]).mean()
+        return jax.vmap(losses.dynamics_loss)(pred, data.dst[idx] + shift).mean()
 
     def step(state: TrainState, data: EdgeData, key):
         loss, grads = jax.value_and_grad(loss_fn)(state.params, data, key)

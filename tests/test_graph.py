@@ -12,16 +12,16 @@ NOT_CONNECTED = 3
 @pytest.fixture
 def pair_fn():
     head = make_locomotion_head(HeadsConfig(locomotion_hidden=(16, 16)), 4, NOT_CONNECTED + 1)
-    params = head.init(jax.random.key(0))
-    return lambda s, t: head.apply(params, s, t)
+    return lambda params, s, t: head.apply(params, s, t), head.init(jax.random.key(0))
 
 
 def test_blockwise_matches_naive_double_loop(pair_fn):
+    fn, params = pair_fn
     codes = np.asarray(jax.random.normal(jax.random.key(1), (23, 4)))
-    naive = graph.naive_connections(pair_fn, codes, NOT_CONNECTED)
+    naive = graph.naive_connections(fn, params, codes, NOT_CONNECTED)
     # Block sizes that do not divide the node count, and a tiny pair budget.
     classes = graph.predict_classes_blockwise(
-        pair_fn, codes, codes, block_rows=5, pairs_per_chunk=50
+        fn, params, codes, codes, block_rows=5, pairs_per_chunk=50
     )
     r, c = np.nonzero(classes < NOT_CONNECTED)
     fast = {(int(a), int(b), int(classes[a, b])) for a, b in zip(r, c, strict=True) if a != b}
@@ -30,13 +30,15 @@ def test_blockwise_matches_naive_double_loop(pair_fn):
 
 
 def test_build_graph_keeps_chain_and_predicted_edges(pair_fn):
+    fn, params = pair_fn
     codes = np.asarray(jax.random.normal(jax.random.key(2), (12, 4)))
     node_of_sample = np.array([0, 1, 2, 3, 1, 4, 5, 6, 7, 8, 9, 10, 11], np.int32)
     first = np.array([0, 1, 2, 3, 5, 6, 7, 8, 9, 10, 11, 12], np.int32)
     transitions = np.ones(13, bool)
     transitions[-1] = False
     g = graph.build_graph(
-        pair_fn,
+        fn,
+        params,
         codes,
         node_of_sample,
         first,
@@ -48,7 +50,9 @@ def test_build_graph_keeps_chain_and_predicted_edges(pair_fn):
     pairs = set(zip(g.src.tolist(), g.dst.tolist(), strict=True))
     chain = {(int(node_of_sample[i]), int(node_of_sample[i + 1])) for i in range(12)}
     assert chain <= pairs
-    assert {(s, t) for s, t, _ in graph.naive_connections(pair_fn, codes, NOT_CONNECTED)} <= pairs
+    assert {
+        (s, t) for s, t, _ in graph.naive_connections(fn, params, codes, NOT_CONNECTED)
+    } <= pairs
     assert len(pairs) == g.num_edges  # no duplicates
     assert (g.src != g.dst).all() and (g.weight >= graph.MIN_WEIGHT).all()
     np.testing.assert_allclose(
@@ -77,6 +81,7 @@ def test_shortest_paths_directed():
         weight=np.array([1.0, 2.5], np.float32),
         action=np.zeros(2, np.int32),
         is_chain=np.ones(2, bool),
+        observed_action=np.zeros(2, np.int32),
     )
     d = graph.shortest_paths(g)
     np.testing.assert_allclose(d[0], [0.0, 1.0, 3.5])
@@ -86,9 +91,10 @@ def test_shortest_paths_directed():
 
 def test_blockwise_scales_without_quadratic_logits(pair_fn):
     # 3,000 nodes: 9M pairs would be 144 MB of float32 logits; blocks keep device memory small.
+    fn, params = pair_fn
     codes = jnp.zeros((3000, 4))
     seen = 0
-    for _, block in graph.iter_class_blocks(pair_fn, codes[:64], codes, block_rows=32):
+    for _, block in graph.iter_class_blocks(fn, params, codes[:64], codes, block_rows=32):
         assert block.dtype == np.int8 and block.shape[1] == 3000
         seen += block.shape[0]
     assert seen == 64

@@ -8,6 +8,7 @@ random waypoint along a shortest path but takes a random free move with probabil
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -71,6 +72,17 @@ def _walk(world: MazeWorld, key: jax.Array, num_steps: int, random_move_prob: fl
         body, (start, waypoint), jax.random.split(k_steps, num_steps)
     )
     return cells, actions
+
+
+@functools.partial(jax.jit, static_argnums=(2,))
+def _walks(world, keys, num_steps, random_move_prob):
+    """(T, L) cells and actions; the world is an argument, so mazes of one shape share a compile."""
+    return jax.vmap(lambda k: _walk(world, k, num_steps, random_move_prob))(keys)
+
+
+@jax.jit
+def _render(world, cells):
+    return jax.vmap(jax.vmap(world.render_cell))(cells)
 
 
 def explore(
