@@ -40,9 +40,9 @@ def maze_paper() -> MazeExperiment:
     """
     return MazeExperiment(
         o4a=O4AConfig(
-            backbone=BackboneConfig(),
+            backbone=BackboneConfig(compute_dtype="bfloat16"),
             heads=HeadsConfig(),
-            local=LocalConfig(batch_size=256, margin_pos=1.0, margin_neg=2.0),
+            local=LocalConfig(batch_size=256, margin_pos=1.0, margin_neg=2.0, negatives_temporal=1),
             local_fit=FitConfig(100_000, 1_000, 5_000, 5_000),
             dynamics_fit=FitConfig(45_000, 1_000, 5_000, 5_000),
             geodesic_fit=FitConfig(10_000, 1_000, 0, 5_000),
@@ -69,11 +69,12 @@ def maze_quick() -> MazeExperiment:
                 channels=(8, 8, 16, 16, 32, 32), hidden=(128, 128), code_dim=32
             ),
             heads=HeadsConfig((128,) * 3, (128,) * 3, (128,) * 5),
-            local=LocalConfig(batch_size=32),
-            local_fit=FitConfig(1_500, 100, 500, 500),
+            local=LocalConfig(batch_size=32, negatives_temporal=1),
+            local_fit=FitConfig(4_500, 100, 500, 500),
             dynamics_fit=FitConfig(2_000, 500, 1_000, 1_000),
-            geodesic_fit=FitConfig(2_000, 500, 0, 1_000),
+            geodesic_fit=FitConfig(8_000, 1_000, 0, 2_000),
             dynamics_batch_size=256,
+            dynamics_edges="chain",
             navigation=NavigationConfig(buffer_size=20, repulsor_radius=1.0, stop_threshold=0.5),
         ),
         explore=ExploreConfig(num_trajectories=4, steps_per_trajectory=500),
@@ -99,6 +100,29 @@ def maze_tiny() -> MazeExperiment:
         explore=ExploreConfig(num_trajectories=2, steps_per_trajectory=30),
         episodes=8,
         max_steps=10,
+        image_size=32,
+    )
+
+
+def maze_learning_test() -> MazeExperiment:
+    """For the end-to-end learning test: 8x8 mazes at 32 px, about a minute on 2 CPU cores."""
+    return MazeExperiment(
+        o4a=O4AConfig(
+            backbone=BackboneConfig(
+                channels=(8, 16, 16), strides=(2, 2, 1), hidden=(64,), code_dim=16
+            ),
+            heads=HeadsConfig((64,) * 3, (64,) * 3, (64,) * 5),
+            local=LocalConfig(batch_size=16, negatives_temporal=1),
+            local_fit=FitConfig(600, 100, 0, 0),
+            dynamics_fit=FitConfig(800, 400, 0, 0),
+            geodesic_fit=FitConfig(800, 400, 0, 0),
+            dynamics_batch_size=128,
+            geodesic=GeodesicConfig(batch_size=128),
+            encode_batch=256,
+        ),
+        explore=ExploreConfig(num_trajectories=4, steps_per_trajectory=200),
+        episodes=64,
+        max_steps=40,
         image_size=32,
     )
 

@@ -20,7 +20,7 @@ import numpy as np
 
 from experiments import configs, figures, progress
 from o4a_jax import data as data_lib
-from o4a_jax import metrics, navigate, pipeline
+from o4a_jax import metrics, navigate, pipeline, sharding
 from o4a_jax.checkpoint import write_json_atomic
 from sims.maze import env as maze_env
 from sims.maze import explore, layout
@@ -57,6 +57,20 @@ def _load_or_explore(world, key, cfg: explore.ExploreConfig, path: Path) -> data
     return ds
 
 
+def graph_quality(graph, ds: data_lib.Dataset) -> dict:
+    """How many loop closures join cells one move apart (ground truth; evaluation only)."""
+    rc = ds.pose[graph.first_sample, :2]
+    cheb = np.abs(rc[graph.src] - rc[graph.dst]).max(1)
+    closures = ~graph.is_chain
+    return {
+        "nodes": graph.num_nodes,
+        "edges": graph.num_edges,
+        "loop_closures": int(closures.sum()),
+        "closure_precision": float(np.mean(cheb[closures] <= 1)) if closures.any() else 1.0,
+        "closures_over_3_cells": int((closures & (cheb > 3)).sum()),
+    }
+
+
 def results_table(rows: list[dict], title: str) -> str:
     lines = [
         f"### {title}",
@@ -80,6 +94,7 @@ def run(
     out: Path,
     preset: str = "custom",
     show_progress: bool = True,
+    num_devices: int | None = 1,
 ) -> list[dict]:
     """Runs the whole maze experiment and writes its outputs under ``out``."""
     t_start = time.perf_counter()
@@ -109,6 +124,7 @@ def run(
     dataset = data_lib.concatenate(datasets)
     t_data = time.perf_counter() - t0
 
+    mesh = sharding.make_mesh(num_devices) if num_devices != 1 else None
     bar = progress.StageProgress(exp.o4a, out / "metrics.jsonl", enabled=show_progress)
     model = pipeline.run(
         dataset,
@@ -118,22 +134,24 @@ def run(
         workdir=out / "checkpoints",
         geodesic_worlds=[n for n in worlds if roles[n] == "test"],
         progress_fn=bar,
+        mesh=mesh,
     )
     bar.close()
 
     t0 = time.perf_counter()
     agent = model.agent(stop_action=maze_env.STOP)
-    evaluate = navigate.make_evaluate(agent, exp.max_steps)
+    evaluate = navigate.make_evaluate(agent, exp.max_steps, mesh)
     rows = []
     for i, name in enumerate(n for n in worlds if roles[n] == "test"):
         world = worlds[name]
         starts, goals = world.sample_episodes(jax.random.fold_in(k_eval, i), exp.episodes)
         record = evaluate(world, model.agent_params(name), starts, goals, k_eval)
-        rows.append({"maze": name, **metrics.summarize(record)})
+        quality = graph_quality(model.graphs[name], datasets[list(worlds).index(name)])
+        rows.append({"maze": name, **metrics.summarize(record), "graph": quality})
     t_eval = time.perf_counter() - t0
     mean = {"maze": "mean"}
     for k in rows[0]:
-        if k != "maze":
+        if k not in ("maze", "graph"):
             mean[k] = float(np.mean([r[k] for r in rows]))
     mean["episodes"] = int(sum(r["episodes"] for r in rows))
     rows.append(mean)
@@ -143,7 +161,8 @@ def run(
     record = {
         "experiment": "maze (thesis Table 4.1)",
         "preset": preset,
-        "command": "o4a maze " + f"--preset {preset}",
+        "command": f"o4a maze --preset {preset}"
+        + (f" --devices {num_devices}" if num_devices != 1 else ""),
         "device": device_name(),
         "git_commit": git_commit(),
         "wall_clock_s": wall,
@@ -176,10 +195,23 @@ def add_parser(subparsers) -> None:
     p.add_argument("--episodes", type=int, help="episodes per test maze (preset: 500)")
     p.add_argument("--seed", type=int, help="the run's seed (preset: 0)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument(
+        "--devices",
+        type=int,
+        default=1,
+        help="data-parallel over this many devices (0: all); batches and episodes are split",
+    )
+    p.add_argument(
+        "--distributed",
+        action="store_true",
+        help="call jax.distributed.initialize first (multi-host; settings from the cluster)",
+    )
     p.set_defaults(func=main)
 
 
 def main(args: argparse.Namespace) -> int:
+    if args.distributed:
+        sharding.initialize_distributed()
     exp = configs.MAZE_PRESETS[args.preset]()
     if args.episodes is not None:
         exp = dataclasses.replace(exp, episodes=args.episodes)
@@ -193,6 +225,7 @@ def main(args: argparse.Namespace) -> int:
         args.out,
         preset=args.preset,
         show_progress=not args.no_progress,
+        num_devices=args.devices or None,
     )
     print(results_table(rows, f"O4A on the mazes ({args.preset})"))
     print(f"results in {args.out}/results.json, results.md, graph.png, pca.png")

@@ -18,6 +18,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from o4a_jax import potential as pot
+from o4a_jax import sharding as shard_lib
 from o4a_jax.losses import local_distance
 from o4a_jax.metrics import EpisodeRecord
 from o4a_jax.nets import Network
@@ -220,11 +221,23 @@ def evaluate(
     )
 
 
-def make_evaluate(agent: Agent, max_steps: int):
-    """``jit(evaluate)`` for one agent: ``(world, params, starts, goals, key) -> records``."""
+def make_evaluate(agent: Agent, max_steps: int, mesh: jax.sharding.Mesh | None = None):
+    """``jit(evaluate)`` for one agent: ``(world, params, starts, goals, key) -> records``.
 
-    @jax.jit
+    With a ``mesh`` the episode axis is split over its devices (the number of episodes must be
+    a multiple of the device count); the world and the parameters are replicated.
+    """
+
     def run(world, params, starts, goals, key):
         return evaluate(world, agent, params, starts, goals, key, max_steps)
 
-    return run
+    if mesh is None:
+        return jax.jit(run)
+    rep, batch = shard_lib.replicated(mesh), shard_lib.batch_sharded(mesh)
+    jitted = jax.jit(run, in_shardings=(rep, rep, batch, batch, rep), out_shardings=batch)
+
+    def sharded(world, params, starts, goals, key):
+        shard_lib.check_divisible(starts.shape[0], mesh, "the number of episodes")
+        return jitted(world, params, starts, goals, key)
+
+    return sharded
