@@ -28,3 +28,21 @@ class World(Protocol):
     def free_actions(self, state: Any) -> jax.Array: ...
 
     def geodesic(self, state: Any, goal: jax.Array) -> jax.Array: ...
+
+
+@runtime_checkable
+class EvaluationWorld(World, Protocol):
+    """What ``o4a_jax.navigate.evaluate`` needs on top of :class:`World` (the maze has it all).
+
+    Episodes are given as (start, goal) in the world's own encoding (cells for the maze).
+    """
+
+    stop_action: int
+
+    def reset_to(self, start: jax.Array) -> Any: ...
+
+    def goal_observation(self, goal: jax.Array) -> jax.Array: ...
+
+    def at_goal(self, state: Any, goal: jax.Array) -> jax.Array: ...
+
+    def travelled(self, state: Any, next_state: Any) -> jax.Array: ...

@@ -21,3 +21,10 @@ def shared_data() -> Path:
     if not SHARED_DATA.is_dir():
         pytest.skip(f"reference data not found at {SHARED_DATA} (only in the dev workspace)")
     return SHARED_DATA
+
+
+@pytest.fixture
+def allow_rank_promotion():
+    """MJX's own code relies on implicit rank promotion; its tests opt out of the error."""
+    with jax.numpy_rank_promotion("allow"):
+        yield

@@ -22,6 +22,8 @@ from sims.indoor import (
 )
 from sims.render import RenderConfig
 
+pytestmark = pytest.mark.usefixtures("allow_rank_promotion")  # MJX promotes ranks
+
 ROOM = """
 ############
 #..........#

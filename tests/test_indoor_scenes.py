@@ -25,6 +25,8 @@ from sims.indoor import (
     write_mjcf,
 )
 
+pytestmark = pytest.mark.usefixtures("allow_rank_promotion")  # MJX promotes ranks
+
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
 FLOORPLANS = SHARED / "floorplans"
 MAP_YAMLS = sorted(p for p in FLOORPLANS.glob("*/*.yaml") if p.name != "navigation_goals.yaml")

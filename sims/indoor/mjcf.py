@@ -134,9 +134,11 @@ def scene_xml(scene: Scene, robot: RobotSpec = RobotSpec(), layout: Layout | Non
                 rgb = _map_colour(scene, MAP_WALL, bx, by)
             else:
                 rgb = scene.furniture_rgb[i - scene.num_wall_boxes]
+            yaw = 0.0 if scene.box_yaw is None else float(scene.box_yaw[i])
+            euler = f'euler="0 0 {_f(yaw)}" ' if yaw else ""
             lines.append(
                 f'    <geom name="box{i}" type="box" pos="{_f(bx, by, bz)}" '
-                f'size="{_f(hx, hy, hz)}" '
+                f'size="{_f(hx, hy, hz)}" {euler}'
                 f'rgba="{_f(*rgb, 1)}" {wall_geom}/>'
             )
         else:

@@ -97,6 +97,8 @@ class Scene:
       maps: (2, H, W, 4) uint8 wall-paint and floor maps on the plan's grid (rgb + pattern).
       occupied: (H, W) bool walls, unknown space and furniture footprints.
       config: the SceneConfig used.
+      box_yaw: optional (B,) rotation of each box about the vertical axis, radians (None: all
+        axis-aligned; ``occupied`` is the caller's footprint either way).
     """
 
     plan: FloorPlan
@@ -108,6 +110,7 @@ class Scene:
     maps: np.ndarray
     occupied: np.ndarray
     config: SceneConfig
+    box_yaw: np.ndarray | None = None
 
     @property
     def name(self) -> str:

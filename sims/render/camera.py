@@ -83,7 +83,7 @@ def pixel_directions(config: RenderConfig) -> np.ndarray:
 def camera_rays(cam_pos: jax.Array, cam_mat: jax.Array, config: RenderConfig) -> jax.Array:
     """(H * W, 3) world-frame unit directions of a camera at ``cam_pos`` with rotation (3, 3)."""
     d = jnp.asarray(pixel_directions(config))
-    return d[:, 0:1] * cam_mat[:, 0] + d[:, 1:2] * cam_mat[:, 1] + d[:, 2:3] * cam_mat[:, 2]
+    return d @ cam_mat.T
 
 
 def _pattern_mix(code: jax.Array, point: jax.Array, scale: jax.Array) -> jax.Array:
@@ -111,6 +111,18 @@ def _pattern_mix(code: jax.Array, point: jax.Array, scale: jax.Array) -> jax.Arr
     return mix.astype(jnp.float32)
 
 
+def _map_cells(scene: RenderScene, hits: RayHits, origin: jax.Array, dirs: jax.Array):
+    """(texture (R,), row (R,), col (R,)) of the world-map cell each hit samples."""
+    g = scene.geoms
+    tex = g.texture[jnp.maximum(hits.index, 0)]
+    dist = jnp.where(hits.index >= 0, hits.dist, 0.0)
+    maps = scene.maps
+    probe = origin[None] + (dist - maps.offset)[:, None] * dirs
+    ij = jnp.floor((probe[:, :2] - maps.origin[None]) / maps.cell).astype(jnp.int32)
+    m_h, m_w = maps.rgbp.shape[1], maps.rgbp.shape[2]
+    return tex, jnp.clip(ij[:, 1], 0, m_h - 1), jnp.clip(ij[:, 0], 0, m_w - 1)
+
+
 def shade(
     scene: RenderScene, hits: RayHits, origin: jax.Array, dirs: jax.Array, background
 ) -> jax.Array:
@@ -126,13 +138,8 @@ def shade(
 
     rgb, rgb2 = g.rgb[idx], g.rgb2[idx]
     code, scale = g.pattern[idx], g.pattern_scale[idx]
-    tex = g.texture[idx]
+    tex, row, col = _map_cells(scene, hits, origin, dirs)
     maps = scene.maps
-    probe = point - maps.offset * dirs
-    ij = jnp.floor((probe[:, :2] - maps.origin) / maps.cell).astype(jnp.int32)
-    m_h, m_w = maps.rgbp.shape[1], maps.rgbp.shape[2]
-    col = jnp.clip(ij[:, 0], 0, m_w - 1)
-    row = jnp.clip(ij[:, 1], 0, m_h - 1)
     texel = maps.rgbp[jnp.maximum(tex, 0), row, col]  # (R, 4)
     textured = (tex >= 0)[:, None]
     tex_rgb = texel[:, :3].astype(jnp.float32) / 255.0
@@ -179,6 +186,10 @@ def render(
     if config.segmentation:
         geom = hits.index.reshape(shape)
         label = jnp.where(hits.index >= 0, scene.geoms.label[jnp.maximum(hits.index, 0)], -1)
+        if scene.maps.label is not None:
+            tex, row, col = _map_cells(scene, hits, cam_pos, dirs)
+            painted = scene.maps.label[jnp.maximum(tex, 0), row, col]
+            label = jnp.where((hits.index >= 0) & (tex >= 0) & (painted >= 0), painted, label)
         label = label.reshape(shape)
     return Frame(rgb, depth, geom, label)
 

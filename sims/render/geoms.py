@@ -87,12 +87,15 @@ class WorldMaps:
       origin: (2,) float32 world (x, y) of the corner of cell (0, 0), metres.
       cell: () float32 cell size, metres.
       offset: () float32 how far back along the ray maps are sampled, metres.
+      label: optional (M, Hm, Wm) int32 class label per cell; where it is >= 0 it replaces the
+        geom's label for pixels that see a textured geom (painted road lines), None for none.
     """
 
     rgbp: jax.Array  # (M, Hm, Wm, 4)
     origin: jax.Array  # (2,)
     cell: jax.Array  # ()
     offset: jax.Array  # ()
+    label: jax.Array | None = None  # (M, Hm, Wm)
 
 
 @struct.dataclass

@@ -201,11 +201,11 @@ def hit_normals(geoms: Geoms, hits: RayHits, origin: jax.Array, dirs: jax.Array)
     face = jnp.argmax(ratio, axis=-1)
     n_box = jax.nn.one_hot(face, 3) * jnp.sign(jnp.take_along_axis(p, face[:, None], 1))
     n_sphere = p
-    radial = p * jnp.array([1.0, 1.0, 0.0])
+    radial = p * jnp.array([[1.0, 1.0, 0.0]])
     r_xy = jnp.linalg.norm(p[:, :2], axis=-1)
     on_side = jnp.abs(r_xy - size[:, 0]) < jnp.abs(jnp.abs(p[:, 2]) - size[:, 1])
-    n_cyl = jnp.where(on_side[:, None], radial, ez * jnp.sign(p[:, 2:3]))
-    tip = p - ez * jnp.clip(p[:, 2:3], -size[:, 1:2], size[:, 1:2])
+    n_cyl = jnp.where(on_side[:, None], radial, ez[None] * jnp.sign(p[:, 2:3]))
+    tip = p - ez[None] * jnp.clip(p[:, 2:3], -size[:, 1:2], size[:, 1:2])
     n_local = jnp.select(
         [
             kind[:, None] == PLANE,
@@ -213,7 +213,7 @@ def hit_normals(geoms: Geoms, hits: RayHits, origin: jax.Array, dirs: jax.Array)
             kind[:, None] == SPHERE,
             kind[:, None] == CYLINDER,
         ],
-        [jnp.broadcast_to(ez, p.shape), n_box, n_sphere, n_cyl],
+        [jnp.broadcast_to(ez[None], p.shape), n_box, n_sphere, n_cyl],
         tip,
     )
     n_local = n_local / jnp.maximum(jnp.linalg.norm(n_local, axis=-1, keepdims=True), 1e-9)
