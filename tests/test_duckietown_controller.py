@@ -1,0 +1,112 @@
+"""Eq. 3.2.2 steering, patch labels, and the HSV + lane-filter baseline pieces (no simulator)."""
+
+import colorsys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from o4a_jax.duckieformer import (
+    WHITE,
+    YELLOW,
+    SteeringConfig,
+    command,
+    navigation_mask,
+    patch_labels,
+    steer,
+    task_weights,
+)
+from o4a_jax.duckieformer.hsv import CameraModel, ground_points, rgb_to_hsv
+from o4a_jax.duckieformer.lane_filter import (
+    LaneFilterConfig,
+    estimate,
+    init_belief,
+    predict,
+    update,
+)
+
+
+def test_steering_repels_from_the_heavier_side():
+    config = SteeringConfig.for_task("lane_following")
+    mask = np.zeros((30, 40), np.int32)
+    left = mask.copy()
+    left[-8:, :5] = WHITE
+    assert float(steer(0.0, jnp.asarray(left), config)) < 0  # line on the left: turn right
+    right = mask.copy()
+    right[-8:, -5:] = WHITE
+    assert float(steer(0.0, jnp.asarray(right), config)) > 0
+    both = left | right
+    assert float(steer(0.0, jnp.asarray(both), config)) == pytest.approx(0.0, abs=1e-6)
+    top_only = mask.copy()
+    top_only[:5, :5] = WHITE  # above the band: ignored
+    assert float(steer(0.3, jnp.asarray(top_only), config)) == 0.0  # memory 0: the node's law
+    integrating = SteeringConfig.for_task("lane_following", memory=1.0)
+    assert float(steer(0.3, jnp.asarray(top_only), integrating)) == pytest.approx(0.3)
+    heavy = mask.copy()
+    heavy[-12:, :20] = YELLOW
+    strong = SteeringConfig.for_task("lane_following", gamma=1000.0)
+    assert float(steer(0.0, jnp.asarray(heavy), strong)) == -strong.omega_max  # clipped
+
+
+def test_task_weights_and_probabilities_match_ids():
+    avoid = task_weights("obstacle_avoidance")
+    assert avoid[YELLOW] == 0.0 and avoid[WHITE] == 1.5
+    key = jax.random.key(0)
+    ids = jax.random.randint(key, (6, 8), 0, 7)
+    probs = jax.nn.one_hot(ids, 7)
+    w = task_weights("lane_following")
+    np.testing.assert_allclose(navigation_mask(ids, w), navigation_mask(probs, w))
+    config = SteeringConfig.for_task("lane_following")
+    np.testing.assert_allclose(command(0.0, ids, config), command(0.0, probs, config), atol=1e-6)
+    assert float(command(0.0, ids, config)[0]) == config.speed
+    with pytest.raises(ValueError, match="unknown task"):
+        task_weights("parking")
+
+
+def test_patch_labels_nearest_neighbour():
+    label = jnp.arange(48 * 64).reshape(48, 64)
+    patches = patch_labels(label, 8)
+    assert patches.shape == (6, 8)
+    assert int(patches[1, 2]) == int(label[8, 16])
+
+
+def test_rgb_to_hsv_matches_colorsys():
+    rng = np.random.default_rng(0)
+    rgb = rng.integers(0, 256, (50, 3)).astype(np.uint8)
+    hsv = np.asarray(rgb_to_hsv(jnp.asarray(rgb)))
+    for (r, g, b), (h, s, v) in zip(rgb, hsv, strict=True):
+        eh, es, ev = colorsys.rgb_to_hsv(r / 255, g / 255, b / 255)
+        assert v == pytest.approx(ev * 255, abs=1e-3)
+        assert s == pytest.approx(es * 255, abs=1e-2)
+        if es > 0:
+            assert min(abs(h - eh * 180), 180 - abs(h - eh * 180)) < 0.05
+
+
+def test_ground_projection_of_the_image_centre():
+    cam = CameraModel()
+    # the optical axis (image centre) meets the ground at height / tan(pitch) ahead of the camera
+    h, w = 120, 160
+    point, below = ground_points(jnp.float32(h / 2 - 0.5), jnp.float32(w / 2 - 0.5), (h, w), cam)
+    expect = cam.forward + cam.height / np.tan(np.radians(cam.pitch_deg))
+    assert bool(below)
+    np.testing.assert_allclose(point, [expect, 0.0], atol=1e-4)
+    _, above = ground_points(jnp.float32(0.0), jnp.float32(80.0), (h, w), cam)
+    assert not bool(above)  # the top row sees the sky
+
+
+def test_lane_filter_follows_its_votes():
+    config = LaneFilterConfig()
+    state = init_belief(config)
+    assert float(jnp.sum(state.belief)) == pytest.approx(1.0, abs=1e-5)
+    nd, nphi = config.shape
+    hist = jnp.zeros((nd, nphi)).at[22, 17].set(50.0)  # d = 0.15, phi = 0.25
+    belief = state.belief
+    for _ in range(4):
+        belief = update(predict(state.replace(belief=belief), config), hist, config)
+    d, phi = (float(x) for x in estimate(belief, config))
+    assert d == pytest.approx(0.15, abs=0.021) and phi == pytest.approx(0.25, abs=0.11)
+    # no votes: the belief is only predicted
+    moved = state.replace(command=jnp.array([0.25, 2.0]))
+    out = update(predict(moved, config), jnp.zeros((nd, nphi)), config)
+    assert float(estimate(out, config)[1]) > 0.0  # turning left moves phi up
