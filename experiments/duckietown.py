@@ -92,7 +92,8 @@ def table(rows: list[dict]) -> str:
 def drive_command(args) -> int:
     import jax
 
-    from experiments.indoor_bench import _write_atomic, device_name, git_commit
+    from experiments.provenance import device_name, git_commit
+    from experiments.provenance import write_text_atomic as _write_atomic
     from sims.duckietown.evaluate import DriveConfig, make_drive, num_steps, summarize
 
     env = _env(args)

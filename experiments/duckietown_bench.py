@@ -26,7 +26,8 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 
-from experiments.indoor_bench import _write_atomic, device_name, git_commit
+from experiments.provenance import device_name, git_commit
+from experiments.provenance import write_text_atomic as _write_atomic
 
 RESULTS = Path(__file__).resolve().parent / "results" / "duckietown_render_bench"
 

@@ -18,54 +18,17 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
-import platform
 import sys
-import tempfile
 import time
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 
+from experiments.provenance import device_name, git_commit
+from experiments.provenance import write_text_atomic as _write_atomic
+
 RESULTS = Path(__file__).resolve().parent / "results" / "indoor_sim_bench"
-
-
-def git_commit(repo: Path) -> str | None:
-    """The checked-out commit, read from .git without running git."""
-    git = repo / ".git"
-    try:
-        head = (git / "HEAD").read_text().strip()
-        if not head.startswith("ref: "):
-            return head
-        ref = head[5:]
-        if (git / ref).is_file():
-            return (git / ref).read_text().strip()
-        packed = git / "packed-refs"
-        if packed.is_file():
-            for line in packed.read_text().splitlines():
-                if line.endswith(" " + ref):
-                    return line.split()[0]
-    except OSError:
-        return None
-    return None
-
-
-def device_name(label: str) -> str:
-    if label != "auto":
-        return label
-    dev = jax.devices()[0]
-    if dev.platform == "cpu":
-        return f"cpu ({os.cpu_count()} cores, {platform.processor() or platform.machine()})"
-    return dev.device_kind
-
-
-def _write_atomic(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    with os.fdopen(fd, "w") as f:
-        f.write(text)
-    os.replace(tmp, path)
 
 
 def make_env(scene, res: int):

@@ -11,7 +11,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import subprocess
 import time
 from pathlib import Path
 
@@ -19,30 +18,12 @@ import jax
 import numpy as np
 
 from experiments import configs, figures, progress
+from experiments.provenance import device_name, git_commit
 from o4a_jax import data as data_lib
 from o4a_jax import metrics, navigate, pipeline, sharding
 from o4a_jax.checkpoint import write_json_atomic
 from sims.maze import env as maze_env
 from sims.maze import explore, layout
-
-
-def git_commit() -> str:
-    try:
-        out = subprocess.run(
-            ["git", "rev-parse", "--short", "HEAD"],
-            capture_output=True,
-            text=True,
-            check=True,
-            cwd=Path(__file__).parent,
-        )
-        return out.stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-
-
-def device_name() -> str:
-    d = jax.devices()[0]
-    return "CPU" if d.platform == "cpu" else getattr(d, "device_kind", d.platform)
 
 
 def _load_or_explore(world, key, cfg: explore.ExploreConfig, path: Path) -> data_lib.Dataset:

@@ -18,7 +18,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from experiments.maze import device_name, git_commit
+from experiments.provenance import device_name, git_commit
 from o4a_jax import sharding, train
 from o4a_jax.checkpoint import write_json_atomic
 from o4a_jax.nets import BackboneConfig, HeadsConfig, make_backbone, make_locomotion_head
