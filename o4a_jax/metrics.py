@@ -12,7 +12,6 @@ Definitions (thesis Eq. 4.3.1; Anderson et al. 2018 as habitat-lab implements th
 from __future__ import annotations
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
@@ -80,7 +79,3 @@ def summarize(record: EpisodeRecord) -> dict[str, float]:
         "mean_steps": float(np.mean(r.steps)),
         "stop_rate": float(np.mean(r.stopped)),
     }
-
-
-def stack(records: list[EpisodeRecord]) -> EpisodeRecord:
-    return jax.tree.map(lambda *xs: jnp.concatenate([jnp.atleast_1d(x) for x in xs]), *records)

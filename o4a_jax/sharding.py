@@ -56,10 +56,6 @@ def put_replicated(tree, mesh: Mesh | None):
     return tree if mesh is None else jax.device_put(tree, replicated(mesh))
 
 
-def put_batch(tree, mesh: Mesh | None):
-    return tree if mesh is None else jax.device_put(tree, batch_sharded(mesh))
-
-
 def initialize_distributed(
     coordinator_address: str | None = None,
     num_processes: int | None = None,

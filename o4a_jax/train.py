@@ -96,6 +96,14 @@ class FitResult:
     history: list[dict[str, float]]
 
 
+def _apply_gradients(state: TrainState, grads, optimizer, batch_stats=None) -> TrainState:
+    """One optimizer update; ``batch_stats`` replaces the state's (None keeps them)."""
+    updates, opt_state = optimizer.update(grads, state.opt_state, state.params)
+    params = optax.apply_updates(state.params, updates)
+    stats = state.batch_stats if batch_stats is None else batch_stats
+    return TrainState(state.step + 1, params, opt_state, stats)
+
+
 def _step_key(key: jax.Array, state) -> jax.Array:
     """The key of the state's current step (vmapped stages share one step count)."""
     return jax.random.fold_in(key, jnp.ravel(state.step)[0])
@@ -417,12 +425,7 @@ def make_local_step(
             True,
             mesh,
         )
-        updates, opt_state = optimizer.update(grads, state.opt_state, state.params)
-        params = optax.apply_updates(state.params, updates)
-        return (
-            TrainState(state.step + 1, params, opt_state, batch_stats),
-            metrics,
-        )
+        return _apply_gradients(state, grads, optimizer, batch_stats), metrics
 
     return step
 
@@ -465,6 +468,14 @@ class EdgeData:
     dst: jax.Array  # (E, n) codes of edge ends
 
 
+def _dynamics_error(dynamics: Network, params, data: EdgeData, idx, shift) -> jax.Array:
+    """Mean MSE of f on the edges ``idx``, both ends moved by ``shift`` (0 or (B, n))."""
+    pred = jax.vmap(lambda x, a: dynamics.apply({"params": params}, x, a))(
+        data.src[idx] + shift, data.action[idx]
+    )
+    return jax.vmap(losses.dynamics_loss)(pred, data.dst[idx] + shift).mean()
+
+
 def make_dynamics_step(
     dynamics: Network,
     batch_size: int,
@@ -481,16 +492,11 @@ def make_dynamics_step(
         idx = jax.random.randint(k_idx, (batch_size,), 0, data.src.shape[0])
         idx = shard_lib.constrain_batch(idx, mesh)
         shift = shift_noise * jax.random.normal(k_noise, data.src[idx].shape)
-        pred = jax.vmap(lambda x, a: dynamics.apply({"params": params}, x, a))(
-            data.src[idx] + shift, data.action[idx]
-        )
-        return jax.vmap(losses.dynamics_loss)(pred, data.dst[idx] + shift).mean()
+        return _dynamics_error(dynamics, params, data, idx, shift)
 
     def step(state: TrainState, data: EdgeData, key):
         loss, grads = jax.value_and_grad(loss_fn)(state.params, data, key)
-        updates, opt_state = optimizer.update(grads, state.opt_state, state.params)
-        params = optax.apply_updates(state.params, updates)
-        return TrainState(state.step + 1, params, opt_state, state.batch_stats), {"loss": loss}
+        return _apply_gradients(state, grads, optimizer), {"loss": loss}
 
     return step
 
@@ -499,10 +505,7 @@ def make_dynamics_eval(dynamics: Network, data: EdgeData, key, batch_size: int =
     @jax.jit
     def evaluate(params, data):
         idx = jax.random.randint(key, (batch_size,), 0, data.src.shape[0])
-        pred = jax.vmap(lambda x, a: dynamics.apply({"params": params}, x, a))(
-            data.src[idx], data.action[idx]
-        )
-        return jax.vmap(losses.dynamics_loss)(pred, data.dst[idx]).mean()
+        return _dynamics_error(dynamics, params, data, idx, 0.0)
 
     return lambda state: {"val_loss": evaluate(state.params, data)}
 
@@ -557,8 +560,6 @@ def make_geodesic_step(
 
     def step(state: TrainState, data: GeodesicData, key):
         loss, grads = jax.value_and_grad(loss_fn)(state.params, data, key)
-        updates, opt_state = optimizer.update(grads, state.opt_state, state.params)
-        params = optax.apply_updates(state.params, updates)
-        return TrainState(state.step + 1, params, opt_state, state.batch_stats), {"loss": loss}
+        return _apply_gradients(state, grads, optimizer), {"loss": loss}
 
     return step
