@@ -21,7 +21,7 @@ from experiments import configs, figures, progress
 from experiments.provenance import device_name, git_commit
 from o4a_jax import data as data_lib
 from o4a_jax import metrics, navigate, pipeline, sharding
-from o4a_jax.checkpoint import write_json_atomic
+from o4a_jax.checkpoint import write_json_atomic, write_text_atomic
 from sims.maze import env as maze_env
 from sims.maze import explore, layout
 
@@ -155,7 +155,7 @@ def run(
     write_json_atomic(out / "results.json", record)
     md = results_table(rows, f"O4A on the mazes ({preset} preset, {device_name()})")
     md += f"\nWall clock {wall:.0f} s ({', '.join(f'{k} {v:.0f}' for k, v in timings.items())}).\n"
-    (out / "results.md").write_text(md)
+    write_text_atomic(out / "results.md", md)
     figures.graph_figure(model, worlds, datasets, out / "graph.png")
     figures.pca_figure(model, worlds, datasets, out / "pca.png")
     return rows

@@ -1,13 +1,17 @@
-"""Where a result came from: the git commit, the device, and atomic writes of result files."""
+"""Where a result came from: the git commit and the device (and, re-exported, the atomic
+text writer that result files go through)."""
 
 from __future__ import annotations
 
 import os
 import platform
-import tempfile
 from pathlib import Path
 
 import jax
+
+from o4a_jax.checkpoint import write_text_atomic
+
+__all__ = ["device_name", "git_commit", "write_text_atomic"]
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -40,11 +44,3 @@ def device_name(label: str = "auto") -> str:
     if dev.platform == "cpu":
         return f"cpu ({os.cpu_count()} cores, {platform.processor() or platform.machine()})"
     return dev.device_kind
-
-
-def write_text_atomic(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    with os.fdopen(fd, "w") as f:
-        f.write(text)
-    os.replace(tmp, path)

@@ -18,7 +18,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from experiments.provenance import device_name, git_commit
+from experiments.provenance import device_name, git_commit, write_text_atomic
 from o4a_jax import sharding, train
 from o4a_jax.checkpoint import write_json_atomic
 from o4a_jax.nets import BackboneConfig, HeadsConfig, make_backbone, make_locomotion_head
@@ -89,8 +89,8 @@ def main(argv=None) -> int:
         f"{r['efficiency']:.2f} |"
         for r in rows
     ]
-    args.out.with_suffix(".md").write_text(
-        f"# Scaling\n\n`{command}`\n\n" + "\n".join(lines) + "\n"
+    write_text_atomic(
+        args.out.with_suffix(".md"), f"# Scaling\n\n`{command}`\n\n" + "\n".join(lines) + "\n"
     )
     print("\n".join(lines))
     return 0
