@@ -70,7 +70,7 @@ def maze_fast() -> MazeExperiment:
     paper = maze_paper()
     o4a = dataclasses.replace(
         paper.o4a,
-        local_fit=FitConfig(4_000, 4_000, 4_000, 4_000),
+        local_fit=FitConfig(6_000, 6_000, 6_000, 6_000),
         dynamics_fit=FitConfig(4_000, 4_000, 4_000, 4_000),
         geodesic_fit=FitConfig(3_000, 3_000, 0, 3_000),
     )
