@@ -161,6 +161,7 @@ def build_graph(
     observed_action: np.ndarray,
     not_connected: int,
     block_rows: int = 256,
+    closure_max_distance: float | None = None,
 ) -> Graph:
     """Builds G = (vertices, E_o u E_p) for one world.
 
@@ -175,7 +176,12 @@ def build_graph(
       observed_action: (N,) int32 action recorded at each sample.
       not_connected: the NOT_CONNECTED class index (classes below it are actions).
       block_rows: rows per device call when scoring all pairs.
+      closure_max_distance: keep a loop closure only if its codes are at most this far apart
+        (d_h); None keeps every pair f-dagger calls traversable (the thesis). Recorded
+        transitions are always kept.
     """
+    if closure_max_distance is not None and not closure_max_distance > 0:
+        raise ValueError(f"closure_max_distance must be > 0 or None, got {closure_max_distance}")
     codes = np.asarray(codes, np.float32)
     n_nodes = codes.shape[0]
     # E_o: recorded transitions, mapped to vertices.
@@ -194,6 +200,9 @@ def build_graph(
     pred_dst = np.concatenate(dsts).astype(np.int64)
     pred_act = np.concatenate(acts)
     keep = pred_src != pred_dst
+    if closure_max_distance is not None:
+        d_h = np.linalg.norm(codes[pred_src] - codes[pred_dst], axis=-1)
+        keep &= d_h <= closure_max_distance
     pred_src, pred_dst, pred_act = pred_src[keep], pred_dst[keep], pred_act[keep]
     # Label chain edges with f-dagger's action where it predicts one (co-training labels).
     predicted = dict(zip((pred_src * n_nodes + pred_dst).tolist(), pred_act.tolist(), strict=True))

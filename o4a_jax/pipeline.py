@@ -53,6 +53,11 @@ class O4AConfig:
         thesis's co-training) or ``"chain"`` (the recorded transitions E_o with their recorded
         actions only, for when f-dagger's loop closures are still imprecise).
       dynamics_shift_noise: std of the shift added to both ends of f's training edges.
+      closure_max_distance: a loop closure f-dagger predicts enters the graph only if the two
+        codes are within this d_h (``"margin"``: the siamese loss's positive margin m+, the
+        radius h is trained to keep one-step transitions in); None: every predicted closure
+        (the thesis, 4.2.2.4). Short schedules leave f-dagger a few false closures between
+        distant places ("wormholes"), which the metric h already puts far apart.
       graph_max_sources: Dijkstra sources per world for p+ targets (all vertices if fewer).
       encode_batch: images per device call when encoding datasets.
     """
@@ -69,6 +74,7 @@ class O4AConfig:
     navigation: NavigationConfig = NavigationConfig()
     dynamics_edges: str = "all"
     dynamics_shift_noise: float = 0.0
+    closure_max_distance: float | str | None = None
     graph_max_sources: int = 4096
     encode_batch: int = 1024
 
@@ -77,6 +83,16 @@ class O4AConfig:
             raise ValueError(
                 f"dynamics_edges must be 'all' or 'chain', got {self.dynamics_edges!r}"
             )
+        d = self.closure_max_distance
+        if not (d is None or d == "margin" or (isinstance(d, (int, float)) and d > 0)):
+            raise ValueError(f"closure_max_distance must be None, 'margin' or > 0, got {d!r}")
+
+    @property
+    def closure_radius(self) -> float | None:
+        """closure_max_distance as a number (``"margin"`` resolved to local.margin_pos)."""
+        if self.closure_max_distance == "margin":
+            return self.local.margin_pos
+        return self.closure_max_distance
 
 
 @dataclasses.dataclass
@@ -151,6 +167,7 @@ def world_graph(
     pair_params,
     num_actions: int,
     encode_batch: int,
+    closure_max_distance: float | None = None,
 ) -> graph_lib.Graph:
     """The graph of one world's dataset (all of its samples, both splits)."""
     first, inverse = graph_lib.unique_observations(ds.obs)
@@ -164,6 +181,7 @@ def world_graph(
         transitions=ds.transitions(),
         observed_action=ds.action,
         not_connected=num_actions,
+        closure_max_distance=closure_max_distance,
     )
 
 
@@ -330,6 +348,7 @@ def run(
             head_params,
             num_actions,
             cfg.encode_batch,
+            cfg.closure_radius,
         )
         report(
             0, {f"graph/{w}/nodes": graphs[w].num_nodes, f"graph/{w}/edges": graphs[w].num_edges}

@@ -61,6 +61,27 @@ def test_build_graph_keeps_chain_and_predicted_edges(pair_fn):
     assert g.is_chain.sum() == len(chain)
 
 
+def test_closure_max_distance_drops_far_closures_only(pair_fn):
+    fn, params = pair_fn
+    codes = np.asarray(3.0 * jax.random.normal(jax.random.key(2), (12, 4)))
+    node_of_sample = np.arange(12, dtype=np.int32)
+    transitions = np.ones(12, bool)
+    transitions[-1] = False
+    args = (fn, params, codes, node_of_sample, node_of_sample, transitions)
+    args += (np.ones(12, np.int32), NOT_CONNECTED)
+    full = graph.build_graph(*args, block_rows=4)
+    radius = float(np.median(full.weight[~full.is_chain]))
+    kept = graph.build_graph(*args, block_rows=4, closure_max_distance=radius)
+    closures = ~kept.is_chain
+    assert closures.sum() < (~full.is_chain).sum()  # the filter removed some: not vacuous
+    assert closures.any() and (kept.weight[closures] <= radius + 1e-6).all()
+    # Every recorded transition stays, however far apart its codes are.
+    far_chain = full.is_chain & (full.weight > radius)
+    assert far_chain.any() and kept.is_chain.sum() == full.is_chain.sum()
+    with pytest.raises(ValueError, match="closure_max_distance"):
+        graph.build_graph(*args, closure_max_distance=0.0)
+
+
 def test_unique_observations_merges_identical_images():
     obs = np.zeros((5, 1, 2, 2, 3), np.uint8)
     obs[1] = 1
