@@ -1,6 +1,7 @@
 """Every option the README credits with an effect is read by the code: each test flips one."""
 
 import dataclasses
+import types
 
 import jax
 import jax.numpy as jnp
@@ -171,3 +172,39 @@ def test_o4a_config_rejects_unknown_edges():
         assert "dynamics_edges" in str(e)
     else:
         raise AssertionError("an unknown dynamics_edges value must be refused")
+
+
+def test_closure_max_distance_resolves_margin_and_reaches_the_graph(monkeypatch):
+    cfg = pipeline.O4AConfig(
+        local=train.LocalConfig(margin_pos=0.7, margin_neg=2.0), closure_max_distance="margin"
+    )
+    assert cfg.closure_radius == 0.7
+    assert dataclasses.replace(cfg, closure_max_distance=None).closure_radius is None
+    seen = {}
+
+    def spy(*args, **kwargs):
+        seen["radius"] = kwargs.get("closure_max_distance")
+        raise RuntimeError("stop")
+
+    monkeypatch.setattr(graph_lib, "build_graph", spy)
+    ds = types.SimpleNamespace(
+        obs=np.zeros((3, *OBS_SHAPE), np.uint8),
+        transitions=lambda: np.array([True, True, False]),
+        action=np.zeros(3, np.int32),
+    )
+    backbone = make_backbone(
+        BackboneConfig(channels=(4,), strides=(2,), hidden=(8,), code_dim=4), OBS_SHAPE
+    )
+    variables = backbone.init(jax.random.key(0))
+    try:
+        pipeline.world_graph(ds, backbone, variables, None, None, 9, 4, cfg.closure_radius)
+    except RuntimeError:
+        pass
+    assert seen["radius"] == 0.7
+    for bad in (0.0, -1.0, "wide"):
+        try:
+            dataclasses.replace(cfg, closure_max_distance=bad)
+        except ValueError as e:
+            assert "closure_max_distance" in str(e)
+        else:
+            raise AssertionError(f"closure_max_distance={bad!r} must be refused")
