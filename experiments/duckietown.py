@@ -40,14 +40,13 @@ def render_command(args) -> int:
     from sims.indoor.preview import save_png
 
     env = _env(args)
-    params = env.default_params()
     try:
         pose = lane_pose(env.lanes, args.progress, float(args.direction))
     except MapError:  # maps without a single loop: the map's centre, heading east
         width, height = env.town.tmap.extent
         pose = jax.numpy.asarray([width / 2, height / 2, 0.0], jax.numpy.float32)
-    state = env.reset_to(jax.random.key(args.seed), params, pose, pose)
-    frame = jax.jit(env.camera)(state)
+    state = env.world.reset_at(pose, env.params)
+    frame = jax.jit(env.world.camera)(state, env.params)
     image = compose_views(
         top_view(env, state, np.asarray(pose)),
         np.asarray(frame.rgb),

@@ -36,16 +36,15 @@ def bench_row(env, batch: int, target_s: float, repeats: int) -> dict:
     from sims.duckietown import lane_pose
 
     geo = env.lanes
-    params = env.default_params()
+    world, params = env.world, env.params
     progress = (jnp.arange(batch) + 0.5) * geo.num_tiles / batch
     direction = jnp.where(jnp.arange(batch) % 2 == 0, 1.0, -1.0)
-    state = env.reset_to(jax.random.key(0), params, lane_pose(geo, 0.5, 1.0), jnp.zeros(3))
 
     def run(progress, num_frames):
         def body(i, carry):
             progress, checksum = carry
             poses = jax.vmap(lambda p, d: lane_pose(geo, p, d))(progress, direction)
-            frames = jax.vmap(lambda pose: env.camera_at(state, pose))(poses)
+            frames = jax.vmap(lambda pose: world.camera_at(pose, 0, params))(poses)
             checksum = checksum + jnp.sum(frames.label) + jnp.sum(frames.rgb[..., 0])
             return progress + 0.01, checksum
 
@@ -76,7 +75,7 @@ def bench_row(env, batch: int, target_s: float, repeats: int) -> dict:
         "compile_s": round(compile_s, 2),
         "frames_timed": batch * loops,
         "labels": True,
-        "scene_geoms": int(env.layout.num_scene_geoms),
+        "scene_geoms": int(params.scenes.geoms.pos.shape[1]),
     }
 
 

@@ -16,6 +16,8 @@ import numpy as np
 from flax import struct
 
 _TOL = 1e-4
+# grid geodesic oracles (the indoor world's 16-neighbour fields) overestimate lengths by <= 3%
+_GEODESIC_RTOL = 0.05
 
 
 @struct.dataclass
@@ -42,8 +44,9 @@ def summarize(record: EpisodeRecord) -> dict[str, float]:
     """Reduces a batch of episodes to the thesis's metrics.
 
     Raises:
-      ValueError: for impossible records: a successful episode whose path is shorter than the
-        geodesic, negative lengths, or non-finite values.
+      ValueError: for impossible records: a successful episode whose path plus final
+        distance falls short of the geodesic (by more than 5%, the slack of grid oracles),
+        negative lengths, or non-finite values.
     """
     r = jax.tree.map(np.asarray, record)
     n = int(np.size(r.success))
@@ -57,12 +60,16 @@ def summarize(record: EpisodeRecord) -> dict[str, float]:
             raise ValueError(f"{name} holds non-finite values (an unreachable goal?)")
         if (v < 0).any():
             raise ValueError(f"{name} holds negative values")
-    short = success & (path < shortest - _TOL)
+    # a success region of some radius lets the path end short of the goal, by the final
+    # distance at most (triangle inequality); grid geodesics may overestimate by a few percent
+    final = r.final_distance.astype(np.float64).reshape(-1)
+    short = success & (path + final < shortest * (1 - _GEODESIC_RTOL) - _TOL)
     if short.any():
         i = int(np.flatnonzero(short)[0])
         raise ValueError(
             f"episode {i} succeeded with a path of {path[i]} shorter than the geodesic "
-            f"{shortest[i]}: impossible, so the oracle or the path bookkeeping is wrong"
+            f"{shortest[i]} less its final distance {final[i]}: impossible, so the oracle or "
+            "the path bookkeeping is wrong"
         )
     eff = path_efficiency(shortest, path)
     d0 = np.maximum(shortest, 1e-9)

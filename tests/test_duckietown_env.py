@@ -65,21 +65,16 @@ def test_camera_pose_and_depth_match_geometry(small_env):
     # away
     cfg = dataclasses.replace(env.duck_config.image, height=25, width=33, depth=True)
 
-    @jax.jit
-    def depth(pose):
-        state = env.reset_to(jax.random.key(0), env.default_params(), pose, pose)
-        return render(env.render_scene(state), pos, mat, cfg).depth
-
-    frame_depth = depth(pose)
+    view = env.world.render_scene(0, env.params)
+    frame_depth = jax.jit(lambda: render(view, pos, mat, cfg).depth)()
     expect = 0.108 / np.sin(np.radians(19.15))
     assert float(frame_depth[12, 16]) == pytest.approx(expect, rel=1e-4)
 
 
 def test_labels_on_a_straight(small_env):
     env = small_env
-    params = env.default_params()
-    state = jax.jit(env.lane_start)(jax.random.key(0), params, 1.5, 1.0)  # heading south
-    frame = jax.jit(env.camera)(state)
+    state = jax.jit(env.lane_start)(1.5, 1.0)  # heading south
+    frame = jax.jit(env.world.camera)(state, env.params)
     assert frame.rgb.shape == (24, 32, 3) and frame.rgb.dtype == jnp.uint8
     label = np.asarray(frame.label)
     cols_yellow = np.nonzero((label == YELLOW).any(0))[0]
@@ -92,15 +87,15 @@ def test_labels_on_a_straight(small_env):
     yellow = rgb[label == YELLOW]
     assert (yellow[:, 0] > 150).all() and (yellow[:, 2] < 60).all()
     assert patch_labels(frame.label, 8).shape == (3, 4)
-    assert jax.eval_shape(env.observe, state).shape == (1, 24, 32, 3)
+    assert jax.eval_shape(env.world.observe, state, env.params).shape == (1, 24, 32, 3)
 
 
 def test_objects_are_labelled():
     env = DuckietownEnv("loop_obstacles", DuckietownConfig(height=48, width=64))
     duck = next(o for o in env.town.tmap.objects if o.name == "duckie1")
     pose = jnp.array([duck.x + 0.25, duck.y, math.pi])  # facing the duckie from 25 cm
-    state = jax.jit(env.reset_to)(jax.random.key(0), env.default_params(), pose, pose)
-    label = np.asarray(jax.jit(env.camera)(state).label)
+    state = jax.jit(env.world.reset_at)(pose, env.params)
+    label = np.asarray(jax.jit(env.world.camera)(state, env.params).label)
     assert (label == DUCKIE).sum() > 10
     assert bool(
         collides(env.town.footprints, jnp.array([duck.x + 0.05, duck.y, 0.0]), (0.18, 0.15))
@@ -127,13 +122,13 @@ def test_lane_geometry_round_trip(small_env):
 
 def test_hsv_detects_both_lines_and_estimates_offset():
     env = DuckietownEnv("small_loop", DuckietownConfig(height=120, width=160))
-    params = env.default_params()
+    world, params = env.world, env.params
     config = LaneFilterConfig(dt=env.duck_config.dt)
 
     @jax.jit
     def detect(lateral):
         pose = lane_pose(env.lanes, 1.5, 1.0, lateral)
-        frame = env.camera(env.reset_to(jax.random.key(0), params, pose, pose))
+        frame = world.camera(world.reset_at(pose, params), params)
         seg = detect_edges(frame.rgb, config.detector)
         _, _, d_phi = lane_following_step(init_belief(config), frame.rgb, config)
         return seg.white.sum(), seg.yellow.sum(), d_phi[0]

@@ -2,8 +2,9 @@
 exact per-pixel class labels, ground-truth lane geometry and closed-loop evaluation.
 
 ``load_map`` parses Duckietown's YAML maps (the three of the thesis ship in ``maps/``);
-``build_scene`` paints the road and builds the objects; ``DuckietownEnv`` is the MJX world
-(an ``IndoorEnv``, so a ``brax.envs.Env``); ``lane_geometry`` / ``lane_status`` give the lateral
+``build_scene`` paints the road and builds the objects; ``DuckietownWorld`` is the MJX world
+(the World contract of ``sims/world.py``; ``make_duckietown`` stacks maps, ``DuckietownEnv``
+bundles one map's world, params and lanes); ``lane_geometry`` / ``lane_status`` give the lateral
 offset, heading error and line sides; ``evaluate`` drives closed-loop laps and counts
 infractions.
 """
@@ -13,8 +14,10 @@ from sims.duckietown.env import (
     CameraFrame,
     DuckietownConfig,
     DuckietownEnv,
+    DuckietownWorld,
     duckiebot_camera,
     image_size,
+    make_duckietown,
 )
 from sims.duckietown.lanes import (
     LaneGeometry,
@@ -52,6 +55,7 @@ __all__ = [
     "DuckietownConfig",
     "DuckietownEnv",
     "DuckietownScene",
+    "DuckietownWorld",
     "LaneGeometry",
     "LaneStatus",
     "MapError",
@@ -67,6 +71,7 @@ __all__ = [
     "lane_pose",
     "lane_status",
     "load_map",
+    "make_duckietown",
     "paint_road",
     "parse_map",
     "road_point",

@@ -138,12 +138,13 @@ def make_drive(env: DuckietownEnv, controller: DriveController, config: DriveCon
     lane_following = config.task == "lane_following"
     steps = steps or num_steps(env, config)
     progress0, direction, target, lateral, yaw0 = (jnp.asarray(a) for a in start_poses(env, config))
-    params = env.default_params()
+    world, params = env.world, env.params
 
     def put_on_lane(key, progress, direction, lateral=0.0, dyaw=0.0):
+        del key  # the physics is deterministic
         pose = lane_pose(geo, progress, direction, lateral)
         pose = pose.at[2].add(dyaw)
-        return env.reset_to(key, params, pose, pose)
+        return world.reset_at(pose, params)
 
     def run_one(key, progress, direction, target, lateral, dyaw):
         k_start, k_run = jax.random.split(key)
@@ -155,10 +156,10 @@ def make_drive(env: DuckietownEnv, controller: DriveController, config: DriveCon
 
         def body_fn(carry, key):
             state, cstate, c = carry
-            frame = env.camera(state)
+            frame = world.camera(state, params)
             action, cstate = controller.act(cstate, frame)
-            state = env.step_velocity(state, action)
-            pose = state.pipeline_state.data.qpos
+            state = world.step_velocity(state, action, params)
+            pose = world.pose(state, params)
             st = lane_status(geo, pose, direction, bot.wheel_base)
             dp = jnp.mod(st.progress - c.progress + n / 2, n) - n / 2
             travelled = c.travelled + direction * dp

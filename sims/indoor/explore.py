@@ -1,10 +1,13 @@
 """Exploration data as the thesis's code collects it, generated on the device.
 
-Each trajectory starts at a random free pose and follows the shortest path to a chain of random
-goals (the geodesic field's steepest descent, with a random action instead of the follower's
-one with probability ``noise``), calling STOP at each goal; ``policy="random"`` gives pure
-random walks instead. Every step records both camera images before the action, the action and
-the pose, in the dataset format of ``o4a_jax.data``.
+Each trajectory starts at a random free pose of its scene and follows the shortest path to a
+chain of random pool goals (each at least ``min_goal_distance`` away, straight line; the
+follower descends the goal's shared geodesic field and takes a random action instead with
+probability ``noise``), calling STOP at each goal and then heading for the next;
+``policy="random"`` gives pure random walks instead. Every step records the camera images
+before the action, the action and the pose, in the dataset format of ``o4a_jax.data``.
+Trajectories are spread over the scenes of the stack (trajectory i in scene i mod S) and any
+number of them run at once (``batch``, vmapped on the device).
 """
 
 from __future__ import annotations
@@ -19,8 +22,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from o4a_jax import data as o4a_data
-from sims.indoor.env import ACTION_NAMES, FORWARD, ROTATE_LEFT, ROTATE_RIGHT, STOP, IndoorEnv
-from sims.indoor.geodesic import descent_direction, distance_field, lookup
+from sims.indoor import episodes
+from sims.indoor.env import IndoorParams, IndoorWorld
+from sims.indoor.robot import ACTION_NAMES, FORWARD, ROTATE_LEFT, ROTATE_RIGHT, STOP
 
 POLICIES = ("goal", "random")
 
@@ -30,12 +34,13 @@ class ExploreConfig:
     """Settings of the exploration data (static).
 
     Attributes:
-      num_trajectories: trajectories per scene (the thesis: 60).
+      num_trajectories: trajectories in all (the thesis: 60 per scene).
       steps: samples per trajectory (the thesis: 500).
       policy: "goal" (noisy shortest-path follower) or "random" (random walk).
-      goals_per_trajectory: length of the goal chain of a "goal" trajectory.
-      min_goal_distance: straight-line distance between consecutive goals, metres (a goal
-        farther than the scene allows falls back to any free cell).
+      goals_per_trajectory: length of the goal chain of a "goal" trajectory (random moves
+        after the last goal).
+      min_goal_distance: straight-line distance of a new goal from the robot, metres (when
+        the scene has no pool goal that far, any pool goal).
       goal_radius: the follower calls STOP within this geodesic distance of its goal, metres.
       noise: probability of a random move instead of the follower's action.
       forward_prob: probability of FORWARD in a random move (else a rotation).
@@ -68,105 +73,92 @@ def _random_move(key, free_actions, forward_prob):
     return jnp.where(forward, FORWARD, turn).astype(jnp.int32)
 
 
-def _sample_goals(key, sp, first_xy, count, min_dist):
-    """(count, 2) goal cells (row, col) chained at least ``min_dist`` apart (when possible)."""
-    hg, wg = sp.free.shape
-    rr, cc = jnp.meshgrid(jnp.arange(hg), jnp.arange(wg), indexing="ij")
-    centres = sp.origin + (jnp.stack([cc, rr], -1).astype(jnp.float32) + 0.5) * sp.cell
-
-    def pick(prev_xy, k):
-        far = jnp.linalg.norm(centres - prev_xy, axis=-1) >= min_dist
-        ok = sp.free & far
-        ok = jnp.where(jnp.any(ok), ok, sp.free)
-        g = jax.random.categorical(k, jnp.where(ok.ravel(), 0.0, -jnp.inf))
-        rc = jnp.stack([g // wg, g % wg]).astype(jnp.int32)
-        return centres[rc[0], rc[1]], rc
-
-    _, cells = jax.lax.scan(pick, first_xy, jax.random.split(key, count))
-    return cells
-
-
-def make_rollout(env: IndoorEnv, config: ExploreConfig):
-    """A pure ``rollout(key, params) -> (obs (S, K, H, W, 3), action (S,), pose (S, 3))``."""
+def make_rollout(world: IndoorWorld, config: ExploreConfig):
+    """A pure ``rollout(key, params, scene) -> (obs (T, K, H, W, 3), action (T,), pose (T, 3))``
+    of one trajectory of ``config.steps`` samples in scene ``scene`` (() int32)."""
     turn_tol = 0.5
 
-    def rollout(key, params):
-        k_reset, k_goals, k_steps = jax.random.split(key, 3)
-        state = env.reset(k_reset, params)
-        sp = params.scene
-        start_xy = state.pipeline_state.data.qpos[:2]
-        goal_cells = _sample_goals(
-            k_goals, sp, start_xy, config.goals_per_trajectory, config.min_goal_distance
-        )
-        if config.policy == "goal":
-            fields = jax.vmap(lambda rc: distance_field(sp.free, rc, sp.cell))(goal_cells)
-        else:
-            fields = jnp.zeros((1, 1, 1), jnp.float32)
+    def rollout(key, params: IndoorParams, scene):
+        k_reset, k_goal, k_steps = jax.random.split(key, 3)
+        state = world.reset_in(k_reset, params, scene)
+        sc = params.scenes
+        origin, cell = sc.origin[scene], sc.cell[scene]
 
-        def policy(ps, goal_index, key):
-            k_noise, k_move = jax.random.split(key)
-            random_move = _random_move(k_move, ps.free_actions, config.forward_prob)
+        def new_goal(key, xy):
+            return episodes.next_goal(
+                key, sc.goals, scene, origin, cell, xy, config.min_goal_distance
+            )
+
+        def policy(state, goal, count, key):
+            k_noise, k_move, k_next = jax.random.split(key, 3)
+            random_move = _random_move(k_move, state.free, config.forward_prob)
             if config.policy == "random":
-                return random_move, goal_index
-            qpos = ps.data.qpos
-            gi = jnp.minimum(goal_index, config.goals_per_trajectory - 1)
-            field = fields[gi]
-            dist = lookup(field, sp.origin, sp.cell, qpos[:2])
-            heading = descent_direction(field, sp.origin, sp.cell, qpos[:2])
+                return random_move, goal, count
+            qpos = state.data.qpos
+            dist = episodes.distance(sc.goals.field, goal, origin, cell, qpos[:2])
+            heading = episodes.descent(sc.goals.field, goal, origin, cell, qpos[:2])
             err = jnp.mod(heading - qpos[2] + jnp.pi, 2 * jnp.pi) - jnp.pi
-            half_turn = ps.params.robot.turn_rad * turn_tol
+            half_turn = params.robot.turn_rad * turn_tol
             follow = jnp.where(
                 err > half_turn, ROTATE_LEFT, jnp.where(err < -half_turn, ROTATE_RIGHT, FORWARD)
             )
             arrived = dist <= config.goal_radius
             follow = jnp.where(arrived, STOP, follow)
             noisy = jax.random.bernoulli(k_noise, config.noise) & ~arrived
-            exhausted = goal_index >= config.goals_per_trajectory
+            exhausted = count >= config.goals_per_trajectory
             action = jnp.where(noisy | exhausted | ~jnp.isfinite(dist), random_move, follow)
-            return action.astype(jnp.int32), goal_index + (action == STOP)
+            stop = action == STOP
+            goal = jax.tree.map(
+                lambda a, b: jnp.where(stop, a, b), new_goal(k_next, qpos[:2]), goal
+            )
+            return action.astype(jnp.int32), goal, count + stop
 
         def body(carry, key):
-            state, goal_index = carry
-            ps = state.pipeline_state
-            action, goal_index = policy(ps, goal_index, key)
-            record = (state.obs, action, ps.data.qpos)
-            # STOP ends an episode in the env; exploration keeps going toward the next goal
-            state = env.step(state, action).replace(done=jnp.float32(0.0))
-            return (state, goal_index), record
+            state, goal, count = carry
+            action, goal, count = policy(state, goal, count, key)
+            record = (world.observe(state, params), action, state.data.qpos)
+            # STOP is one more sample; exploration goes on toward the next goal
+            state = world.step(None, state, action, params)
+            return (state, goal, count), record
 
-        _, (obs, action, pose) = jax.lax.scan(
-            body, (state, jnp.int32(0)), jax.random.split(k_steps, config.steps)
-        )
+        goal = new_goal(k_goal, state.data.qpos[:2])
+        carry = (state, goal, jnp.int32(0))
+        _, (obs, action, pose) = jax.lax.scan(body, carry, jax.random.split(k_steps, config.steps))
         return obs, action, pose
 
     return rollout
 
 
 @functools.lru_cache(maxsize=8)
-def _jitted_rollout(env: IndoorEnv, config: ExploreConfig):
-    """One compiled batch rollout per (env, config): repeated calls do not recompile."""
-    return jax.jit(jax.vmap(make_rollout(env, config), in_axes=(0, None)))
+def _jitted_rollout(world: IndoorWorld, config: ExploreConfig):
+    """One compiled batch rollout per (world, config): repeated calls do not recompile."""
+    return jax.jit(jax.vmap(make_rollout(world, config), in_axes=(0, None, 0)))
 
 
 def explore(
     key: jax.Array,
-    env: IndoorEnv,
+    world: IndoorWorld,
+    params: IndoorParams,
     config: ExploreConfig = ExploreConfig(),
-    scene: int = 0,
-    params=None,
+    scene_names: tuple[str, ...] | None = None,
 ) -> o4a_data.Dataset:
-    """Exploration data of one scene as a Dataset (``world_names`` = (scene name,)).
+    """Exploration data of every scene of the stack as one Dataset.
 
-    The result depends only on ``key`` and the settings, not on ``config.batch``.
+    Trajectory i runs in scene i mod S (``world`` = that index, ``world_names`` =
+    ``scene_names``, default ``scene_<i>``). The result depends only on ``key`` and the
+    settings, not on ``config.batch``.
     """
-    if not env.config.render:
-        raise ValueError("explore needs an env that renders (IndoorConfig.render=True)")
-    params = env.default_params(scene) if params is None else params
-    rollout = _jitted_rollout(env, config)
+    num_scenes = params.scenes.num_scenes
+    names = scene_names or tuple(f"scene_{i}" for i in range(num_scenes))
+    if len(names) != num_scenes:
+        raise ValueError(f"{len(names)} scene names for {num_scenes} scenes")
+    rollout = _jitted_rollout(world, config)
     keys = jax.random.split(key, config.num_trajectories)
+    scene_of = np.arange(config.num_trajectories, dtype=np.int32) % num_scenes
     parts = []
     for start in range(0, config.num_trajectories, config.batch):
-        parts.append(jax.device_get(rollout(keys[start : start + config.batch], params)))
+        sl = slice(start, start + config.batch)
+        parts.append(jax.device_get(rollout(keys[sl], params, jnp.asarray(scene_of[sl]))))
     obs, action, pose = (np.concatenate([p[i] for p in parts]) for i in range(3))
     t, s = action.shape
     n_val = int(round(config.val_fraction * t))
@@ -177,19 +169,24 @@ def explore(
         action=action.reshape(-1).astype(np.int32),
         traj=np.repeat(np.arange(t, dtype=np.int32), s),
         step=np.tile(np.arange(s, dtype=np.int32), t),
-        world=np.zeros(t * s, np.int32),
+        world=np.repeat(scene_of, s),
         pose=pose.reshape(-1, 3).astype(np.float32),
         split=split.reshape(-1),
         action_names=ACTION_NAMES,
-        world_names=(env.scenes[scene].name,),
+        world_names=tuple(names),
     )
 
 
 def write_exploration(
-    path: str | os.PathLike, ds: o4a_data.Dataset, env: IndoorEnv, config: ExploreConfig, seed: int
+    path: str | os.PathLike,
+    ds: o4a_data.Dataset,
+    world: IndoorWorld,
+    params: IndoorParams,
+    config: ExploreConfig,
+    seed: int,
 ):
     """Saves ``ds`` with the generator's settings in the manifest."""
-    c = env.config
+    c = world.config
     meta = {
         "generator": "sims.indoor.explore",
         "seed": seed,
@@ -197,8 +194,8 @@ def write_exploration(
         "image": [c.image.height, c.image.width],
         "hfov_deg": c.image.hfov_deg,
         "cameras": list(c.cameras),
-        "forward_m": float(env.default_params().robot.forward_m),
-        "turn_deg": math.degrees(float(env.default_params().robot.turn_rad)),
-        "scene": env.scenes[0].name,
+        "forward_m": float(params.robot.forward_m),
+        "turn_deg": math.degrees(float(params.robot.turn_rad)),
+        "scenes": list(ds.world_names),
     }
     return o4a_data.save(path, ds, **meta)

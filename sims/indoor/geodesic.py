@@ -13,6 +13,7 @@ graph of the usual grid Dijkstra overestimates by up to 8%.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
@@ -104,32 +105,52 @@ def distance_field(
     return dist
 
 
-def lookup(
-    field: jax.Array, origin: jax.Array, cell: float | jax.Array, xy: jax.Array
+def lookup_with(
+    values: Callable[[jax.Array, jax.Array], jax.Array],
+    shape: tuple[int, int],
+    origin: jax.Array,
+    cell: float | jax.Array,
+    xy: jax.Array,
 ) -> jax.Array:
-    """() geodesic distance at world point ``xy`` (2,): the best over the 3x3 cells around it of
-    the cell's distance plus the straight line to its centre (robust next to walls)."""
-    h, w = field.shape
+    """() geodesic distance at world point ``xy`` (2,) of a field read through ``values(rows,
+    cols)``: the best over the 3x3 cells around it of the cell's distance plus the straight line
+    to its centre (robust next to walls). Only 9 cells are read, so a field that lives in a
+    stacked table (``values = lambda r, c: fields[scene, goal, r, c]``) is never copied."""
+    h, w = shape
     rc = jnp.floor((xy[::-1] - origin[::-1]) / cell).astype(jnp.int32)
     offs = jnp.array([(i, j) for i in (-1, 0, 1) for j in (-1, 0, 1)], jnp.int32)
     cells = rc[None] + offs
     inside = (cells[:, 0] >= 0) & (cells[:, 0] < h) & (cells[:, 1] >= 0) & (cells[:, 1] < w)
     cells = jnp.clip(cells, 0, jnp.array([h - 1, w - 1]))
     centres = origin[None] + (cells[:, ::-1].astype(jnp.float32) + 0.5) * cell
-    d = field[cells[:, 0], cells[:, 1]] + jnp.linalg.norm(centres - xy[None], axis=-1)
+    d = values(cells[:, 0], cells[:, 1]) + jnp.linalg.norm(centres - xy[None], axis=-1)
     return jnp.min(jnp.where(inside, d, jnp.inf))
 
 
-def descent_direction(field: jax.Array, origin, cell, xy: jax.Array) -> jax.Array:
-    """() heading (radians) from ``xy`` toward the neighbour cell that lowers the distance most."""
-    h, w = field.shape
+def lookup(
+    field: jax.Array, origin: jax.Array, cell: float | jax.Array, xy: jax.Array
+) -> jax.Array:
+    """() geodesic distance at ``xy`` (2,) of one field (H, W) (see :func:`lookup_with`)."""
+    return lookup_with(lambda r, c: field[r, c], field.shape, origin, cell, xy)
+
+
+def descent_with(
+    values: Callable[[jax.Array, jax.Array], jax.Array],
+    shape: tuple[int, int],
+    origin: jax.Array,
+    cell: float | jax.Array,
+    xy: jax.Array,
+) -> jax.Array:
+    """() heading (radians) from ``xy`` toward the neighbour cell that lowers the distance most
+    (the field read through ``values(rows, cols)``, as in :func:`lookup_with`)."""
+    h, w = shape
     rc = jnp.clip(
         jnp.floor((xy[::-1] - origin[::-1]) / cell).astype(jnp.int32), 0, jnp.array([h - 1, w - 1])
     )
     moves = jnp.asarray([m for m, _ in _MOVES], jnp.int32)
     nb = jnp.clip(rc[None] + moves, 0, jnp.array([h - 1, w - 1]))
-    here = lookup(field, origin, cell, xy)
-    val = field[nb[:, 0], nb[:, 1]]
+    here = lookup_with(values, shape, origin, cell, xy)
+    val = values(nb[:, 0], nb[:, 1])
     centres = origin[None] + (nb[:, ::-1].astype(jnp.float32) + 0.5) * cell
     # the neighbour's distance plus the way there, relative to the straight step
     gain = here - (val + jnp.linalg.norm(centres - xy[None], axis=-1))
@@ -138,10 +159,14 @@ def descent_direction(field: jax.Array, origin, cell, xy: jax.Array) -> jax.Arra
     return jnp.arctan2(delta[1], delta[0])
 
 
-def dijkstra(free: np.ndarray, goal_rc: tuple[int, int], cell: float) -> np.ndarray:
-    """Host oracle of :func:`distance_field`: scipy Dijkstra on the same 16-neighbour graph."""
+def descent_direction(field: jax.Array, origin, cell, xy: jax.Array) -> jax.Array:
+    """() heading (radians) down one field (H, W) from ``xy`` (see :func:`descent_with`)."""
+    return descent_with(lambda r, c: field[r, c], field.shape, origin, cell, xy)
+
+
+def grid_graph(free: np.ndarray, cell: float):
+    """The 16-neighbour graph of the free cells as a scipy CSR matrix (H * W nodes, metres)."""
     from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import dijkstra as sp_dijkstra
 
     free = np.asarray(free, bool)
     h, w = free.shape
@@ -153,9 +178,30 @@ def dijkstra(free: np.ndarray, goal_rc: tuple[int, int], cell: float) -> np.ndar
         rows.append(idx[r, c])
         cols.append(idx[r + dr, c + dc])
         vals.append(np.full(r.size, math.hypot(dr, dc) * cell))
-    graph = coo_matrix(
+    return coo_matrix(
         (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(h * w, h * w)
     ).tocsr()
+
+
+def geodesic_fields(free: np.ndarray, goals_rc: np.ndarray, cell: float) -> np.ndarray:
+    """(P, H, W) float32 geodesic distances (metres, inf: unreachable) to each of ``goals_rc``
+    (P, 2) free cells, on the host (scipy Dijkstra; the graph is symmetric, so the distance
+    from a goal is the distance to it)."""
+    from scipy.sparse.csgraph import dijkstra as sp_dijkstra
+
+    free = np.asarray(free, bool)
+    h, w = free.shape
+    goals_rc = np.asarray(goals_rc, np.int64).reshape(-1, 2)
+    if not free[goals_rc[:, 0], goals_rc[:, 1]].all():
+        raise ValueError("every goal cell must be free")
+    nodes = goals_rc[:, 0] * w + goals_rc[:, 1]
+    dist = sp_dijkstra(grid_graph(free, cell), indices=nodes)
+    return dist.reshape(-1, h, w).astype(np.float32)
+
+
+def dijkstra(free: np.ndarray, goal_rc: tuple[int, int], cell: float) -> np.ndarray:
+    """Host oracle of :func:`distance_field`: scipy Dijkstra on the same 16-neighbour graph."""
+    free = np.asarray(free, bool)
     if not free[goal_rc]:
-        return np.full((h, w), np.inf)
-    return sp_dijkstra(graph, indices=idx[goal_rc]).reshape(h, w)
+        return np.full(free.shape, np.inf)
+    return geodesic_fields(free, np.asarray([goal_rc]), cell)[0].astype(np.float64)

@@ -42,16 +42,23 @@ class RobotSpec:
       timestep: physics step.
       camera_height: height of the front and back cameras (visual markers only; the
         rendered camera height is a traced parameter).
-      max_geom_pairs: MJX broadphase: only this many nearest scene geoms are collided.
+      max_geom_pairs: MJX broadphase of the full-scene MJCF (``scene_xml``, for viewers): only
+        this many nearest scene geoms are collided. The worlds' physics model
+        (``robot_xml``) collides contact slots instead.
+      solver_iterations: constraint solver iterations per physics step (MuJoCo's
+        ``iterations``); the robot's frictionless contacts converge in one or two.
+      line_search_iterations: the solver's line-search iterations (``ls_iterations``).
     """
 
     radius: float = 0.2
     body_height: float = 0.5
     mass: float = 10.0
     yaw_inertia: float = 0.2
-    timestep: float = 0.02
+    timestep: float = 0.05
     camera_height: float = 1.25
     max_geom_pairs: int = 8
+    solver_iterations: int = 4
+    line_search_iterations: int = 8
 
 
 @dataclasses.dataclass(frozen=True)
@@ -193,6 +200,68 @@ def scene_xml(scene: Scene, robot: RobotSpec = RobotSpec(), layout: Layout | Non
         f'    <velocity name="wz" joint="yaw" kv="{_f(kv_yaw)}"/>',
         "  </actuator>",
         f'  <keyframe><key name="start" qpos="{_f(sx, sy, 0)}"/></keyframe>',
+        "</mujoco>",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def robot_xml(robot: RobotSpec, box_slots: int, cylinder_slots: int) -> str:
+    """The physics model of the worlds: the planar robot and contact slots, nothing else.
+
+    The robot is the one of :func:`scene_xml` (slide-x, slide-y, hinge-yaw joints, velocity
+    actuators, a frictionless collision sphere). The scene is not in this model: ``box_slots``
+    boxes and ``cylinder_slots`` capsules of the world body stand in for the few walls and
+    pieces of furniture near the robot, moved there before every action
+    (``sims.physics.with_geoms``); unused slots wait far below the floor. Only the robot's
+    sphere collides with the slots (contype / conaffinity), the slots never with each other;
+    everything MJX does not need is disabled (gravity, limits, equality, friction loss,
+    warm start).
+    """
+    dt = robot.timestep
+    solref = f'solref="{_f(2 * dt)} 1"'
+    slot = f'contype="0" conaffinity="1" condim="1" {solref}'
+    lines = [
+        '<mujoco model="planar_robot">',
+        '  <compiler angle="radian" autolimits="true"/>',
+        f'  <option timestep="{_f(dt)}" integrator="Euler" gravity="0 0 0" solver="Newton" '
+        f'iterations="{robot.solver_iterations}" '
+        f'ls_iterations="{robot.line_search_iterations}">',
+        '    <flag eulerdamp="disable" frictionloss="disable" limit="disable" '
+        'equality="disable" warmstart="disable"/>',
+        "  </option>",
+        "  <worldbody>",
+    ]
+    for i in range(box_slots):
+        lines.append(
+            f'    <geom name="box_slot{i}" type="box" pos="0 0 {_f(_PAD_Z - 3 * i)}" '
+            f'size="0.01 0.01 0.01" {slot}/>'
+        )
+    for i in range(cylinder_slots):
+        # upright cylinders collide as capsules of their radius and height: the same contact
+        # as the cylinder's side at the robot's height, with MJX's primitive capsule test
+        # instead of its iterative cylinder one
+        lines.append(
+            f'    <geom name="cylinder_slot{i}" type="capsule" '
+            f'pos="0 0 {_f(_PAD_Z - 3 * i - 1)}" size="0.01 0.01" {slot}/>'
+        )
+    r = robot.radius
+    kv_xy, kv_yaw = robot.mass / dt, robot.yaw_inertia / dt
+    lines += [
+        '    <body name="robot" pos="0 0 0">',
+        '      <joint name="x" type="slide" axis="1 0 0"/>',
+        '      <joint name="y" type="slide" axis="0 1 0"/>',
+        '      <joint name="yaw" type="hinge" axis="0 0 1"/>',
+        f'      <inertial pos="0 0 0" mass="{_f(robot.mass)}" '
+        f'diaginertia="{_f(robot.yaw_inertia, robot.yaw_inertia, robot.yaw_inertia)}"/>',
+        f'      <geom name="robot_collision" type="sphere" pos="0 0 {_f(r)}" size="{_f(r)}" '
+        f'contype="1" conaffinity="0" condim="1" {solref}/>',
+        "    </body>",
+        "  </worldbody>",
+        "  <actuator>",
+        f'    <velocity name="vx" joint="x" kv="{_f(kv_xy)}"/>',
+        f'    <velocity name="vy" joint="y" kv="{_f(kv_xy)}"/>',
+        f'    <velocity name="wz" joint="yaw" kv="{_f(kv_yaw)}"/>',
+        "  </actuator>",
         "</mujoco>",
     ]
     return "\n".join(lines) + "\n"

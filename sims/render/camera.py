@@ -178,6 +178,14 @@ def render(
         )
     dirs = camera_rays(cam_pos, cam_mat, config)
     hits = cast_rays(scene.geoms, cam_pos, dirs, config.max_dist)
+    return frame_from_hits(scene, hits, cam_pos, dirs, config)
+
+
+def frame_from_hits(
+    scene: RenderScene, hits: RayHits, cam_pos: jax.Array, dirs: jax.Array, config: RenderConfig
+) -> Frame:
+    """The Frame of a camera whose rays ``dirs`` (H * W, 3) from ``cam_pos`` hit ``hits``
+    (shared by every caster: the general one and the column caster of ``columns.py``)."""
     colour = shade(scene, hits, cam_pos, dirs, config.background)
     shape = (config.height, config.width)
     rgb = jnp.clip(jnp.round(colour * 255.0), 0, 255).astype(jnp.uint8).reshape(shape + (3,))
