@@ -38,25 +38,26 @@ def render_command(args) -> int:
     import jax
     import numpy as np
 
-    from sims.indoor import IndoorConfig, IndoorEnv, compose, save_png, top_down, write_mjcf
+    from sims.indoor import (
+        IndoorConfig,
+        Start,
+        compose,
+        make_indoor,
+        save_png,
+        top_down,
+        write_mjcf,
+    )
     from sims.render import RenderConfig
 
     scene = _scene(args)
-    env = IndoorEnv(
-        scene, IndoorConfig(image=RenderConfig(args.res, args.res, max_dist=60.0), goal_field=False)
-    )
-    state = jax.jit(env.reset)(jax.random.key(args.seed))
-    ps = state.pipeline_state
+    config = IndoorConfig(image=RenderConfig(args.res, args.res, max_dist=60.0), goal_pool=1)
+    world, params = make_indoor(scene, config)
+    state = jax.jit(world.reset)(jax.random.key(args.seed), params)
     if args.pose is not None:
-        state = jax.jit(env.reset_to)(
-            jax.random.key(args.seed),
-            ps.params,
-            jax.numpy.asarray(args.pose, jax.numpy.float32),
-            ps.goal,
-        )
-        ps = state.pipeline_state
-    views = np.asarray(state.obs)
-    pose = np.asarray(ps.data.qpos)
+        pose = jax.numpy.asarray(args.pose, jax.numpy.float32)
+        state = jax.jit(world.reset_to)(Start(pose=pose, goal=state.goal), params)
+    views = np.asarray(jax.jit(world.observe)(state, params))
+    pose = np.asarray(world.pose(state, params))
     image = compose(
         top_down(scene, pose=pose, pixels_per_cell=args.map_scale),
         views,
@@ -70,7 +71,7 @@ def render_command(args) -> int:
         f"({pose[0]:.2f}, {pose[1]:.2f}, {np.degrees(pose[2]):.0f} deg) -> {args.out}"
     )
     if args.mjcf:
-        write_mjcf(args.mjcf, scene, env.config.robot)
+        write_mjcf(args.mjcf, scene, config.robot)
         print(f"MJCF -> {args.mjcf} (python -m mujoco.viewer --mjcf={args.mjcf})")
     return 0
 
@@ -79,12 +80,12 @@ def explore_command(args) -> int:
     """Generates exploration data on the device and writes a dataset folder."""
     import jax
 
-    from sims.indoor import ExploreConfig, IndoorConfig, IndoorEnv, explore, write_exploration
+    from sims.indoor import ExploreConfig, IndoorConfig, explore, make_indoor, write_exploration
     from sims.render import RenderConfig
 
     scene = _scene(args)
-    env = IndoorEnv(
-        scene, IndoorConfig(image=RenderConfig(args.res, args.res, max_dist=60.0), goal_field=False)
+    world, params = make_indoor(
+        scene, IndoorConfig(image=RenderConfig(args.res, args.res, max_dist=60.0))
     )
     config = ExploreConfig(
         num_trajectories=args.trajectories,
@@ -95,9 +96,9 @@ def explore_command(args) -> int:
         val_fraction=args.val_fraction,
     )
     t0 = time.perf_counter()
-    ds = explore(jax.random.key(args.seed), env, config)
+    ds = explore(jax.random.key(args.seed), world, params, config, (scene.name,))
     elapsed = time.perf_counter() - t0
-    path = write_exploration(args.out, ds, env, config, seed=args.seed)
+    path = write_exploration(args.out, ds, world, params, config, seed=args.seed)
     print(
         f"{scene.name}: {len(ds)} samples ({config.num_trajectories} x {config.steps}) in "
         f"{elapsed:.1f} s -> {path}"

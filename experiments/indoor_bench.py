@@ -1,16 +1,27 @@
-"""Benchmark of the MJX indoor simulator: env-steps/s with physics, two cameras and range sensing.
+"""Benchmark of the MJX indoor world: physics alone, rendering alone and the full step.
 
-One command does everything (compile, warm-up, timing) and appends its rows to
-``experiments/results/indoor_sim_bench.{json,md}`` (rows of other devices are kept):
+One command does everything (compile, warm-up, timing) and merges its rows into
+``experiments/results/indoor_sim_bench.{json,md}`` (rows of other devices are kept; the files
+are rewritten after every row, so a run cut short keeps what it measured):
 
-    python -m experiments.indoor_bench --device-label auto \
-        --envs 1,16,256,1024,4096,16384 --res 64,96
+    python -m experiments.indoor_bench --device-label auto \\
+        --envs 1,16,256,1024,4096,16384 --res 96,64 --parts full,physics,render
 
-Each row times ``vmap(env.step)`` inside one jitted ``fori_loop`` of random actions (STOP
-excluded so episodes keep going) on a procedural apartment; compile time is measured apart
-(ahead-of-time ``lower().compile()``), steady state is the best of ``--repeats`` timed runs.
-Expected: an H100 reaches >= 200,000 env-steps/s at 96x96 with 16,384 environments; a 2-core
-CPU a few hundred. Rows stop being started once ``--budget-s`` seconds have passed.
+Parts, each ``vmap``-ed over ``num_envs`` environments inside one jitted ``fori_loop`` of random
+actions (STOP excluded so the robots keep moving) on a procedural apartment:
+
+- ``physics``: ``IndoorWorld.physics_step`` (contact slots + MJX substeps), no sensors, no
+  cameras (the resolution column is 0);
+- ``render``: ``observe`` (front + back cameras) at poses turned every iteration, no physics;
+- ``full``: ``step`` (physics, 16-ray range sensor, A_free) then ``observe``.
+
+Compile time is measured apart (ahead-of-time ``lower().compile()``); steady state is the best
+of ``--repeats`` timed runs of about ``--seconds`` each. ``bytes_per_env`` is the world state of
+one environment; ``device_bytes_per_env`` the compiled program's arguments, outputs and
+temporaries divided by the environments (XLA's memory analysis); ``flops_per_env_step`` and
+``bytes_accessed_per_env_step`` come from XLA's cost analysis of one step. Rows run in the
+order the target needs (full 96 px first, sizes ascending within a part); a row whose expected
+cost would overrun ``--budget-s`` is skipped and the results written so far stay.
 """
 
 from __future__ import annotations
@@ -18,6 +29,8 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
+import platform
 import sys
 import time
 from pathlib import Path
@@ -29,76 +42,127 @@ from experiments.provenance import device_name, git_commit
 from experiments.provenance import write_text_atomic as _write_atomic
 
 RESULTS = Path(__file__).resolve().parent / "results" / "indoor_sim_bench"
+PARTS = ("full", "physics", "render")
+# the H100's limits the floor is computed against
+H100_FP32_FLOPS = 60e12  # non-tensor-core fp32, FLOP/s (SXM: 67 TFLOP/s peak)
+H100_BANDWIDTH = 3.0e12  # HBM3, bytes/s (SXM: 3.35 TB/s peak)
 
 
-def make_env(scene, res: int):
-    from sims.indoor import IndoorConfig, IndoorEnv
+def cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def make_world(scene_name: str, res: int):
+    from sims.indoor import IndoorConfig, load_scene, make_indoor
     from sims.render import RenderConfig
 
-    config = IndoorConfig(
-        image=RenderConfig(height=res, width=res, hfov_deg=90.0, max_dist=60.0),
-        goal_field=False,
-        episode_length=10**9,
-    )
-    env = IndoorEnv(scene, config)
-    # 16 distinct start poses, tiled to any number of environments (one reset compile per env)
-    reset = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))
-    starts = jax.block_until_ready(
-        reset(jax.random.split(jax.random.key(0), 16), env.default_params())
-    )
-    return env, starts
+    config = IndoorConfig(image=RenderConfig(height=res, width=res, hfov_deg=90.0, max_dist=60.0))
+    scene = load_scene(scene_name)
+    world, params = make_indoor(scene, config)
+    return scene, world, params
 
 
-def bench_row(env, starts, num_envs: int, steps_target_s: float, repeats: int) -> dict:
+def initial_states(world, params, num_envs: int):
+    """``num_envs`` states at distinct random starts (one compiled reset for any count)."""
+    keys = jax.random.split(jax.random.key(0), num_envs)
+    return jax.block_until_ready(jax.jit(jax.vmap(world.reset, (0, None)))(keys, params))
+
+
+def program(world, part: str, num_envs: int):
+    """``run(carry, key, params, num_steps) -> carry`` of one part."""
     from sims.indoor import ROTATE_RIGHT
 
-    config = env.config
-    reps = -(-num_envs // 16)
-    state = jax.tree.map(lambda x: jnp.concatenate([x] * reps)[:num_envs], starts)
-    # distinct keys per environment (the tiled keys would repeat every 16)
-    ps = state.pipeline_state
-    state = state.replace(
-        pipeline_state=ps.replace(key=jax.random.split(jax.random.key(9), num_envs))
-    )
-    jax.block_until_ready(state)
+    step = jax.vmap(world.step, (None, 0, 0, None))
+    physics = jax.vmap(world.physics_step, (None, 0, 0, None))
+    observe = jax.vmap(world.observe, (0, None))
 
-    def run(state, key, num_steps):
-        def body(i, carry):
-            s, k = carry
-            k, sub = jax.random.split(k)
-            actions = jax.random.randint(sub, (num_envs,), 1, ROTATE_RIGHT + 1)  # no STOP
-            return jax.vmap(env.step)(s, actions), k
+    def body(carry, key, params):
+        state, obs = carry
+        actions = jax.random.randint(key, (num_envs,), 1, ROTATE_RIGHT + 1)  # no STOP
+        if part == "physics":
+            return physics(None, state, actions, params), obs
+        if part == "render":
+            qpos = state.data.qpos.at[:, 2].add(0.05)  # turn the cameras: new images each time
+            state = state.replace(data=state.data.replace(qpos=qpos))
+            return state, observe(state, params)
+        state = step(None, state, actions, params)
+        return state, observe(state, params)
 
-        return jax.lax.fori_loop(0, num_steps, body, (state, key))[0]
+    def run(carry, key, params, num_steps):
+        def loop(i, c):
+            return body(c, jax.random.fold_in(key, i), params)
 
+        return jax.lax.fori_loop(0, num_steps, loop, carry)
+
+    return body, run
+
+
+def bench_row(world, params, states, part: str, num_envs: int, seconds: float, repeats: int):
+    cfg = world.config
+    cams = len(cfg.cameras)
+    obs0 = jnp.zeros((num_envs,) + (cams, cfg.image.height, cfg.image.width, 3), jnp.uint8)
+    if part == "physics":
+        obs0 = jnp.zeros((num_envs, 1), jnp.uint8)
+    carry = (states, obs0)
+    body, run = program(world, part, num_envs)
+    key = jax.random.key(1)
     t0 = time.perf_counter()
-    compiled = jax.jit(run).lower(state, jax.random.key(1), 1).compile()
-    compile_s = time.perf_counter() - t0
-    # warm-up, then size the timed run to about steps_target_s
+    compiled = jax.jit(run, static_argnums=3).lower(carry, key, params, 1).compile()
+    compile_one_s = time.perf_counter() - t0
+    # one-step cost and memory (XLA's analyses of the one-step program)
+    cost = compiled.cost_analysis()
+    cost = cost[0] if isinstance(cost, list | tuple) else cost
+    mem = compiled.memory_analysis()
+    # the timed program: sized from one warm call of the one-step program
     t0 = time.perf_counter()
-    state = jax.block_until_ready(compiled(state, jax.random.key(2), 2))
-    per_step = max((time.perf_counter() - t0) / 2, 1e-6)
-    num_steps = int(min(1000, max(3, math.ceil(steps_target_s / per_step))))
+    carry = jax.block_until_ready(compiled(carry, key, params))
+    per_step = max(time.perf_counter() - t0, 1e-6)
+    num_steps = int(min(500, max(3, math.ceil(seconds / per_step))))
+    t0 = time.perf_counter()
+    timed = jax.jit(run, static_argnums=3).lower(carry, key, params, num_steps).compile()
+    compile_s = compile_one_s + time.perf_counter() - t0
+    carry = jax.block_until_ready(timed(carry, key, params))  # warm-up
     best = math.inf
     for r in range(repeats):
         t0 = time.perf_counter()
-        state = jax.block_until_ready(compiled(state, jax.random.key(3 + r), num_steps))
+        carry = jax.block_until_ready(timed(carry, jax.random.key(2 + r), params))
         best = min(best, time.perf_counter() - t0)
-    collisions = float(jnp.mean(state.pipeline_state.collisions))
     rate = num_envs * num_steps / best
-    cams = len(config.cameras)
+    device_bytes = None
+    if mem is not None:
+        device_bytes = (
+            mem.argument_size_in_bytes + mem.output_size_in_bytes + mem.temp_size_in_bytes
+        )
+    flops = float(cost.get("flops", 0.0)) if cost else 0.0
+    accessed = float(cost.get("bytes accessed", 0.0)) if cost else 0.0
+    floor_rate = num_envs / max(flops / H100_FP32_FLOPS, accessed / H100_BANDWIDTH, 1e-30)
+    state = carry[0]
     return {
+        "part": part,
         "num_envs": num_envs,
-        "resolution": config.image.height,
-        "cameras": cams,
+        "resolution": 0 if part == "physics" else cfg.image.height,
+        "cameras": 0 if part == "physics" else cams,
         "env_steps_per_s": round(rate, 1),
-        "images_per_s": round(rate * cams, 1),
+        "images_per_s": 0.0 if part == "physics" else round(rate * cams, 1),
+        "bytes_per_env": world.state_bytes(params),
+        "device_bytes_per_env": None if device_bytes is None else int(device_bytes / num_envs),
         "compile_s": round(compile_s, 2),
         "steps_timed": num_steps,
-        "range_rays": config.num_range_rays,
-        "substeps": config.substeps,
-        "scene_boxes": int(len(env.scenes[0].boxes)),
-        "mean_collisions": round(collisions, 2),
+        "seconds_timed": round(best, 3),
+        "flops_per_env_step": round(flops / num_envs, 1),
+        "bytes_accessed_per_env_step": round(accessed / num_envs, 1),
+        "h100_floor_env_steps_per_s": round(floor_rate, 1),
+        "substeps": cfg.substeps,
+        "contact_slots": [world.robot.box_slots, world.robot.cylinder_slots],
+        "range_rays": cfg.num_range_rays,
+        "renderer": cfg.renderer,
+        "mean_collisions": round(float(jnp.mean(state.collisions)), 2),
     }
 
 
@@ -106,19 +170,96 @@ def markdown(rows: list[dict]) -> str:
     lines = [
         "# Indoor simulator benchmark",
         "",
-        "Env-steps/s of `vmap(IndoorEnv.step)` with MJX physics, front + back RGB cameras and a",
-        "16-ray range sensor (procedural apartment). Compile time measured separately.",
+        "`python -m experiments.indoor_bench`: env-steps/s of the MJX indoor world on a",
+        "procedural apartment (apartment_0: 29 wall boxes, 4 furniture boxes, a round table).",
+        "`physics`: contact slots + MJX substeps (3: 2 driving, 1 settling), no sensors;",
+        "`render`: front + back RGB cameras (column caster); `full`: physics, 16-ray range",
+        "sensor, A_free and both cameras. Compile time measured apart (AOT). `state B` is one",
+        "environment's world state; `device B/env` the compiled program's arguments, outputs",
+        "and temporaries per environment (XLA memory analysis). Before this design (commit",
+        "f18a829: scenes in the state, a batched MJX model) the H100 ran 45,294 full env-steps/s",
+        "at 4,096 environments and 96 px, and 16,384 environments ran out of memory.",
         "",
-        "| device | envs | res | cameras | env-steps/s | images/s | compile s | command |",
-        "|---|---:|---:|---:|---:|---:|---:|---|",
+        "| device | part | envs | res | env-steps/s | images/s | state B | device B/env "
+        "| compile s | cpu | load |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---|---|",
     ]
     for r in rows:
+        dev_b = r.get("device_bytes_per_env")
         lines.append(
-            f"| {r['device']} | {r['num_envs']} | {r['resolution']} | {r['cameras']} | "
-            f"{r['env_steps_per_s']:,.0f} | {r['images_per_s']:,.0f} | {r['compile_s']:.1f} | "
-            f"`{r['command']}` |"
+            f"| {r['device']} | {r['part']} | {r['num_envs']} | {r['resolution']} | "
+            f"{r['env_steps_per_s']:,.0f} | {r['images_per_s']:,.0f} | {r['bytes_per_env']} | "
+            f"{'-' if dev_b is None else f'{dev_b:,}'} | {r['compile_s']:.1f} | "
+            f"{r.get('cpu', '')} | {r.get('load_avg', '')} |"
         )
+    lines += [
+        "",
+        "## The floor: what one env-step costs against an H100",
+        "",
+        "XLA's cost analysis of one step (per environment, at the largest batch measured) and",
+        f"the rate the H100's limits would allow ({H100_FP32_FLOPS / 1e12:.0f} TFLOP/s fp32",
+        f"non-tensor, {H100_BANDWIDTH / 1e12:.0f} TB/s): max(FLOPs / peak, bytes / bandwidth).",
+        "",
+        "| device | part | res | envs | FLOP / env-step | bytes / env-step | floor env-steps/s "
+        "| measured | share of floor |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    best = {}
+    for r in rows:
+        key = (r["device"], r["part"], r["resolution"])
+        if key not in best or r["num_envs"] > best[key]["num_envs"]:
+            best[key] = r
+    for key in sorted(best):
+        r = best[key]
+        floor = r.get("h100_floor_env_steps_per_s") or 0.0
+        share = r["env_steps_per_s"] / floor if floor else 0.0
+        lines.append(
+            f"| {r['device']} | {r['part']} | {r['resolution']} | {r['num_envs']} | "
+            f"{r.get('flops_per_env_step', 0):,.0f} | "
+            f"{r.get('bytes_accessed_per_env_step', 0):,.0f} | {floor:,.0f} | "
+            f"{r['env_steps_per_s']:,.0f} | {share:.1%} |"
+        )
+    lines += [
+        "",
+        "Per env-step at 96 px the cameras cast 2 x 96 x 96 = 18,432 pixel rays but only",
+        "2 x 96 = 192 column rays in the plane: each column meets the walls once (a 2-D slab",
+        "test per wall box, ~25 FLOP), each pixel solves a height test per piece of furniture",
+        "(~15 FLOP) and is shaded (~150 FLOP: normal, texture lookup, pattern, two lights);",
+        "the images themselves are 55 KB per env-step. The physics is 3 MJX steps of a",
+        "3-DoF robot against a few contact slots (sphere-box and sphere-capsule tests, a",
+        "Newton solve with 4 iterations). Commands:",
+        "",
+    ]
+    lines += sorted({f"    {r['command']}" for r in rows})
     return "\n".join(lines) + "\n"
+
+
+def write(out: Path, rows: list[dict], old: list[dict], meta: dict) -> None:
+    keys = {(r["device"], r["part"], r["num_envs"], r["resolution"]) for r in rows}
+    merged = [
+        r
+        for r in old
+        if "part" in r and (r["device"], r["part"], r["num_envs"], r["resolution"]) not in keys
+    ] + rows
+    merged.sort(key=lambda r: (r["device"], r["part"], r["resolution"], r["num_envs"]))
+    doc = {"benchmark": "indoor_sim", "rows": merged, **meta}
+    _write_atomic(out.with_suffix(".json"), json.dumps(doc, indent=1) + "\n")
+    _write_atomic(out.with_suffix(".md"), markdown(merged))
+
+
+def plan(parts, resolutions, envs):
+    """(part, res, num_envs) in the order the target needs: full at the largest resolution
+    first, then physics (any resolution), then the rest; sizes ascending within each."""
+    order = []
+    res_desc = sorted(resolutions, reverse=True)
+    for part in sorted(parts, key=PARTS.index):
+        part_res = res_desc[:1] if part == "physics" else res_desc
+        for res in part_res:
+            order.append((part, res))
+    first = [o for o in order if o[0] == "full" and o[1] == res_desc[0]]
+    rest = [o for o in order if o not in first]
+    rest.sort(key=lambda o: (o[0] != "physics", -o[1], PARTS.index(o[0])))
+    return [(p, r, n) for p, r in first + rest for n in sorted(envs)]
 
 
 def main(argv=None) -> int:
@@ -126,70 +267,76 @@ def main(argv=None) -> int:
     parser.add_argument("--device-label", default="auto", help="device name for the rows")
     parser.add_argument("--envs", default="1,16,256", help="comma-separated env counts")
     parser.add_argument("--res", default="64,96", help="comma-separated square image sizes")
+    parser.add_argument("--parts", default="full,physics,render", help="of " + ",".join(PARTS))
     parser.add_argument("--scene", default="apartment_0", help="scene name or map YAML")
     parser.add_argument("--seconds", type=float, default=2.0, help="target length of a timed run")
     parser.add_argument("--repeats", type=int, default=2)
-    parser.add_argument("--budget-s", type=float, default=450.0, help="start no row after this")
+    parser.add_argument("--budget-s", type=float, default=450.0, help="start no row past this")
+    parser.add_argument("--skip-done", action="store_true", help="skip rows already written")
+    parser.add_argument("--commit", default=None, help="git commit (default: read from .git)")
     parser.add_argument("--out", default=str(RESULTS), help="output path without suffix")
     args = parser.parse_args(argv)
-
-    from sims.indoor import load_scene
 
     started = time.perf_counter()
     device = device_name(args.device_label)
     command = "python -m experiments.indoor_bench " + " ".join(
         argv if argv is not None else sys.argv[1:]
     )
-    commit = git_commit(Path(__file__).resolve().parents[1])
-    scene = load_scene(args.scene)
+    commit = args.commit or git_commit(Path(__file__).resolve().parents[1])
+    parts = [p for p in args.parts.split(",") if p]
+    bad = [p for p in parts if p not in PARTS]
+    if bad:
+        parser.error(f"unknown parts {bad} (of {PARTS})")
     envs = [int(v) for v in args.envs.split(",")]
     resolutions = [int(v) for v in args.res.split(",")]
     out = Path(args.out)
     json_path = out.with_suffix(".json")
     old = json.loads(json_path.read_text()).get("rows", []) if json_path.is_file() else []
-    rows = []
-    print(f"{'device':<28} {'envs':>6} {'res':>4} {'steps/s':>12} {'images/s':>12} {'compile':>8}")
-    # the target configuration (largest images, most environments) first, so that a run cut by
-    # the budget still measures it
-    for res in sorted(resolutions, reverse=True):
-        env = starts = None
-        for n in sorted(envs, reverse=True):
-            if time.perf_counter() - started > args.budget_s:
-                print(f"budget of {args.budget_s} s spent: skipping res {res}, {n} envs")
-                continue
-            try:
-                if env is None:
-                    env, starts = make_env(scene, res)
-                row = bench_row(env, starts, n, args.seconds, args.repeats)
-            except Exception as e:  # a row that fails (e.g. out of memory) must not lose the rest
-                print(f"res {res}, {n} envs failed: {type(e).__name__}: {str(e)[:300]}")
-                continue
-            row.update(
-                device=device,
-                scene=scene.name,
-                command=command,
-                commit=commit,
-                date=time.strftime("%Y-%m-%d %H:%M:%S"),
-            )
-            rows.append(row)
-            print(
-                f"{device[:28]:<28} {n:>6} {res:>4} {row['env_steps_per_s']:>12,.0f} "
-                f"{row['images_per_s']:>12,.0f} {row['compile_s']:>7.1f}s",
-                flush=True,
-            )
-    keys = {(r["device"], r["num_envs"], r["resolution"]) for r in rows}
-    merged = [r for r in old if (r["device"], r["num_envs"], r["resolution"]) not in keys] + rows
-    merged.sort(key=lambda r: (r["device"], r["resolution"], r["num_envs"]))
-    doc = {
-        "benchmark": "indoor_sim",
-        "rows": merged,
-        "command": command,
-        "commit": commit,
-        "device": device,
-        "wall_s": round(time.perf_counter() - started, 1),
-    }
-    _write_atomic(json_path, json.dumps(doc, indent=1) + "\n")
-    _write_atomic(out.with_suffix(".md"), markdown(merged))
+    done = {(r["device"], r.get("part"), r["num_envs"], r["resolution"]) for r in old}
+    meta = {"device": device, "cpu": cpu_model(), "commit": commit}
+    rows: list[dict] = []
+    worlds: dict[int, tuple] = {}
+    states: dict[tuple[int, int], object] = {}
+    cost_of: dict[str, float] = {}  # the last row's total seconds per part
+    print(f"{'part':<8} {'envs':>6} {'res':>4} {'env-steps/s':>12} {'images/s':>12} {'compile':>8}")
+    for part, res, n in plan(parts, resolutions, envs):
+        row_res = 0 if part == "physics" else res
+        if args.skip_done and (device, part, n, row_res) in done:
+            continue
+        elapsed = time.perf_counter() - started
+        expect = 1.5 * cost_of.get(part, 0.0)
+        if elapsed + expect > args.budget_s:
+            print(f"budget of {args.budget_s:.0f} s: skipping {part} {res} px, {n} envs")
+            continue
+        t_row = time.perf_counter()
+        try:
+            if res not in worlds:
+                worlds[res] = make_world(args.scene, res)
+            scene, world, params = worlds[res]
+            if (res, n) not in states:
+                states[(res, n)] = initial_states(world, params, n)
+            row = bench_row(world, params, states[(res, n)], part, n, args.seconds, args.repeats)
+        except Exception as e:  # a failed row (e.g. out of memory) must not lose the rest
+            print(f"{part} {res} px, {n} envs failed: {type(e).__name__}: {str(e)[:300]}")
+            continue
+        cost_of[part] = time.perf_counter() - t_row
+        row.update(
+            device=device,
+            scene=scene.name,
+            command=command,
+            commit=commit,
+            cpu=cpu_model(),
+            load_avg=round(os.getloadavg()[0], 2),
+            date=time.strftime("%Y-%m-%d %H:%M:%S"),
+        )
+        rows.append(row)
+        write(out, rows, old, {**meta, "wall_s": round(time.perf_counter() - started, 1)})
+        print(
+            f"{part:<8} {n:>6} {row['resolution']:>4} {row['env_steps_per_s']:>12,.0f} "
+            f"{row['images_per_s']:>12,.0f} {row['compile_s']:>7.1f}s",
+            flush=True,
+        )
+    write(out, rows, old, {**meta, "wall_s": round(time.perf_counter() - started, 1)})
     print(f"wrote {json_path} and {out.with_suffix('.md')}")
     return 0
 

@@ -170,3 +170,19 @@ def test_geodesic_field_matches_dijkstra():
     rr, cc = np.mgrid[0:40, 0:40]
     euclid = np.hypot(rr, cc)
     assert np.all(open_field <= euclid * 1.03 + 1e-4) and np.all(open_field >= euclid - 1e-4)
+
+
+def test_render_command_on_a_map_server_yaml(tmp_path):
+    """``o4a indoor render`` on a ROS map_server map (skipped without the shared floor plans)."""
+    from PIL import Image
+
+    from experiments import indoor as indoor_cli
+
+    yaml_path = FLOORPLANS / "wrs20_arena" / "map.yaml"
+    if not yaml_path.is_file():
+        pytest.skip(f"shared floor plan not found at {yaml_path}")
+    out = tmp_path / "arena.png"
+    args = ["render", "--scene", str(yaml_path), "--out", str(out), "--res", "8"]
+    assert indoor_cli.main(args) == 0
+    image = np.asarray(Image.open(out))
+    assert image.ndim == 3 and image.shape[2] == 3 and image.std() > 10

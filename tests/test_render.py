@@ -147,3 +147,47 @@ def test_cast_rays_bad_shapes():
         cast_rays(scene.geoms, jnp.zeros(3), jnp.zeros((4, 2)))
     with pytest.raises(ValueError, match="image size"):
         RenderConfig(height=0)
+
+
+def test_column_caster_matches_the_general_caster():
+    """The fast path of the indoor cameras and range sensor against ``cast_rays``: the same
+    geom index and depth per pixel on a procedural apartment (walls, furniture boxes, a round
+    table), cameras above and below the furniture tops."""
+    from sims.indoor import StackConfig, load_scene, stack_scenes
+    from sims.indoor.stack import prisms_of, scene_view
+    from sims.render.columns import cast_columns, cast_horizontal, horizontal_camera
+
+    arrays, _ = stack_scenes([load_scene("apartment_0")], StackConfig(goal_pool=1))
+    view = scene_view(arrays, 0, default_lighting())
+    prisms = prisms_of(arrays, 0)
+    free = np.argwhere(np.asarray(arrays.free[0]))
+    rng = np.random.default_rng(0)
+    cells = free[rng.choice(len(free), 6, replace=False)]
+    xy = np.asarray(arrays.origin[0]) + (cells[:, ::-1] + 0.5) * float(arrays.cell[0])
+    heights = np.array([1.25, 1.25, 1.25, 0.3, 0.6, 2.2], np.float32)
+    eyes = np.concatenate([xy, heights[:, None]], 1).astype(np.float32)
+    yaws = rng.uniform(-np.pi, np.pi, 6).astype(np.float32)
+    config = RenderConfig(height=17, width=16, max_dist=30.0, depth=True, segmentation=True)
+
+    def both(eye, yaw):
+        fast = cast_columns(prisms, eye, yaw, config)
+        dirs = camera_rays(eye, horizontal_camera(eye, yaw), config)
+        slow = cast_rays(view.geoms, eye, dirs, config.max_dist)
+        ang = yaw + jnp.linspace(-np.pi, np.pi, 24, endpoint=False)
+        flat = jnp.stack([jnp.cos(ang), jnp.sin(ang)], -1)
+        ranges = cast_horizontal(prisms, eye, flat)
+        ranges_slow = cast_rays(view.geoms, eye, jnp.concatenate([flat, 0 * flat[:, :1]], -1))
+        return fast, slow, ranges, ranges_slow
+
+    fast, slow, ranges, ranges_slow = jax.jit(jax.vmap(both))(jnp.asarray(eyes), jnp.asarray(yaws))
+    agree = np.asarray(fast.index) == np.asarray(slow.index)
+    assert agree.mean() >= PIXEL_AGREEMENT, f"only {agree.mean():.4f} of pixels agree"
+    hit = agree & (np.asarray(slow.index) >= 0)
+    np.testing.assert_allclose(
+        np.asarray(fast.dist)[hit], np.asarray(slow.dist)[hit], rtol=DEPTH_RTOL, atol=1e-4
+    )
+    seen = {int(k) for k in np.unique(np.asarray(slow.index)) if k >= 0}
+    furniture = {int(k) for k in np.asarray(prisms.objects.index) if k >= 0}
+    assert len(seen) >= 6 and seen & furniture, "the views should see walls and furniture"
+    np.testing.assert_array_equal(np.asarray(ranges.index), np.asarray(ranges_slow.index))
+    np.testing.assert_allclose(ranges.dist, ranges_slow.dist, rtol=DEPTH_RTOL)

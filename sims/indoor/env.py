@@ -194,6 +194,13 @@ class IndoorWorld:
         self, key: jax.Array | None, state: RobotState, action: jax.Array, params: IndoorParams
     ) -> RobotState:
         """One discrete action (int in [0, 4)); the physics is deterministic (``key`` unused)."""
+        return self.sense(self.physics_step(key, state, action, params), params)
+
+    def physics_step(
+        self, key: jax.Array | None, state: RobotState, action: jax.Array, params: IndoorParams
+    ) -> RobotState:
+        """``step`` without the sensors (range, A_free keep their last values): the physics
+        alone, for benchmarks and for rollouts that sense less often than they act."""
         del key
         action = jnp.reshape(jnp.asarray(action), ()).astype(jnp.int32)
         v, omega = self.robot.command(action, params.robot)
@@ -207,7 +214,7 @@ class IndoorWorld:
         r = params.robot
         v = jnp.clip(command[0], -r.max_speed, r.max_speed)
         omega = jnp.clip(command[1], -r.max_turn_rate, r.max_turn_rate)
-        return self._drive(state, v, omega, params)
+        return self.sense(self._drive(state, v, omega, params), params)
 
     def observe(self, state: RobotState, params: IndoorParams) -> jax.Array:
         """(K, H, W, 3) uint8 images of the cameras at the robot's pose."""
@@ -317,14 +324,13 @@ class IndoorWorld:
         data, touched, moved = self.robot.drive(
             model, state.data, v, omega, params.robot.allow_sliding
         )
-        state = state.replace(
+        return state.replace(
             data=data,
             t=state.t + 1,
             collided=touched,
             collisions=state.collisions + touched.astype(jnp.int32),
             path_length=state.path_length + moved,
         )
-        return self.sense(state, params)
 
     def state_bytes(self, params: IndoorParams) -> int:
         """Bytes of one environment's state."""
