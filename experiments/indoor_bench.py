@@ -15,13 +15,15 @@ actions (STOP excluded so the robots keep moving) on a procedural apartment:
 - ``render``: ``observe`` (front + back cameras) at poses turned every iteration, no physics;
 - ``full``: ``step`` (physics, 16-ray range sensor, A_free) then ``observe``.
 
-Compile time is measured apart (ahead-of-time ``lower().compile()``); steady state is the best
-of ``--repeats`` timed runs of about ``--seconds`` each. ``bytes_per_env`` is the world state of
-one environment; ``device_bytes_per_env`` the compiled program's arguments, outputs and
-temporaries divided by the environments (XLA's memory analysis); ``flops_per_env_step`` and
-``bytes_accessed_per_env_step`` come from XLA's cost analysis of one step. Rows run in the
-order the target needs (full 96 px first, sizes ascending within a part); a row whose expected
-cost would overrun ``--budget-s`` is skipped and the results written so far stay.
+Compile time is measured apart (ahead-of-time ``lower().compile()``, one compile per row: the
+step count is an argument of the loop); steady state is the best of ``--repeats`` timed runs of
+about ``--seconds`` each. ``bytes_per_env`` is the world state of one environment;
+``device_bytes_per_env`` the compiled program's arguments, outputs and temporaries divided by
+the environments (XLA's memory analysis); ``flops_per_env_step`` and
+``bytes_accessed_per_env_step`` come from XLA's cost analysis of one step's HLO (before fusion:
+an upper bound on the bytes a fused GPU program moves; MJX's solver loops are counted once).
+Rows run in the order the target needs (full 96 px first, sizes ascending within a part); a row
+whose expected cost would overrun ``--budget-s`` is skipped and the results written so far stay.
 """
 
 from __future__ import annotations
@@ -103,7 +105,9 @@ def program(world, part: str, num_envs: int):
     return body, run
 
 
-def bench_row(world, params, states, part: str, num_envs: int, seconds: float, repeats: int):
+def bench_row(
+    world, params, states, part: str, num_envs: int, seconds: float, repeats: int, analyse: bool
+):
     cfg = world.config
     cams = len(cfg.cameras)
     obs0 = jnp.zeros((num_envs,) + (cams, cfg.image.height, cfg.image.width, 3), jnp.uint8)
@@ -112,26 +116,23 @@ def bench_row(world, params, states, part: str, num_envs: int, seconds: float, r
     carry = (states, obs0)
     body, run = program(world, part, num_envs)
     key = jax.random.key(1)
+    cost = {}
+    if analyse:  # XLA's cost analysis of one compiled (fused) step
+        cost = jax.jit(body).lower(carry, key, params).compile().cost_analysis() or {}
+        cost = cost[0] if isinstance(cost, list | tuple) else cost
+    # one compile: the step count is an argument of the loop
     t0 = time.perf_counter()
-    compiled = jax.jit(run, static_argnums=3).lower(carry, key, params, 1).compile()
-    compile_one_s = time.perf_counter() - t0
-    # one-step cost and memory (XLA's analyses of the one-step program)
-    cost = compiled.cost_analysis()
-    cost = cost[0] if isinstance(cost, list | tuple) else cost
+    compiled = jax.jit(run).lower(carry, key, params, 1).compile()
+    compile_s = time.perf_counter() - t0
     mem = compiled.memory_analysis()
-    # the timed program: sized from one warm call of the one-step program
     t0 = time.perf_counter()
-    carry = jax.block_until_ready(compiled(carry, key, params))
-    per_step = max(time.perf_counter() - t0, 1e-6)
-    num_steps = int(min(500, max(3, math.ceil(seconds / per_step))))
-    t0 = time.perf_counter()
-    timed = jax.jit(run, static_argnums=3).lower(carry, key, params, num_steps).compile()
-    compile_s = compile_one_s + time.perf_counter() - t0
-    carry = jax.block_until_ready(timed(carry, key, params))  # warm-up
+    carry = jax.block_until_ready(compiled(carry, key, params, 2))  # warm-up, sizes the run
+    per_step = max((time.perf_counter() - t0) / 2, 1e-6)
+    num_steps = int(min(1000, max(3, math.ceil(seconds / per_step))))
     best = math.inf
     for r in range(repeats):
         t0 = time.perf_counter()
-        carry = jax.block_until_ready(timed(carry, jax.random.key(2 + r), params))
+        carry = jax.block_until_ready(compiled(carry, jax.random.key(2 + r), params, num_steps))
         best = min(best, time.perf_counter() - t0)
     rate = num_envs * num_steps / best
     device_bytes = None
@@ -139,9 +140,14 @@ def bench_row(world, params, states, part: str, num_envs: int, seconds: float, r
         device_bytes = (
             mem.argument_size_in_bytes + mem.output_size_in_bytes + mem.temp_size_in_bytes
         )
-    flops = float(cost.get("flops", 0.0)) if cost else 0.0
-    accessed = float(cost.get("bytes accessed", 0.0)) if cost else 0.0
+    flops = float(cost.get("flops", 0.0))
+    accessed = float(cost.get("bytes accessed", 0.0))
     floor_rate = num_envs / max(flops / H100_FP32_FLOPS, accessed / H100_BANDWIDTH, 1e-30)
+    analysed = {
+        "flops_per_env_step": round(flops / num_envs, 1),
+        "bytes_accessed_per_env_step": round(accessed / num_envs, 1),
+        "h100_floor_env_steps_per_s": round(floor_rate, 1),
+    }
     state = carry[0]
     return {
         "part": part,
@@ -155,9 +161,7 @@ def bench_row(world, params, states, part: str, num_envs: int, seconds: float, r
         "compile_s": round(compile_s, 2),
         "steps_timed": num_steps,
         "seconds_timed": round(best, 3),
-        "flops_per_env_step": round(flops / num_envs, 1),
-        "bytes_accessed_per_env_step": round(accessed / num_envs, 1),
-        "h100_floor_env_steps_per_s": round(floor_rate, 1),
+        **(analysed if analyse else {}),
         "substeps": cfg.substeps,
         "contact_slots": [world.robot.box_slots, world.robot.cylinder_slots],
         "range_rays": cfg.num_range_rays,
@@ -196,7 +200,8 @@ def markdown(rows: list[dict]) -> str:
         "",
         "## The floor: what one env-step costs against an H100",
         "",
-        "XLA's cost analysis of one step (per environment, at the largest batch measured) and",
+        "XLA's cost analysis of one compiled step (per environment, at the first batch of at",
+        "least 256 environments; MJX's solver loops counted once, so physics is undercounted) and",
         f"the rate the H100's limits would allow ({H100_FP32_FLOPS / 1e12:.0f} TFLOP/s fp32",
         f"non-tensor, {H100_BANDWIDTH / 1e12:.0f} TB/s): max(FLOPs / peak, bytes / bandwidth).",
         "",
@@ -207,7 +212,7 @@ def markdown(rows: list[dict]) -> str:
     best = {}
     for r in rows:
         key = (r["device"], r["part"], r["resolution"])
-        if key not in best or r["num_envs"] > best[key]["num_envs"]:
+        if "flops_per_env_step" in r:
             best[key] = r
     for key in sorted(best):
         r = best[key]
@@ -221,13 +226,20 @@ def markdown(rows: list[dict]) -> str:
         )
     lines += [
         "",
-        "Per env-step at 96 px the cameras cast 2 x 96 x 96 = 18,432 pixel rays but only",
+        "By hand, per env-step at 96 px: the cameras cast 2 x 96 x 96 = 18,432 pixel rays but only",
         "2 x 96 = 192 column rays in the plane: each column meets the walls once (a 2-D slab",
         "test per wall box, ~25 FLOP), each pixel solves a height test per piece of furniture",
         "(~15 FLOP) and is shaded (~150 FLOP: normal, texture lookup, pattern, two lights);",
-        "the images themselves are 55 KB per env-step. The physics is 3 MJX steps of a",
-        "3-DoF robot against a few contact slots (sphere-box and sphere-capsule tests, a",
-        "Newton solve with 4 iterations). Commands:",
+        "the images themselves are 55 KB per env-step. That is about 6.6 MFLOP and 55-130 KB",
+        "(output, texels) per env-step: on an H100 a compute floor of ~9 M env-steps/s and a",
+        "memory floor of ~25-50 M, far above the target. The physics is 3 MJX steps of a",
+        "3-DoF robot against a few contact slots (5 box and 1 capsule slot on apartment_0:",
+        "sphere-box and sphere-capsule tests, a Newton solve with 4 iterations): some 20-40",
+        "kFLOP but hundreds of small kernels per step, each reading and writing parts of the",
+        "2.7 KB MJX data, so it is bound by kernel count and memory round trips, not FLOPs;",
+        "one scratch MJX planar robot ran 1.55 M physics steps/s at 8,192 envs (REFERENCE.md),",
+        "i.e. about 0.5 M actions/s at 3 steps each: the physics is the part that bounds the",
+        "full step. Commands:",
         "",
     ]
     lines += sorted({f"    {r['command']}" for r in rows})
@@ -296,8 +308,9 @@ def main(argv=None) -> int:
     meta = {"device": device, "cpu": cpu_model(), "commit": commit}
     rows: list[dict] = []
     worlds: dict[int, tuple] = {}
-    states: dict[tuple[int, int], object] = {}
+    states: dict[str, object] = {}
     cost_of: dict[str, float] = {}  # the last row's total seconds per part
+    analysed: set[tuple[str, int]] = set()  # (part, res) with a cost analysis
     print(f"{'part':<8} {'envs':>6} {'res':>4} {'env-steps/s':>12} {'images/s':>12} {'compile':>8}")
     for part, res, n in plan(parts, resolutions, envs):
         row_res = 0 if part == "physics" else res
@@ -313,9 +326,12 @@ def main(argv=None) -> int:
             if res not in worlds:
                 worlds[res] = make_world(args.scene, res)
             scene, world, params = worlds[res]
-            if (res, n) not in states:
-                states[(res, n)] = initial_states(world, params, n)
-            row = bench_row(world, params, states[(res, n)], part, n, args.seconds, args.repeats)
+            if "all" not in states:  # one reset of the most environments, sliced for fewer
+                states["all"] = initial_states(world, params, max(envs))
+            batch = jax.tree.map(lambda x, n=n: x[:n], states["all"])
+            analyse = (part, res) not in analysed and (n >= 256 or n == max(envs))
+            row = bench_row(world, params, batch, part, n, args.seconds, args.repeats, analyse)
+            analysed |= {(part, res)} if analyse else set()
         except Exception as e:  # a failed row (e.g. out of memory) must not lose the rest
             print(f"{part} {res} px, {n} envs failed: {type(e).__name__}: {str(e)[:300]}")
             continue

@@ -94,8 +94,7 @@ def test_objects_are_labelled():
     env = DuckietownEnv("loop_obstacles", DuckietownConfig(height=48, width=64))
     duck = next(o for o in env.town.tmap.objects if o.name == "duckie1")
     pose = jnp.array([duck.x + 0.25, duck.y, math.pi])  # facing the duckie from 25 cm
-    state = jax.jit(env.world.reset_at)(pose, env.params)
-    label = np.asarray(jax.jit(env.world.camera)(state, env.params).label)
+    label = np.asarray(jax.jit(env.world.camera_at)(pose, 0, env.params).label)
     assert (label == DUCKIE).sum() > 10
     assert bool(
         collides(env.town.footprints, jnp.array([duck.x + 0.05, duck.y, 0.0]), (0.18, 0.15))
@@ -127,8 +126,7 @@ def test_hsv_detects_both_lines_and_estimates_offset():
 
     @jax.jit
     def detect(lateral):
-        pose = lane_pose(env.lanes, 1.5, 1.0, lateral)
-        frame = world.camera(world.reset_at(pose, params), params)
+        frame = world.camera_at(lane_pose(env.lanes, 1.5, 1.0, lateral), 0, params)
         seg = detect_edges(frame.rgb, config.detector)
         _, _, d_phi = lane_following_step(init_belief(config), frame.rgb, config)
         return seg.white.sum(), seg.yellow.sum(), d_phi[0]

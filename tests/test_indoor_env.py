@@ -40,8 +40,8 @@ def drive(rows, params=None):
     scenes = jnp.asarray([r[0] for r in rows], jnp.int32)
     goal = Goal(scene=scenes, index=jnp.zeros(BATCH, jnp.int32), yaw=jnp.zeros(BATCH))
     acts = jnp.asarray([list(r[2]) + [S] * (STEPS - len(r[2])) for r in rows], jnp.int32)
-    first, states, _ = rollout(world)(Start(pose=poses, goal=goal), acts, p)
-    return first, states
+    out = rollout(world)(Start(pose=poses, goal=goal), goal, acts, p)
+    return out.first, out.states
 
 
 def qpos(states, row):
@@ -100,7 +100,8 @@ def test_one_vmap_sweeps_scenes_and_robot_parameters():
         yaw=jnp.zeros(BATCH),
     )
     acts = jnp.full((BATCH, STEPS), S, jnp.int32).at[:, 0].set(F)
-    _, states, obs = rollout(world)(Start(pose=poses, goal=goal), acts, swept)
+    out = rollout(world)(Start(pose=poses, goal=goal), goal, acts, swept)
+    states, obs = out.states, out.obs
     moved = np.asarray(states.data.qpos[:, 0, 0] - poses[:, 0])
     np.testing.assert_allclose(moved, np.asarray(forward), atol=1e-4)
     assert not np.array_equal(np.asarray(obs[0]), np.asarray(obs[1]))  # two scenes
@@ -109,14 +110,14 @@ def test_one_vmap_sweeps_scenes_and_robot_parameters():
 
 def test_state_is_a_few_kb_and_holds_no_scene():
     world, params = indoor()
-    size = world.state_bytes(params)
-    assert physics_bytes(world) <= size <= 4096
     start = Start(
         pose=jnp.zeros(3), goal=Goal(scene=jnp.int32(0), index=jnp.int32(0), yaw=jnp.float32(0))
     )
-    shapes = {x.shape for x in jax.tree.leaves(jax.eval_shape(world.reset_to, start, params))}
+    leaves = jax.tree.leaves(jax.eval_shape(world.reset_to, start, params))
+    size = sum(x.size * x.dtype.itemsize for x in leaves)
+    assert size == world.state_bytes(params) and physics_bytes(world) <= size <= 4096
     grid = params.scenes.free.shape[1:]
-    assert not any(s[-2:] == grid for s in shapes), "a grid in the state"
+    assert not any(x.shape[-2:] == grid for x in leaves), "a grid in the state"
 
 
 def test_brax_wrappers():
@@ -163,8 +164,9 @@ def test_evaluate_an_agent_on_difficulty_bins():
     world, params = indoor()
     # the thesis's bins where the tiny scenes allow them; goals within 1 m succeed at once
     near = world.sample_episodes(jax.random.key(0), 4, params, 0.0, 0.9)
-    easy = world.sample_episodes(jax.random.key(1), 4, params, 1.5, 3.0)
-    medium = world.sample_episodes(jax.random.key(2), 4, params, 3.0, 5.0)
+    bins = world.sample_difficulty(jax.random.key(1), 4, params)
+    assert {"easy", "medium"} <= set(bins) and "very_hard" not in bins  # 5 m rooms
+    easy, medium = bins["easy"], bins["medium"]
     with pytest.raises(ValueError, match=r"\[10.0, inf\]"):
         world.sample_episodes(jax.random.key(3), 4, params, 10.0, None)
     starts, goals = jax.tree.map(lambda *x: jnp.concatenate(x), near, easy, medium)

@@ -6,43 +6,37 @@ import numpy as np
 import pytest
 
 from sims import physics
-from sims.indoor import RobotSpec, robot_xml
+from sims.indoor import FORWARD, STOP, Goal, RobotSpec, Start, robot_xml
+from tests.world_cases import BATCH, STEPS, batched, indoor, rollout
 
 pytestmark = pytest.mark.usefixtures("allow_rank_promotion")  # MJX promotes ranks
 
 
 def test_in_contact_agrees_with_mjx_contacts():
     """``in_contact`` (public ``qfrc_constraint``) against the penetration depths MJX keeps in
-    the private ``Data._impl.contact``: if that field moves, this test says so."""
-    spec = RobotSpec()
-    _, model = physics.load_model(robot_xml(spec, box_slots=1, cylinder_slots=1))
-    # a wall whose face is at x = 1.0 in slot 0; the capsule slot stays parked
-    wall = physics.with_geoms(
-        model,
-        np.array([0]),
-        jnp.array([[1.1, 0.0, 1.0]]),
-        jnp.array([[0.1, 2.0, 1.0]]),
-        jnp.array([[1.0, 0.0, 0.0, 0.0]]),
+    the private ``Data._impl.contact`` of the data after each action (its last physics step):
+    if that field moves, this test says so."""
+    world, params = indoor()
+    poses = jnp.asarray(
+        [[4.5, 1.75, 0.0], [3.5, 2.1, -np.pi / 2], [1.5, 1.75, 0.0], [5.0, 2.5, 0.4]]
     )
-    data = physics.init_data(wall, jnp.array([0.5, 0.0, 0.0]))
-
-    def substep(d, _):
-        d, touched = physics.step(wall, d, jnp.array([1.5, 0.0, 0.0]), 1)
-        impl = getattr(d, "_impl", None)
-        contact = getattr(impl, "contact", None)
-        if contact is None or not hasattr(contact, "dist"):
-            raise AssertionError(
-                "MJX moved its contact list (Data._impl.contact.dist): re-check "
-                "sims.physics.in_contact against the new location"
-            )
-        return d, (touched, jnp.min(contact.dist), d.qpos[0])
-
-    _, (touched, depth, x) = jax.jit(lambda d: jax.lax.scan(substep, d, None, length=12))(data)
-    touched, depth, x = np.asarray(touched), np.asarray(depth), np.asarray(x)
-    assert not touched[0] and touched[-1], (touched, x)
+    goal = Goal(
+        scene=jnp.zeros(BATCH, jnp.int32), index=jnp.zeros(BATCH, jnp.int32), yaw=jnp.zeros(BATCH)
+    )
+    actions = jnp.full((BATCH, STEPS), FORWARD).at[2].set(STOP)
+    states = rollout(world)(Start(pose=poses, goal=goal), goal, actions, batched(params)).states
+    impl = getattr(states.data, "_impl", None)
+    contact = getattr(impl, "contact", None)
+    if contact is None or not hasattr(contact, "dist"):
+        raise AssertionError(
+            "MJX moved its contact list (Data._impl.contact.dist): re-check "
+            "sims.physics.in_contact against the new location"
+        )
+    force = np.asarray(jax.vmap(jax.vmap(physics.in_contact))(states.data))  # (B, T)
+    depth = np.asarray(contact.dist).min(-1)
     # a pushing contact is a penetrating one (the slot model has no other constraint)
-    np.testing.assert_array_equal(touched, depth < 0)
-    assert 1.0 - spec.radius - 0.05 < x[-1] < 1.0 - spec.radius + 0.05
+    np.testing.assert_array_equal(force, depth < 0)
+    assert force[0].any() and force[1].any() and not force[2].any()
 
 
 def test_with_geoms_sets_slots_and_bounds():

@@ -17,6 +17,7 @@ from sims.render import (
     empty_maps,
     geoms_from_model,
     look_at,
+    pixel_directions,
     render,
 )
 
@@ -104,11 +105,13 @@ def test_cylinders_match_mj_ray():
     mm, md, _, _, scene = _scene(random_scene_xml(3, with_cylinders=True))
     assert (mm.geom_type == mujoco.mjtGeom.mjGEOM_CYLINDER).any()
     eyes, mats = random_cameras(7, 3)
+    frames = jax.jit(jax.vmap(render, in_axes=(None, 0, 0, None)), static_argnums=3)(
+        scene, eyes, mats, CONFIG
+    )
     agree, total = 0, 0
-    for eye, mat in zip(eyes, mats, strict=True):
-        frame = render(scene, eye, mat, CONFIG)
-        dirs = np.asarray(camera_rays(jnp.asarray(eye), jnp.asarray(mat), CONFIG), np.float64)
-        idx = np.asarray(frame.geom).ravel()
+    for c, (eye, mat) in enumerate(zip(eyes, mats, strict=True)):
+        dirs = np.asarray(pixel_directions(CONFIG), np.float64) @ mat.T.astype(np.float64)
+        idx = np.asarray(frames.geom[c]).ravel()
         ours = np.where(idx >= 0, np.asarray(scene.geoms.model_id)[np.maximum(idx, 0)], -1)
         geomid = np.zeros(1, np.int32)
         for k, v in enumerate(dirs):
@@ -126,7 +129,8 @@ def test_shading_depth_and_labels():
     _, _, _, _, scene = _scene(xml)
     cfg = RenderConfig(height=8, width=12, hfov_deg=90.0, depth=True, segmentation=True)
     mat = look_at([0, 0, 1], [1, 0, 1])
-    frame = render(scene, np.array([0, 0, 1.0], np.float32), mat, cfg)
+    draw = jax.jit(render, static_argnums=3)
+    frame = draw(scene, np.array([0, 0, 1.0], np.float32), mat, cfg)
     assert frame.rgb.shape == (8, 12, 3) and frame.depth.shape == (8, 12)
     centre = frame.depth[4, 6]
     assert abs(float(centre) - 2.9) < 0.05  # the box's front face is at x = 2.9
@@ -137,7 +141,7 @@ def test_shading_depth_and_labels():
     geoms = scene.geoms.replace(
         pattern=jnp.array([PATTERN_CHECKER, 0]), pattern_scale=jnp.array([0.25, 1.0])
     )
-    frame2 = render(scene.replace(geoms=geoms), np.array([0, 0, 1.0], np.float32), mat, cfg)
+    frame2 = draw(scene.replace(geoms=geoms), np.array([0, 0, 1.0], np.float32), mat, cfg)
     assert len(np.unique(np.asarray(frame2.rgb)[7].reshape(-1, 3), axis=0)) > 1
 
 
@@ -155,7 +159,7 @@ def test_column_caster_matches_the_general_caster():
     table), cameras above and below the furniture tops."""
     from sims.indoor import StackConfig, load_scene, stack_scenes
     from sims.indoor.stack import prisms_of, scene_view
-    from sims.render.columns import cast_columns, cast_horizontal, horizontal_camera
+    from sims.render.columns import cast_columns, cast_horizontal, horizontal_camera, render_columns
 
     arrays, _ = stack_scenes([load_scene("apartment_0")], StackConfig(goal_pool=1))
     view = scene_view(arrays, 0, default_lighting())
@@ -177,9 +181,12 @@ def test_column_caster_matches_the_general_caster():
         flat = jnp.stack([jnp.cos(ang), jnp.sin(ang)], -1)
         ranges = cast_horizontal(prisms, eye, flat)
         ranges_slow = cast_rays(view.geoms, eye, jnp.concatenate([flat, 0 * flat[:, :1]], -1))
-        return fast, slow, ranges, ranges_slow
+        rgb = render_columns(view, prisms, eye, yaw, config).rgb
+        rgb_slow = render(view, eye, horizontal_camera(eye, yaw), config).rgb
+        return fast, slow, ranges, ranges_slow, rgb, rgb_slow
 
-    fast, slow, ranges, ranges_slow = jax.jit(jax.vmap(both))(jnp.asarray(eyes), jnp.asarray(yaws))
+    eyes, yaws = jnp.asarray(eyes), jnp.asarray(yaws)
+    fast, slow, ranges, ranges_slow, rgb, rgb_slow = jax.jit(jax.vmap(both))(eyes, yaws)
     agree = np.asarray(fast.index) == np.asarray(slow.index)
     assert agree.mean() >= PIXEL_AGREEMENT, f"only {agree.mean():.4f} of pixels agree"
     hit = agree & (np.asarray(slow.index) >= 0)
@@ -189,5 +196,8 @@ def test_column_caster_matches_the_general_caster():
     seen = {int(k) for k in np.unique(np.asarray(slow.index)) if k >= 0}
     furniture = {int(k) for k in np.asarray(prisms.objects.index) if k >= 0}
     assert len(seen) >= 6 and seen & furniture, "the views should see walls and furniture"
+    # the same shading from analytic normals: colours agree to a rounding step
+    diff = np.abs(np.asarray(rgb, int) - np.asarray(rgb_slow, int)).max(-1)
+    assert (diff <= 1).mean() >= PIXEL_AGREEMENT, f"{(diff <= 1).mean():.4f} of colours agree"
     np.testing.assert_array_equal(np.asarray(ranges.index), np.asarray(ranges_slow.index))
     np.testing.assert_allclose(ranges.dist, ranges_slow.dist, rtol=DEPTH_RTOL)

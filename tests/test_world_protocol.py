@@ -26,11 +26,18 @@ def test_world_contract(name):
     run = rollout(world)  # traced at most once (chex.assert_max_traces) for both scenes
     views = []
     for scene in (0, 1):
-        params, starts = scene_case(name, scene, jax.random.key(scene))
+        params, (starts, goals) = scene_case(name, scene, jax.random.key(scene))
         actions = jax.random.randint(jax.random.key(7 + scene), (BATCH, STEPS), 0, num_actions)
-        first, states, obs = run(starts, actions, batched(params))
+        out = run(starts, goals, actions, batched(params))
+        states, obs, goal_obs, dist = (
+            out.states,
+            out.obs,
+            out.goal_obs,
+            out.geodesic,
+        )
         assert obs.dtype == jnp.uint8 and obs.shape[:2] == (BATCH, world.num_cameras)
         assert obs.ndim == 5 and obs.shape[-1] == 3
+        assert goal_obs.shape == obs.shape and goal_obs.dtype == jnp.uint8
         pose = jax.vmap(jax.vmap(world.pose, (0, None)), (0, None))(states, params)
         chex.assert_shape(pose, (BATCH, STEPS, 3))
         assert np.isfinite(np.asarray(pose)).all()
@@ -39,27 +46,24 @@ def test_world_contract(name):
         assert np.asarray(free[..., world.stop_action]).all()
         hits = np.asarray(jax.vmap(jax.vmap(world.collisions))(states))
         assert (hits >= 0).all() and (np.diff(hits, axis=1) >= 0).all()
-        goals = starts if name == "maze" else starts.goal
-        dist = jax.vmap(world.geodesic, (0, 0, None))(first, goals, params)
         assert np.isfinite(np.asarray(dist)).all() and (np.asarray(dist) >= 0).all()
-        goal_obs = jax.vmap(world.goal_observation, (0, None))(goals, params)
-        assert goal_obs.shape == obs.shape and goal_obs.dtype == jnp.uint8
         views.append(np.asarray(obs))
     assert not np.array_equal(views[0], views[1]), "two scenes should look different"
 
 
 @pytest.mark.parametrize("name", list(WORLDS))
 def test_reset_is_deterministic_per_key_and_small(name):
-    world, params = WORLDS[name]()
-    if name == "maze":
-        params = jax.tree.map(lambda x: x[0], params)
-    reset = jax.jit(jax.vmap(world.reset, (0, None)))
+    world, _ = WORLDS[name]()
+    params, (starts, goals) = scene_case(name, 0, jax.random.key(0))
+    actions = jnp.zeros((BATCH, STEPS), jnp.int32)
+    run = rollout(world)  # the compile of the contract test
     keys = jax.random.split(jax.random.key(3), BATCH)
-    a, b = reset(keys, params), reset(keys, params)
+    a = run(starts, goals, actions, batched(params), keys).reset
+    b = run(starts, goals, actions, batched(params), keys).reset
     chex.assert_trees_all_equal(a, b)
-    c = reset(jax.random.split(jax.random.key(4), BATCH), params)
+    c = run(starts, goals, actions, batched(params), jax.random.split(jax.random.key(4), BATCH))
     pose = jax.vmap(world.pose, (0, None))
-    assert not np.array_equal(np.asarray(pose(a, params)), np.asarray(pose(c, params)))
+    assert not np.array_equal(np.asarray(pose(a, params)), np.asarray(pose(c.reset, params)))
     one = jax.tree.map(lambda x: x[0], a)
     size = sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(one))
     assert size <= MAX_STATE_BYTES, f"{name}: {size} bytes of state per environment"

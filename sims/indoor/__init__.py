@@ -18,7 +18,7 @@ from sims.indoor.env import (
     make_indoor,
     randomize_appearance,
 )
-from sims.indoor.episodes import Goal, GoalTable, Start
+from sims.indoor.episodes import DIFFICULTY_BINS, Goal, GoalTable, Start
 from sims.indoor.explore import ExploreConfig, explore, make_rollout, write_exploration
 from sims.indoor.floorplan import (
     FREE,
@@ -62,6 +62,7 @@ from sims.indoor.stack import Appearance, SceneArrays, StackConfig, stack_scenes
 __all__ = [
     "ACTION_NAMES",
     "CAMERA_YAWS",
+    "DIFFICULTY_BINS",
     "FORWARD",
     "FREE",
     "ROTATE_LEFT",

@@ -259,6 +259,24 @@ class IndoorWorld:
         )
         return starts, starts.goal
 
+    def sample_difficulty(
+        self,
+        key: jax.Array,
+        num: int,
+        params: IndoorParams,
+        bins: dict[str, tuple[float, float | None]] = episodes.DIFFICULTY_BINS,
+        scenes: Sequence[int] | None = None,
+    ) -> dict[str, tuple[Start, Goal]]:
+        """``num`` episodes per difficulty bin (default: the thesis's 1.5-3 / 3-5 / 5-10 /
+        > 10 m), keyed by bin name; bins the scenes are too small for are left out."""
+        out = {}
+        for k, (name, (lo, hi)) in zip(jax.random.split(key, len(bins)), bins.items(), strict=True):
+            try:
+                out[name] = self.sample_episodes(k, num, params, lo, hi, scenes)
+            except ValueError:
+                continue
+        return out
+
     def goal_pose(self, goal: Goal, params: IndoorParams) -> jax.Array:
         """(3,) the pose the goal image is taken at."""
         sc = params.scenes
@@ -459,4 +477,4 @@ class IndoorBraxEnv(BraxEnv):
 
 def physics_bytes(world: IndoorWorld) -> int:
     """Bytes of the robot's MJX data alone (the largest part of a state)."""
-    return physics.data_bytes(world.robot.init_data(jnp.zeros(3)))
+    return physics.data_bytes(jax.eval_shape(world.robot.init_data, jnp.zeros(3)))

@@ -21,6 +21,14 @@ from flax import struct
 
 from sims.indoor.geodesic import descent_with, lookup_with
 
+# the thesis's difficulty bins (4.3.2.4): geodesic start-goal distance, metres (None: no bound)
+DIFFICULTY_BINS = {
+    "easy": (1.5, 3.0),
+    "medium": (3.0, 5.0),
+    "hard": (5.0, 10.0),
+    "very_hard": (10.0, None),
+}
+
 
 @struct.dataclass
 class Goal:

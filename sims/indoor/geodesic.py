@@ -6,8 +6,11 @@ grid graph with 16 neighbours (the 8 king moves and the 8 knight moves, each all
 the cells it crosses are free), which are within about 3% of Euclidean lengths; the 8-neighbour
 graph of the usual grid Dijkstra overestimates by up to 8%.
 
-``distance_field`` runs on the device (a min-plus relaxation until nothing changes, vmappable);
-``dijkstra`` is its host oracle (scipy). Never an input to agents.
+``geodesic_fields`` computes the fields of many goals at once on the host (scipy Dijkstra; the
+worlds' goal tables); ``distance_field`` runs on the device (a min-plus relaxation until nothing
+changes, vmappable), ``dijkstra`` is its host oracle. ``lookup_with`` / ``descent_with`` read a
+field through an accessor at a few cells, so a field in a stacked table is never copied. Never
+an input to agents.
 """
 
 from __future__ import annotations

@@ -83,7 +83,9 @@ def pixel_directions(config: RenderConfig) -> np.ndarray:
 def camera_rays(cam_pos: jax.Array, cam_mat: jax.Array, config: RenderConfig) -> jax.Array:
     """(H * W, 3) world-frame unit directions of a camera at ``cam_pos`` with rotation (3, 3)."""
     d = jnp.asarray(pixel_directions(config))
-    return d @ cam_mat.T
+    # d @ cam_mat.T written elementwise (fusible; no 3x3 matrix product kernel)
+    cols = cam_mat.T[None]  # (1, 3, 3): row k is camera axis k in the world
+    return d[:, 0:1] * cols[:, 0] + d[:, 1:2] * cols[:, 1] + d[:, 2:3] * cols[:, 2]
 
 
 def _pattern_mix(code: jax.Array, point: jax.Array, scale: jax.Array) -> jax.Array:
@@ -111,36 +113,48 @@ def _pattern_mix(code: jax.Array, point: jax.Array, scale: jax.Array) -> jax.Arr
     return mix.astype(jnp.float32)
 
 
-def _map_cells(scene: RenderScene, hits: RayHits, origin: jax.Array, dirs: jax.Array):
-    """(texture (R,), row (R,), col (R,)) of the world-map cell each hit samples."""
-    g = scene.geoms
-    tex = g.texture[jnp.maximum(hits.index, 0)]
-    dist = jnp.where(hits.index >= 0, hits.dist, 0.0)
+def map_cells(scene: RenderScene, index: jax.Array, probe: jax.Array):
+    """(texture (R,), row (R,), col (R,)) of the world-map cells sampled at ``probe`` (R, 2)
+    (world xy) by hits of geoms ``index`` (R,) (-1: none)."""
+    tex = scene.geoms.texture[jnp.maximum(index, 0)]
     maps = scene.maps
-    probe = origin[None] + (dist - maps.offset)[:, None] * dirs
-    ij = jnp.floor((probe[:, :2] - maps.origin[None]) / maps.cell).astype(jnp.int32)
+    ij = jnp.floor((probe - maps.origin[None]) / maps.cell).astype(jnp.int32)
     m_h, m_w = maps.rgbp.shape[1], maps.rgbp.shape[2]
     return tex, jnp.clip(ij[:, 1], 0, m_h - 1), jnp.clip(ij[:, 0], 0, m_w - 1)
 
 
-def shade(
-    scene: RenderScene, hits: RayHits, origin: jax.Array, dirs: jax.Array, background
-) -> jax.Array:
-    """(R, 3) float colours in [0, 1] of the hits: albedo x (ambient + Lambert lights)."""
-    g = scene.geoms
-    idx = jnp.maximum(hits.index, 0)
-    hit = hits.index >= 0
-    dist = jnp.where(hit, hits.dist, 0.0)
-    point = origin[None] + dist[:, None] * dirs
-    normal = hit_normals(g, hits, origin, dirs)
-    # face the viewer: a ray that sees a surface sees its front
-    normal = jnp.where(jnp.sum(normal * dirs, -1, keepdims=True) > 0, -normal, normal)
+def map_probe(scene: RenderScene, hits: RayHits, origin: jax.Array, dirs: jax.Array):
+    """(R, 2) where each hit samples the world maps: ``offset`` metres back along its ray."""
+    dist = jnp.where(hits.index >= 0, hits.dist, 0.0)
+    return origin[None, :2] + (dist - scene.maps.offset)[:, None] * dirs[:, :2]
 
+
+def shade_surface(
+    scene: RenderScene,
+    index: jax.Array,
+    point: jax.Array,
+    probe: jax.Array,
+    normal: jax.Array,
+    background,
+) -> jax.Array:
+    """(R, 3) float colours in [0, 1]: albedo x (ambient + Lambert lights) of surfaces.
+
+    Args:
+      scene: the geoms' appearance, the maps and the lights.
+      index: (R,) geom seen (-1: background).
+      point: (R, 3) hit points; probe: (R, 2) where the maps are sampled (``map_probe``).
+      normal: (R, 3) unit normals facing the viewer.
+      background: RGB of the background.
+
+    Written elementwise (no small matrix products), so XLA fuses it with the caster.
+    """
+    g = scene.geoms
+    idx = jnp.maximum(index, 0)
+    hit = index >= 0
     rgb, rgb2 = g.rgb[idx], g.rgb2[idx]
     code, scale = g.pattern[idx], g.pattern_scale[idx]
-    tex, row, col = _map_cells(scene, hits, origin, dirs)
-    maps = scene.maps
-    texel = maps.rgbp[jnp.maximum(tex, 0), row, col]  # (R, 4)
+    tex, row, col = map_cells(scene, index, probe)
+    texel = scene.maps.rgbp[jnp.maximum(tex, 0), row, col]  # (R, 4)
     textured = (tex >= 0)[:, None]
     tex_rgb = texel[:, :3].astype(jnp.float32) / 255.0
     rgb = jnp.where(textured, tex_rgb, rgb)
@@ -150,10 +164,29 @@ def shade(
     albedo = rgb * (1 - mix) + rgb2 * mix
 
     light = scene.lighting
-    lambert = jnp.maximum(-normal @ light.direction.T, 0.0)  # (R, L)
-    irradiance = light.ambient[None] + lambert @ light.diffuse  # (R, 3)
+    irradiance = jnp.broadcast_to(light.ambient[None], rgb.shape)
+    for k in range(light.direction.shape[0]):  # a few lights: unrolled, elementwise
+        d = light.direction[k]
+        lambert = jnp.maximum(
+            -(normal[:, 0] * d[0] + normal[:, 1] * d[1] + normal[:, 2] * d[2]), 0.0
+        )
+        irradiance = irradiance + lambert[:, None] * light.diffuse[k : k + 1]
     colour = albedo * irradiance
     return jnp.where(hit[:, None], colour, jnp.asarray(background, jnp.float32)[None])
+
+
+def shade(
+    scene: RenderScene, hits: RayHits, origin: jax.Array, dirs: jax.Array, background
+) -> jax.Array:
+    """(R, 3) float colours in [0, 1] of the hits of rays ``dirs`` (R, 3) from ``origin``."""
+    hit = hits.index >= 0
+    dist = jnp.where(hit, hits.dist, 0.0)
+    point = origin[None] + dist[:, None] * dirs
+    normal = hit_normals(scene.geoms, hits, origin, dirs)
+    # face the viewer: a ray that sees a surface sees its front
+    normal = jnp.where(jnp.sum(normal * dirs, -1, keepdims=True) > 0, -normal, normal)
+    probe = map_probe(scene, hits, origin, dirs)
+    return shade_surface(scene, hits.index, point, probe, normal, background)
 
 
 def render(
@@ -184,9 +217,16 @@ def render(
 def frame_from_hits(
     scene: RenderScene, hits: RayHits, cam_pos: jax.Array, dirs: jax.Array, config: RenderConfig
 ) -> Frame:
-    """The Frame of a camera whose rays ``dirs`` (H * W, 3) from ``cam_pos`` hit ``hits``
-    (shared by every caster: the general one and the column caster of ``columns.py``)."""
+    """The Frame of a camera whose rays ``dirs`` (H * W, 3) from ``cam_pos`` hit ``hits``."""
     colour = shade(scene, hits, cam_pos, dirs, config.background)
+    return frame_from_colour(scene, hits, colour, map_probe(scene, hits, cam_pos, dirs), config)
+
+
+def frame_from_colour(
+    scene: RenderScene, hits: RayHits, colour: jax.Array, probe: jax.Array, config: RenderConfig
+) -> Frame:
+    """The Frame of shaded hits: ``colour`` (H * W, 3) in [0, 1], ``probe`` (H * W, 2) where the
+    maps were sampled (for painted labels); shared by the general and the column caster."""
     shape = (config.height, config.width)
     rgb = jnp.clip(jnp.round(colour * 255.0), 0, 255).astype(jnp.uint8).reshape(shape + (3,))
     depth = hits.dist.reshape(shape) if config.depth else None
@@ -195,7 +235,7 @@ def frame_from_hits(
         geom = hits.index.reshape(shape)
         label = jnp.where(hits.index >= 0, scene.geoms.label[jnp.maximum(hits.index, 0)], -1)
         if scene.maps.label is not None:
-            tex, row, col = _map_cells(scene, hits, cam_pos, dirs)
+            tex, row, col = map_cells(scene, hits.index, probe)
             painted = scene.maps.label[jnp.maximum(tex, 0), row, col]
             label = jnp.where((hits.index >= 0) & (tex >= 0) & (painted >= 0), painted, label)
         label = label.reshape(shape)

@@ -9,20 +9,23 @@ along a column's 2-D ray is the only wall any pixel of that column can see: wall
 per column, furniture and other objects O(objects) per pixel.
 
 The hits are those of the general caster (``cast_rays``) on the same geoms, index for index (see
-``tests/test_render.py``), so :func:`render_columns` shades them with the general renderer's
-``shade`` and the images agree pixel for pixel up to float rounding.
+``tests/test_render.py``); points and normals come out of the 2-D geometry directly, and
+:func:`render_columns` shades them with the general renderer's ``shade_surface``, so the
+images agree with ``render`` up to float rounding. Everything is elementwise over (rows,
+columns, prisms) and reduced over prisms, so XLA fuses a camera into a few kernels.
 """
 
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from sims.render.camera import Frame, RenderConfig, camera_rays, frame_from_hits
+from sims.render.camera import Frame, RenderConfig, frame_from_colour, shade_surface
 from sims.render.geoms import BOX, CYLINDER, PLANE, Geoms, RenderScene
 from sims.render.raycast import RayHits
 
@@ -177,10 +180,55 @@ def horizontal_camera(pos: jax.Array, yaw: jax.Array) -> jax.Array:
     )
 
 
+class ColumnHits(NamedTuple):
+    """What a horizontal camera's pixels hit, row-major (R = H * W), ready for shading.
+
+    Attributes:
+      dist: (R,) distance along each pixel's unit ray, metres (inf: none).
+      index: (R,) geom index in ``Geoms`` order (-1: none).
+      point: (R, 3) hit points, metres.
+      normal: (R, 3) unit surface normals facing the camera.
+      dirs: (R, 3) unit ray directions.
+    """
+
+    dist: jax.Array
+    index: jax.Array
+    point: jax.Array
+    normal: jax.Array
+    dirs: jax.Array
+
+    @property
+    def hits(self) -> RayHits:
+        return RayHits(self.dist, self.index)
+
+
+def _side_normal(p: Prisms, origin: jax.Array, dirs: jax.Array, t: jax.Array) -> jax.Array:
+    """(..., 2) unit normals of footprints ``p`` (leaves (..., )) where rays (..., 2) from
+    ``origin`` (2,) cross them at ``t`` (...): a box's face by the hit point's largest
+    normalised coordinate, as ``hit_normals``; a circle's radius."""
+    t = jnp.where(jnp.isfinite(t), t, 0.0)
+    origin = origin.reshape((1,) * (dirs.ndim - 1) + (2,))
+    rel = origin + t[..., None] * dirs - p.centre
+    c, s = p.axis[..., 0], p.axis[..., 1]
+    qx, qy = c * rel[..., 0] + s * rel[..., 1], -s * rel[..., 0] + c * rel[..., 1]
+    on_x = jnp.abs(qx) / jnp.maximum(p.half[..., 0], 1e-9) >= jnp.abs(qy) / jnp.maximum(
+        p.half[..., 1], 1e-9
+    )
+    lx, ly = jnp.where(on_x, jnp.sign(qx), 0.0), jnp.where(on_x, 0.0, jnp.sign(qy))
+    box = jnp.stack([c * lx - s * ly, s * lx + c * ly], -1)
+    radius = jnp.maximum(jnp.linalg.norm(rel, axis=-1, keepdims=True), 1e-9)
+    return jnp.where(p.round[..., None], rel / radius, box)
+
+
+def _gather(p: Prisms, k: jax.Array) -> Prisms:
+    return jax.tree.map(lambda a: a[jnp.maximum(k, 0)], p)
+
+
 def cast_columns(
     ps: PrismScene, cam_pos: jax.Array, yaw: jax.Array, config: RenderConfig
-) -> RayHits:
-    """The closest hits of a horizontal camera's pixels, row-major (H * W,), like ``cast_rays``.
+) -> ColumnHits:
+    """The closest hits of a horizontal camera's pixels (like ``cast_rays`` on the camera's
+    rays), with their points and normals.
 
     Args:
       ps: the scene.
@@ -190,57 +238,107 @@ def cast_columns(
     """
     u, v = (jnp.asarray(a) for a in column_directions(config))
     c, s = jnp.cos(yaw), jnp.sin(yaw)
-    dirs2 = jnp.stack([c + u * s, s - u * c], -1)  # (W, 2) per unit of the camera's depth
+    # a pixel's ray is (e_x, e_y, v) per unit of the camera's depth t (columns share e)
+    e = jnp.stack([c + u * s, s - u * c], -1)  # (W, 2)
     o2, h = cam_pos[:2], cam_pos[2]
+    shape = (config.height, config.width)
+    vv = jnp.broadcast_to(v[:, None], shape)
+    up = jnp.where(vv > 0, -1.0, 1.0)  # the normal of a horizontal face seen by this pixel
 
-    # walls: the first one along each column
-    w_enter, w_leave = footprint_span(ps.walls, o2, dirs2)  # (W, Nw)
+    # walls: the first one along each column, its face normal per column
+    w_enter, w_leave = footprint_span(ps.walls, o2, e)  # (W, Nw)
     t_wall, i_wall = _closest(_first(w_enter, w_leave), ps.walls.index[None], axis=1)  # (W,)
-    z_wall = h + t_wall[None, :] * v[:, None]  # (H, W)
+    k_wall = jnp.argmax(ps.walls.index[None] == i_wall[:, None], axis=1)
+    n_wall = _side_normal(_gather(ps.walls, k_wall), o2, e, t_wall)  # (W, 2)
+    z_wall = h + t_wall[None, :] * vv
     wall_seen = jnp.isfinite(t_wall)[None] & (z_wall >= ps.floor_z) & (z_wall <= ps.wall_top)
     t = jnp.where(wall_seen, t_wall[None], jnp.inf)
     idx = jnp.where(wall_seen, i_wall[None], -1)
+    nx = jnp.broadcast_to(n_wall[None, :, 0], shape)
+    ny = jnp.broadcast_to(n_wall[None, :, 1], shape)
+    nz = jnp.zeros(shape)
 
     # floor and ceiling planes (seen from their front side only, like mjx.ray)
-    vv = jnp.broadcast_to(v[:, None], t.shape)
     t_floor = jnp.where((vv <= -1e-15) & (ps.floor >= 0), (ps.floor_z - h) / _safe(vv), jnp.inf)
     t_floor = jnp.where(t_floor >= 0, t_floor, jnp.inf)
     t_ceil = jnp.where((vv >= 1e-15) & (ps.ceiling >= 0), (ps.ceiling_z - h) / _safe(vv), jnp.inf)
     t_ceil = jnp.where(t_ceil >= 0, t_ceil, jnp.inf)
-    t, idx = _nearer(t, idx, t_floor, jnp.where(jnp.isfinite(t_floor), ps.floor, -1))
-    t, idx = _nearer(t, idx, t_ceil, jnp.where(jnp.isfinite(t_ceil), ps.ceiling, -1))
+    for t_plane, i_plane in ((t_floor, ps.floor), (t_ceil, ps.ceiling)):
+        i_plane = jnp.where(jnp.isfinite(t_plane), i_plane, -1)
+        closer = (t_plane < t) | ((t_plane == t) & (i_plane < idx))
+        t, idx = jnp.where(closer, t_plane, t), jnp.where(closer, i_plane, idx)
+        nx, ny, nz = (
+            jnp.where(closer, 0.0, nx),
+            jnp.where(closer, 0.0, ny),
+            jnp.where(closer, up, nz),
+        )
 
     # objects: the 2-D span per column, the height span per pixel
     if ps.objects.count:
-        o_enter, o_leave = footprint_span(ps.objects, o2, dirs2)  # (W, No)
+        o_enter, o_leave = footprint_span(ps.objects, o2, e)  # (W, No)
+        side = _side_normal(
+            jax.tree.map(lambda a: a[None], ps.objects), o2, e[:, None], o_enter
+        )  # (W, No, 2)
         z_enter, z_leave = _height_span(ps.objects.z, h, v[:, None])  # (H, No)
         enter = jnp.maximum(o_enter[None], z_enter[:, None])  # (H, W, No)
         leave = jnp.minimum(o_leave[None], z_leave[:, None])
-        t_obj, i_obj = _closest(_first(enter, leave), ps.objects.index[None, None], axis=2)
-        t, idx = _nearer(t, idx, t_obj, jnp.where(jnp.isfinite(t_obj), i_obj, -1))
+        t_obj = _first(enter, leave)
+        through_top = z_enter[:, None] > o_enter[None]  # entered through a horizontal face
+        index = jnp.broadcast_to(ps.objects.index[None, None], t_obj.shape)
+        zero = jnp.zeros(t_obj.shape)
+        onx = jnp.where(through_top, 0.0, side[None, ..., 0] + zero)
+        ony = jnp.where(through_top, 0.0, side[None, ..., 1] + zero)
+        onz = jnp.where(through_top, up[..., None], 0.0)
+
+        def pick(a, b):
+            take_b = (b[0] < a[0]) | ((b[0] == a[0]) & (b[1] < a[1]))
+            return tuple(jnp.where(take_b, y, x) for x, y in zip(a, b, strict=True))
+
+        inf, none = jnp.float32(jnp.inf), jnp.int32(jnp.iinfo(jnp.int32).max)
+        zeros = (jnp.float32(0),) * 3
+        t_o, i_o, ox, oy, oz = jax.lax.reduce(
+            (t_obj, index, onx, ony, onz), (inf, none) + zeros, pick, (2,)
+        )
+        i_o = jnp.where(jnp.isfinite(t_o), i_o, -1)
+        closer = (t_o < t) | ((t_o == t) & (i_o < idx))
+        t, idx = jnp.where(closer, t_o, t), jnp.where(closer, i_o, idx)
+        nx, ny, nz = jnp.where(closer, ox, nx), jnp.where(closer, oy, ny), jnp.where(closer, oz, nz)
 
     # distance along the unit ray: the depth parameter times |(u, v, -1)|
-    norm = jnp.sqrt(1.0 + u[None, :] ** 2 + v[:, None] ** 2)
+    norm = jnp.sqrt(1.0 + u[None, :] ** 2 + vv**2)
     dist = t * norm
     hit = (idx >= 0) & (dist <= config.max_dist)
-    return RayHits(jnp.where(hit, dist, jnp.inf).reshape(-1), jnp.where(hit, idx, -1).reshape(-1))
+    t = jnp.where(hit, t, 0.0)
+    ex, ey = jnp.broadcast_to(e[None, :, 0], shape), jnp.broadcast_to(e[None, :, 1], shape)
+    point = jnp.stack([o2[0] + t * ex, o2[1] + t * ey, h + t * vv], -1)
+    dirs = jnp.stack([ex, ey, vv], -1) / norm[..., None]
+    flat = lambda a: a.reshape((-1,) + a.shape[2:])  # noqa: E731
+    return ColumnHits(
+        dist=flat(jnp.where(hit, dist, jnp.inf)),
+        index=flat(jnp.where(hit, idx, -1)),
+        point=flat(point),
+        normal=flat(jnp.stack([nx, ny, nz], -1)),
+        dirs=flat(dirs),
+    )
 
 
 def render_columns(
     scene: RenderScene, ps: PrismScene, cam_pos: jax.Array, yaw: jax.Array, config: RenderConfig
 ) -> Frame:
-    """Renders one horizontal camera: the general renderer's ``Frame`` from ``cast_columns``.
+    """Renders one horizontal camera with the general renderer's shading.
 
     Args:
-      scene: the geoms (for appearance and normals), maps and lights.
+      scene: the geoms' appearance, maps and lights.
       ps: the same geoms as prisms (``prism_scene``).
       cam_pos: (3,) camera position, metres; yaw: () heading, radians.
       config: static image settings.
     """
     cam_pos = jnp.asarray(cam_pos, jnp.float32)
-    hits = cast_columns(ps, cam_pos, yaw, config)
-    dirs = camera_rays(cam_pos, horizontal_camera(cam_pos, yaw), config)
-    return frame_from_hits(scene, hits, cam_pos, dirs, config)
+    ch = cast_columns(ps, cam_pos, yaw, config)
+    dist = jnp.where(ch.index >= 0, ch.dist, 0.0)
+    probe = cam_pos[None, :2] + (dist - scene.maps.offset)[:, None] * ch.dirs[:, :2]
+    colour = shade_surface(scene, ch.index, ch.point, probe, ch.normal, config.background)
+    return frame_from_colour(scene, ch.hits, colour, probe, config)
 
 
 def cast_horizontal(ps: PrismScene, origin: jax.Array, dirs: jax.Array) -> RayHits:

@@ -194,7 +194,7 @@ def hit_normals(geoms: Geoms, hits: RayHits, origin: jax.Array, dirs: jax.Array)
     pos, mat, size = geoms.pos[idx], geoms.mat[idx], geoms.size[idx]  # (R, 3), (R, 3, 3), (R, 3)
     dist = jnp.where(jnp.isfinite(hits.dist), hits.dist, 0.0)
     point = origin[None] + dist[:, None] * dirs
-    p = jnp.einsum("rk,rkj->rj", point - pos, mat)  # local hit point
+    p = jnp.sum((point - pos)[:, :, None] * mat, axis=1)  # local hit point: mat^T (x - pos)
     ez = jnp.array([0.0, 0.0, 1.0])
     # box: the face whose normalised coordinate is largest
     ratio = jnp.abs(p) / jnp.maximum(size, 1e-9)
@@ -217,4 +217,4 @@ def hit_normals(geoms: Geoms, hits: RayHits, origin: jax.Array, dirs: jax.Array)
         tip,
     )
     n_local = n_local / jnp.maximum(jnp.linalg.norm(n_local, axis=-1, keepdims=True), 1e-9)
-    return jnp.einsum("rjk,rk->rj", mat, n_local)
+    return jnp.sum(mat * n_local[:, None, :], axis=-1)  # mat @ n_local, elementwise
