@@ -153,13 +153,18 @@ def explore(
     if len(names) != num_scenes:
         raise ValueError(f"{len(names)} scene names for {num_scenes} scenes")
     rollout = _jitted_rollout(world, config)
-    keys = jax.random.split(key, config.num_trajectories)
-    scene_of = np.arange(config.num_trajectories, dtype=np.int32) % num_scenes
+    total = config.num_trajectories
+    # the last batch is padded to a full one (one compile), its extra trajectories dropped
+    padded = -(-total // config.batch) * config.batch
+    keys = jax.random.split(key, total)
+    keys = keys[np.arange(padded) % total]
+    scene_of = np.arange(padded, dtype=np.int32) % num_scenes
     parts = []
-    for start in range(0, config.num_trajectories, config.batch):
+    for start in range(0, padded, config.batch):
         sl = slice(start, start + config.batch)
         parts.append(jax.device_get(rollout(keys[sl], params, jnp.asarray(scene_of[sl]))))
-    obs, action, pose = (np.concatenate([p[i] for p in parts]) for i in range(3))
+    obs, action, pose = (np.concatenate([p[i] for p in parts])[:total] for i in range(3))
+    scene_of = scene_of[:total]
     t, s = action.shape
     n_val = int(round(config.val_fraction * t))
     split = np.zeros((t, s), np.uint8)
