@@ -7,7 +7,7 @@ import sys
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from experiments import duckietown, indoor, maze
+    from experiments import duckieformer, duckietown, indoor, maze
 
     parser = argparse.ArgumentParser(
         prog="o4a", description="One-4-All / Duckie-Former experiments in JAX."
@@ -16,6 +16,7 @@ def build_parser() -> argparse.ArgumentParser:
     maze.add_parser(sub)
     indoor.add_parser(sub)
     duckietown.add_parser(sub)
+    duckieformer.add_parser(sub)
     return parser
 
 

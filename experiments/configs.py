@@ -4,8 +4,14 @@ from __future__ import annotations
 
 import dataclasses
 
+from experiments.duckieformer_world import DriveSpec, PoseSampling
+from o4a_jax.augment import AugmentConfig
+from o4a_jax.dino import DinoConfig
+from o4a_jax.duckieformer.segmentation import SegmenterConfig, SegTrainConfig
 from o4a_jax.navigate import NavigationConfig
 from o4a_jax.nets import BackboneConfig, HeadsConfig
+from o4a_jax.nets.patch_cnn import PatchCNNConfig
+from o4a_jax.nets.vit import ViTConfig
 from o4a_jax.pipeline import O4AConfig
 from o4a_jax.train import FitConfig, GeodesicConfig, LocalConfig, OptimConfig
 from sims.maze.explore import ExploreConfig
@@ -128,3 +134,231 @@ def maze_learning_test() -> MazeExperiment:
 
 
 MAZE_PRESETS = {"quick": maze_quick, "paper": maze_paper, "tiny": maze_tiny}
+
+
+# ---------------------------------------------------------------------------------------------
+# Duckie-Former (thesis chapter 3): Tables 3.1-3.3, Fig. 3.4.
+
+
+@dataclasses.dataclass(frozen=True)
+class DuckieFormerModel:
+    """One segmenter of the tables.
+
+    Attributes:
+      segmenter: backbone + head (the ViT's truncation sets the row's ``vit{b}`` name).
+      pretraining: "dino" (the backbone from ``o4a duckieformer pretrain``) or "none".
+      finetune: after the head, fine-tune everything (thesis: the Table 3.1 models are).
+    """
+
+    segmenter: SegmenterConfig
+    pretraining: str = "dino"
+    finetune: bool = True
+
+    def __post_init__(self):
+        if self.pretraining not in ("dino", "none"):
+            raise ValueError(f"pretraining must be 'dino' or 'none', got {self.pretraining!r}")
+        if self.pretraining == "dino" and self.segmenter.backbone != "vit":
+            raise ValueError(
+                "DINO pretraining is for the ViT backbone (the CNNs train from scratch)"
+            )
+
+    @property
+    def tag(self) -> str:
+        return f"{self.segmenter.name}_{self.pretraining}"
+
+
+@dataclasses.dataclass(frozen=True)
+class DuckieFormerExperiment:
+    """Chapter 3 end to end: DINO pretraining on rendered frames, patch segmentation, driving.
+
+    Attributes:
+      maps: Duckietown maps the frames come from (random poses on their roads).
+      train_hw: (height, width) of the training frames.
+      labelled: labelled frames (train, val, test) (thesis: 70 / 15 / 15).
+      unlabelled: frames for DINO.
+      poses: the pose distribution of the frames.
+      dino: DINO's settings (its ``vit`` is every ViT row's backbone, truncated per row).
+      dino_fit: DINO's training rhythm (``num_steps`` must equal ``dino.num_steps``).
+      pretrain_budget_s: stop DINO after this many seconds (keeping the last checkpoint);
+        None: run all steps.
+      models: the segmenters to train and evaluate.
+      augment: the training augmentations (None: none).
+      head: the head-only phase (Adam 1e-3).
+      head_fit: its rhythm (eval_every: validation for the best balanced accuracy).
+      finetune: the fine-tuning phase (AdamW 1e-4).
+      finetune_fit: its rhythm.
+      seeds: training seeds (each model is trained once per seed).
+      curve_sizes: training-set sizes of the mIoU curve (the first model, first seed); ().
+      depth_sweep: ViT depths b of Fig. 3.4 (head only, with and without augmentations,
+        DINO and random init, every seed); ().
+      eval_hws: (height, width) the test split is rendered and scored at.
+      bench_hws: (height, width) of the throughput benchmark.
+      bench_batch: images per call in the benchmark.
+      bench_dtype: compute dtype of the benchmark on GPU ("bfloat16" with cuDNN attention).
+      drives: closed-loop runs (map, task, laps).
+      drive_models: (model tag, (height, width)) pairs to drive.
+      drive_baselines: controllers driven beside them at the same resolutions ("oracle": the
+        exact patch labels; "hsv": the classic Duckietown stack, lane following only).
+      seed: seed of the data and of pretraining.
+    """
+
+    maps: tuple[str, ...] = ("loop_empty", "small_loop", "loop_obstacles")
+    train_hw: tuple[int, int] = (480, 640)
+    labelled: tuple[int, int, int] = (70, 15, 15)
+    unlabelled: int = 4096
+    poses: PoseSampling = PoseSampling()
+    dino: DinoConfig = DinoConfig()
+    dino_fit: FitConfig = FitConfig(10_000, 500, 0, 500)
+    pretrain_budget_s: float | None = None
+    models: tuple[DuckieFormerModel, ...] = ()
+    augment: AugmentConfig | None = AugmentConfig()
+    head: SegTrainConfig = SegTrainConfig.head_only()
+    head_fit: FitConfig = FitConfig(14_000, 700, 700, 0)
+    finetune: SegTrainConfig = SegTrainConfig.fine_tuning()
+    finetune_fit: FitConfig = FitConfig(14_000, 700, 700, 0)
+    seeds: tuple[int, ...] = (0, 1, 2)
+    curve_sizes: tuple[int, ...] = ()
+    depth_sweep: tuple[int, ...] = ()
+    eval_hws: tuple[tuple[int, int], ...] = ((240, 320), (480, 640), (960, 1280))
+    bench_hws: tuple[tuple[int, int], ...] = ((240, 240), (480, 480), (960, 960))
+    bench_batch: int = 1
+    bench_dtype: str = "float32"
+    drives: tuple[DriveSpec, ...] = ()
+    drive_models: tuple[tuple[str, tuple[int, int]], ...] = ()
+    drive_baselines: tuple[str, ...] = ("oracle", "hsv")
+    seed: int = 0
+
+    def __post_init__(self):
+        if self.dino_fit.num_steps != self.dino.num_steps:
+            raise ValueError("dino_fit.num_steps must equal dino.num_steps (the schedules)")
+        if min(self.labelled) < 1:
+            raise ValueError(f"labelled (train, val, test) must all be >= 1, got {self.labelled}")
+        tags = [m.tag for m in self.models]
+        if len(set(tags)) != len(tags):
+            raise ValueError(f"two models share a tag: {tags}")
+        if set(self.drive_baselines) - {"oracle", "hsv"}:
+            raise ValueError(
+                f"drive_baselines must be 'oracle' / 'hsv', got {self.drive_baselines}"
+            )
+        for tag, _ in self.drive_models:
+            if tag not in tags:
+                raise ValueError(f"drive model {tag!r} is not among the models {tags}")
+
+    def model(self, tag: str) -> DuckieFormerModel:
+        for m in self.models:
+            if m.tag == tag:
+                return m
+        raise ValueError(f"no model {tag!r} (models: {[m.tag for m in self.models]})")
+
+
+def _df_vit(vit: ViTConfig, blocks: int) -> SegmenterConfig:
+    return SegmenterConfig(vit=dataclasses.replace(vit, blocks=blocks))
+
+
+def duckieformer_quick() -> DuckieFormerExperiment:
+    """The whole chapter on a 2-core CPU: a 3-block ViT (width 96) pretrained with DINO on
+    600 rendered 96x128 frames, the 1- and 3-block heads trained and fine-tuned on 70 labelled
+    frames (3 seeds), the 3-block ViT from random init and both CNN baselines (width 16) beside
+    them, scored at 48x64 / 96x128 / 192x256 (the 240p / 480p / 960p ladder at a fifth),
+    and the 1-block ViT driving small_loop (lane following: 1 outer + 1 inner loop).
+
+    Command: ``o4a duckieformer all --preset quick --out runs/df_quick`` (or the four stages
+    ``pretrain``, ``train``, ``eval``, ``drive`` in turn).
+    Runtime: about 15 minutes on 2 CPU cores (README has the measured figure).
+    Expected: mIoU around 0.6-0.7 at 96x128 for the DINO ViTs (README has the measured table).
+    """
+    vit = ViTConfig(width=96, depth=3, num_heads=3, pos_grid=(8, 8), query_chunk=256)
+    dino = DinoConfig(
+        vit=vit,
+        out_dim=1024,
+        hidden_dim=256,
+        bottleneck_dim=64,
+        global_size=64,
+        local_size=32,
+        num_local=4,
+        global_scale=(0.3, 1.0),
+        local_scale=(0.05, 0.3),
+        batch_size=32,
+        num_steps=150,
+        learning_rate=2e-3,
+        warmup_steps=15,
+        warmup_teacher_temp=0.04,
+        teacher_temp=0.06,
+        warmup_teacher_temp_steps=50,
+        momentum_teacher=0.99,
+        freeze_last_layer_steps=10,
+    )
+    cnn = PatchCNNConfig(width=16, groups=8)
+    models = (
+        DuckieFormerModel(_df_vit(vit, 1), "dino"),
+        DuckieFormerModel(_df_vit(vit, 3), "dino"),
+        DuckieFormerModel(_df_vit(vit, 3), "none"),
+        DuckieFormerModel(SegmenterConfig(backbone="cnn", cnn=cnn), "none"),
+        DuckieFormerModel(
+            SegmenterConfig(backbone="cnn", cnn=dataclasses.replace(cnn, name="cnn32t")), "none"
+        ),
+    )
+    return DuckieFormerExperiment(
+        train_hw=(96, 128),
+        unlabelled=600,
+        dino=dino,
+        dino_fit=FitConfig(150, 25, 0, 50),
+        models=models,
+        head=SegTrainConfig.head_only(batch_size=8),
+        head_fit=FitConfig(300, 100, 100, 0),
+        finetune=SegTrainConfig.fine_tuning(batch_size=8),
+        finetune_fit=FitConfig(300, 100, 100, 0),
+        seeds=(0, 1, 2),
+        curve_sizes=(10, 30, 70, 200),
+        eval_hws=((48, 64), (96, 128), (192, 256)),
+        bench_hws=((48, 64), (96, 128), (192, 256)),
+        bench_batch=8,
+        drives=(DriveSpec("small_loop", "lane_following", 1, 1, 1),),
+        drive_models=(("vit1_dino", (96, 128)),),
+    )
+
+
+def duckieformer_tiny() -> DuckieFormerExperiment:
+    """For tests: every stage in seconds (24x32 frames, a 1-block width-32 ViT)."""
+    vit = ViTConfig.named("vit_nano8", depth=1, pos_grid=(2, 2), query_chunk=1024)
+    dino = DinoConfig(
+        vit=vit,
+        out_dim=32,
+        hidden_dim=32,
+        bottleneck_dim=16,
+        global_size=16,
+        local_size=8,
+        num_local=1,
+        batch_size=4,
+        num_steps=4,
+        warmup_steps=1,
+    )
+    return DuckieFormerExperiment(
+        maps=("small_loop",),
+        train_hw=(24, 32),
+        labelled=(6, 3, 3),
+        unlabelled=16,
+        poses=PoseSampling(batch=8),
+        dino=dino,
+        dino_fit=FitConfig(4, 2, 0, 0),
+        models=(DuckieFormerModel(_df_vit(vit, 1), "dino"),),
+        head=SegTrainConfig.head_only(batch_size=2),
+        head_fit=FitConfig(4, 2, 2, 0),
+        finetune=SegTrainConfig.fine_tuning(batch_size=2),
+        finetune_fit=FitConfig(2, 2, 2, 0),
+        seeds=(0,),
+        curve_sizes=(3, 6),
+        depth_sweep=(1,),
+        eval_hws=((24, 32),),
+        bench_hws=((24, 32),),
+        bench_batch=2,
+        drives=(DriveSpec("small_loop", "lane_following", 1, 0, 1, max_steps=6),),
+        drive_models=(("vit1_dino", (24, 32)),),
+        drive_baselines=(),
+    )
+
+
+DUCKIEFORMER_PRESETS = {
+    "quick": duckieformer_quick,
+    "tiny": duckieformer_tiny,
+}
