@@ -148,11 +148,13 @@ class DuckieFormerModel:
       segmenter: backbone + head (the ViT's truncation sets the row's ``vit{b}`` name).
       pretraining: "dino" (the backbone from ``o4a duckieformer pretrain``) or "none".
       finetune: after the head, fine-tune everything (thesis: the Table 3.1 models are).
+      seeds: training seeds of this model (None: the experiment's).
     """
 
     segmenter: SegmenterConfig
     pretraining: str = "dino"
     finetune: bool = True
+    seeds: tuple[int, ...] | None = None
 
     def __post_init__(self):
         if self.pretraining not in ("dino", "none"):
@@ -191,9 +193,11 @@ class DuckieFormerExperiment:
       curve_sizes: training-set sizes of the mIoU curve (the first model, first seed); ().
       depth_sweep: ViT depths b of Fig. 3.4 (head only, with and without augmentations,
         DINO and random init, every seed); ().
+      sweep_finetune: depths of Fig. 3.4's fine-tuned series (augmentations, DINO); ().
       eval_hws: (height, width) the test split is rendered and scored at.
       bench_hws: (height, width) of the throughput benchmark.
-      bench_batch: images per call in the benchmark.
+      bench_batch: images per call in the speed columns of ``eval``.
+      bench_batches: images per call at each of ``bench_hws`` in ``bench`` (() : bench_batch).
       bench_dtype: compute dtype of the benchmark on GPU ("bfloat16" with cuDNN attention).
       drives: closed-loop runs (map, task, laps).
       drive_models: (model tag, (height, width)) pairs to drive.
@@ -219,9 +223,11 @@ class DuckieFormerExperiment:
     seeds: tuple[int, ...] = (0, 1, 2)
     curve_sizes: tuple[int, ...] = ()
     depth_sweep: tuple[int, ...] = ()
+    sweep_finetune: tuple[int, ...] = ()
     eval_hws: tuple[tuple[int, int], ...] = ((240, 320), (480, 640), (960, 1280))
     bench_hws: tuple[tuple[int, int], ...] = ((240, 240), (480, 480), (960, 960))
     bench_batch: int = 1
+    bench_batches: tuple[int, ...] = ()
     bench_dtype: str = "float32"
     drives: tuple[DriveSpec, ...] = ()
     drive_models: tuple[tuple[str, tuple[int, int]], ...] = ()
@@ -231,6 +237,8 @@ class DuckieFormerExperiment:
     def __post_init__(self):
         if self.dino_fit.num_steps != self.dino.num_steps:
             raise ValueError("dino_fit.num_steps must equal dino.num_steps (the schedules)")
+        if self.bench_batches and len(self.bench_batches) != len(self.bench_hws):
+            raise ValueError("bench_batches needs one batch size per bench_hws entry")
         if min(self.labelled) < 1:
             raise ValueError(f"labelled (train, val, test) must all be >= 1, got {self.labelled}")
         tags = [m.tag for m in self.models]
@@ -256,58 +264,62 @@ def _df_vit(vit: ViTConfig, blocks: int) -> SegmenterConfig:
 
 
 def duckieformer_quick() -> DuckieFormerExperiment:
-    """The whole chapter on a 2-core CPU: a 3-block ViT (width 96) pretrained with DINO on
-    600 rendered 96x128 frames, the 1- and 3-block heads trained and fine-tuned on 70 labelled
-    frames (3 seeds), the 3-block ViT from random init and both CNN baselines (width 16) beside
-    them, scored at 48x64 / 96x128 / 192x256 (the 240p / 480p / 960p ladder at a fifth),
-    and the 1-block ViT driving small_loop (lane following: 1 outer + 1 inner loop).
+    """The whole chapter on a 2-core CPU: a 3-block ViT (width 96) pretrained with DINO (300
+    steps of 16 frames) on 600 rendered 96x128 frames; the 1- and 3-block heads trained and
+    fine-tuned on 70 labelled frames (3 seeds), beside the 3-block ViT from random init (3
+    seeds) and both CNN baselines (width 16, 1 seed); the mIoU curve over 10-200 labelled
+    frames; scores at 48x64 / 96x128 / 192x256 (the 240p / 480p / 960p ladder at a fifth);
+    the 1-block ViT, the oracle mask and the HSV stack driving small_loop (1 outer + 1 inner
+    loop).
 
-    Command: ``o4a duckieformer all --preset quick --out runs/df_quick`` (or the four stages
+    Command: ``o4a duckieformer all --preset quick --out runs/df_quick`` (or the stages
     ``pretrain``, ``train``, ``eval``, ``drive`` in turn).
-    Runtime: about 15 minutes on 2 CPU cores (README has the measured figure).
-    Expected: mIoU around 0.6-0.7 at 96x128 for the DINO ViTs (README has the measured table).
+    Runtime and expected metrics: README (measured on a shared 2-core CPU).
     """
     vit = ViTConfig(width=96, depth=3, num_heads=3, pos_grid=(8, 8), query_chunk=256)
     dino = DinoConfig(
         vit=vit,
-        out_dim=1024,
+        out_dim=256,
         hidden_dim=256,
         bottleneck_dim=64,
         global_size=64,
         local_size=32,
-        num_local=4,
-        global_scale=(0.3, 1.0),
-        local_scale=(0.05, 0.3),
-        batch_size=32,
-        num_steps=150,
-        learning_rate=2e-3,
-        warmup_steps=15,
-        warmup_teacher_temp=0.04,
-        teacher_temp=0.06,
-        warmup_teacher_temp_steps=50,
-        momentum_teacher=0.99,
-        freeze_last_layer_steps=10,
+        num_local=2,
+        global_scale=(0.4, 1.0),
+        local_scale=(0.1, 0.4),
+        batch_size=16,
+        num_steps=300,
+        learning_rate=8e-3,  # peak 5e-4 at batch 16
+        warmup_steps=30,
+        weight_decay=0.04,
+        weight_decay_end=0.1,
+        warmup_teacher_temp=0.02,
+        teacher_temp=0.02,
+        momentum_teacher=0.996,
+        freeze_last_layer_steps=15,
     )
     cnn = PatchCNNConfig(width=16, groups=8)
     models = (
         DuckieFormerModel(_df_vit(vit, 1), "dino"),
         DuckieFormerModel(_df_vit(vit, 3), "dino"),
         DuckieFormerModel(_df_vit(vit, 3), "none"),
-        DuckieFormerModel(SegmenterConfig(backbone="cnn", cnn=cnn), "none"),
+        DuckieFormerModel(SegmenterConfig(backbone="cnn", cnn=cnn), "none", seeds=(0,)),
         DuckieFormerModel(
-            SegmenterConfig(backbone="cnn", cnn=dataclasses.replace(cnn, name="cnn32t")), "none"
+            SegmenterConfig(backbone="cnn", cnn=dataclasses.replace(cnn, name="cnn32t")),
+            "none",
+            seeds=(0,),
         ),
     )
     return DuckieFormerExperiment(
         train_hw=(96, 128),
         unlabelled=600,
         dino=dino,
-        dino_fit=FitConfig(150, 25, 0, 50),
+        dino_fit=FitConfig(300, 50, 0, 100),
         models=models,
         head=SegTrainConfig.head_only(batch_size=8),
         head_fit=FitConfig(300, 100, 100, 0),
         finetune=SegTrainConfig.fine_tuning(batch_size=8),
-        finetune_fit=FitConfig(300, 100, 100, 0),
+        finetune_fit=FitConfig(200, 100, 100, 0),
         seeds=(0, 1, 2),
         curve_sizes=(10, 30, 70, 200),
         eval_hws=((48, 64), (96, 128), (192, 256)),
@@ -349,6 +361,7 @@ def duckieformer_tiny() -> DuckieFormerExperiment:
         seeds=(0,),
         curve_sizes=(3, 6),
         depth_sweep=(1,),
+        sweep_finetune=(1,),
         eval_hws=((24, 32),),
         bench_hws=((24, 32),),
         bench_batch=2,
@@ -358,7 +371,73 @@ def duckieformer_tiny() -> DuckieFormerExperiment:
     )
 
 
+def duckieformer_paper() -> DuckieFormerExperiment:
+    """The thesis's chapter at its scale, for one H100: ViT-S/8 pretrained with DINO on 4,096
+    rendered 480p frames (bfloat16, fused attention; stopped at 6 minutes), heads and
+    fine-tuning at 480p (batch 8 x 1,750 steps = the thesis's 200 epochs of 70 frames, each
+    phase), Table 3.1 rows at 240p / 480p / 960p (4:3) and speed at 240 / 480 / 960 px square,
+    Fig. 3.4's sweep b = 1..12, the labelled-frames curve 10..1,000, Tables 3.2 / 3.3 laps.
+
+    Commands: one stage (or ``--only`` a few models) per GPU call, each under 9 minutes;
+    README lists them. Expected (thesis): the 3-block ViT at 480p mIoU 0.86 / mAcc 0.90; the
+    1-block ViT at 240p batched >= 20,000 images/s on one H100.
+    """
+    vit = ViTConfig(dtype="bfloat16", attention="fused")
+    dino = DinoConfig(
+        vit=vit,
+        batch_size=64,
+        num_steps=1500,
+        warmup_steps=150,
+        warmup_teacher_temp=0.04,
+        teacher_temp=0.07,
+        warmup_teacher_temp_steps=300,
+        freeze_last_layer_steps=150,
+    )
+    seg_vit = dataclasses.replace(vit, dtype="float32", attention="chunked")
+    models = (
+        DuckieFormerModel(_df_vit(seg_vit, 1), "dino"),
+        DuckieFormerModel(_df_vit(seg_vit, 3), "dino"),
+        DuckieFormerModel(_df_vit(seg_vit, 3), "none"),
+        DuckieFormerModel(SegmenterConfig(backbone="cnn", cnn=PatchCNNConfig("cnn24")), "none"),
+        DuckieFormerModel(SegmenterConfig(backbone="cnn", cnn=PatchCNNConfig("cnn32t")), "none"),
+    )
+    lane = dict(outer_loops=2, inner_loops=3, robots=1)
+    return DuckieFormerExperiment(
+        train_hw=(480, 640),
+        unlabelled=4096,
+        dino=dino,
+        dino_fit=FitConfig(1500, 50, 0, 250),
+        pretrain_budget_s=360.0,
+        models=models,
+        head=SegTrainConfig.head_only(batch_size=8),
+        head_fit=FitConfig(1750, 175, 175, 0),
+        finetune=SegTrainConfig.fine_tuning(batch_size=8),
+        finetune_fit=FitConfig(1750, 175, 175, 0),
+        seeds=(0, 1, 2),
+        curve_sizes=(10, 30, 70, 100, 300, 1000),
+        depth_sweep=tuple(range(1, 13)),
+        sweep_finetune=(1, 2, 3, 4),
+        eval_hws=((240, 320), (480, 640), (960, 1280)),
+        bench_hws=((240, 240), (480, 480), (960, 960)),
+        bench_batch=64,
+        bench_batches=(1024, 256, 32),
+        bench_dtype="bfloat16",
+        drives=(
+            DriveSpec("loop_empty", "lane_following", **lane),
+            DriveSpec("small_loop", "lane_following", **lane),
+            DriveSpec("loop_obstacles", "obstacle_avoidance", **lane),
+        ),
+        drive_models=(
+            ("vit1_dino", (240, 320)),
+            ("vit1_dino", (480, 640)),
+            ("vit3_dino", (240, 320)),
+            ("vit3_dino", (480, 640)),
+        ),
+    )
+
+
 DUCKIEFORMER_PRESETS = {
     "quick": duckieformer_quick,
+    "paper": duckieformer_paper,
     "tiny": duckieformer_tiny,
 }

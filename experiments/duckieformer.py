@@ -269,10 +269,13 @@ def _backbone_init(exp, out, model: configs.DuckieFormerModel):
     return vit_lib.truncate(load_params(prefix), model.segmenter.vit.num_blocks)
 
 
-def train_one(exp, out, model, seed, train_data, val_data, progress, augment=True, finetune=None):
-    """Head (Adam) then, if the model says so, fine-tuning (AdamW); the best balanced
-    validation accuracy of each phase is kept. Returns (params, record)."""
-    net = seg.make_segmenter(model.segmenter)
+def train_one(
+    exp, out, model, seed, train_data, val_data, progress, augment=True, finetune=None, net=None
+):
+    """Head (Adam) then, if the model says so (or ``finetune``), fine-tuning (AdamW); the best
+    balanced validation accuracy of each phase is kept; ``net`` replaces the model's
+    segmenter (the depth sweep's heads). Returns (params, record)."""
+    net = net or seg.make_segmenter(model.segmenter)
     val = seg.make_segmentation_eval(net, val_data, model.segmenter.num_classes)
     key = jax.random.fold_in(jax.random.key(seed), zlib.crc32(model.tag.encode()) % 2**31)
     k_head, k_fit, k_ft, k_fit2 = jax.random.split(key, 4)
@@ -319,17 +322,24 @@ def test_scores(model, params, data: seg.SegData) -> dict:
     return seg.segmentation_scores(cm)
 
 
-def train(exp, out: Path, preset: str, progress: Progress, only=None) -> list[dict]:
+def model_seeds(exp, model) -> tuple[int, ...]:
+    return exp.seeds if model.seeds is None else model.seeds
+
+
+TRAIN_PARTS = ("models", "curve", "sweep", "sweep_finetune")
+
+
+def train(exp, out: Path, preset: str, progress: Progress, only=None, parts=TRAIN_PARTS):
     """Every model x seed (skipping those already saved), then the curve and the sweep."""
     t0 = time.perf_counter()
     train_data = seg_data(exp, out, "train", exp.train_hw)
     val_data = seg_data(exp, out, "val", exp.train_hw)
     rows_path = out / "train" / "train.json"
     rows = json.loads(rows_path.read_text())["rows"] if rows_path.is_file() else []
-    for model in exp.models:
+    for model in exp.models if "models" in parts else ():
         if only and model.tag not in only:
             continue
-        for seed in exp.seeds:
+        for seed in model_seeds(exp, model):
             prefix = out / "train" / f"{model.tag}_s{seed}"
             if has_params(prefix):
                 continue
@@ -347,10 +357,10 @@ def train(exp, out: Path, preset: str, progress: Progress, only=None) -> list[di
             )
             write_json_atomic(rows_path, {**_record(exp, preset, "train", t0), "rows": rows})
             print(f"train: {model.tag} seed {seed}: {record}")
-    if exp.curve_sizes and not only:
+    if exp.curve_sizes and "curve" in parts:
         curve(exp, out, preset, progress)
-    if exp.depth_sweep and not only:
-        depth_sweep(exp, out, preset, progress)
+    if (exp.depth_sweep and "sweep" in parts) or (exp.sweep_finetune and "sweep_finetune" in parts):
+        depth_sweep(exp, out, preset, progress, parts)
     return rows
 
 
@@ -358,15 +368,20 @@ def curve(exp, out, preset, progress) -> list[dict]:
     """mIoU / mAcc on the test split against the number of labelled training frames."""
     path = out / "curve.json"
     done = json.loads(path.read_text())["rows"] if path.is_file() else []
-    model, seed = exp.models[0], exp.seeds[0]
+    model = exp.models[0]
+    seed = model_seeds(exp, model)[0]
     val_data = seg_data(exp, out, "val", exp.train_hw)
     test_data = seg_data(exp, out, "test", exp.train_hw)
     t0 = time.perf_counter()
     for n in exp.curve_sizes:
         if any(r["labelled"] == n for r in done):
             continue
-        data = seg_data(exp, out, "train", exp.train_hw, num=n)
-        params, record = train_one(exp, out, model, seed, data, val_data, progress)
+        saved = out / "train" / f"{model.tag}_s{seed}"
+        if n == exp.labelled[0] and has_params(saved):  # the same run as the model's own
+            params, record = load_params(saved), {"reused": saved.name}
+        else:
+            data = seg_data(exp, out, "train", exp.train_hw, num=n)
+            params, record = train_one(exp, out, model, seed, data, val_data, progress)
         scores = test_scores(model, params, test_data)
         done.append(
             {
@@ -377,74 +392,134 @@ def curve(exp, out, preset, progress) -> list[dict]:
                 "miou": scores["miou"],
                 "macc": scores["macc"],
                 "resolution": _res(exp.train_hw),
+                "device": device_name(),
+                "preset": preset,
                 **record,
             }
         )
         write_json_atomic(path, {**_record(exp, preset, "train", t0), "rows": done})
         print(f"curve: {n} labelled frames: mIoU {scores['miou']:.3f} mAcc {scores['macc']:.3f}")
-    lines = ["| labelled frames | mIoU | mAcc |", "|---:|---:|---:|"]
-    lines += [
-        f"| {r['labelled']} | {r['miou']:.3f} | {r['macc']:.3f} |"
-        for r in sorted(done, key=lambda r: r["labelled"])
-    ]
-    write_text_atomic(path.with_suffix(".md"), "\n".join(lines) + "\n")
+    write_text_atomic(path.with_suffix(".md"), curve_table(done))
     return done
 
 
-def depth_sweep(exp, out, preset, progress) -> list[dict]:
-    """Fig. 3.4: heads on b-block ViTs, with and without augmentations, DINO and random init."""
+def curve_table(rows: list[dict]) -> str:
+    """mIoU / mAcc against the number of labelled training frames."""
+    lines = [
+        "| model | pretraining | input | labelled frames | mIoU | mAcc | device |",
+        "|---|---|---|---:|---:|---:|---|",
+    ]
+    for r in sorted(rows, key=lambda r: (r["device"], r["model"], r["labelled"])):
+        lines.append(
+            f"| {r['model']} | {r['pretraining']} | {r['resolution']} | {r['labelled']} | "
+            f"{r['miou']:.3f} | {r['macc']:.3f} | {r['device']} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def depth_sweep(exp, out, preset, progress, parts=TRAIN_PARTS) -> list[dict]:
+    """Fig. 3.4: patch heads on the first b blocks, b in ``depth_sweep``, with and without
+    augmentations, DINO and random init (all depths' heads trained in one run per setting:
+    :func:`o4a_jax.duckieformer.segmentation.make_depth_sweep`); then fine-tuned b-block
+    models (with augmentations, DINO) for b in ``sweep_finetune``."""
     path = out / "depth_sweep.json"
     done = json.loads(path.read_text())["rows"] if path.is_file() else []
     train_data = seg_data(exp, out, "train", exp.train_hw)
     val_data = seg_data(exp, out, "val", exp.train_hw)
     test_data = seg_data(exp, out, "test", exp.train_hw)
+    deepest = max(exp.depth_sweep or (1,))
+    cfg = seg.SegmenterConfig(vit=dataclasses.replace(exp.dino.vit, blocks=deepest))
+    net = seg.make_depth_sweep(cfg)
+    confusion = seg.make_confusion(net, cfg.num_classes)
     t0 = time.perf_counter()
-    for b in exp.depth_sweep:
-        for pretraining in ("dino", "none"):
-            model = configs.DuckieFormerModel(
-                seg.SegmenterConfig(vit=dataclasses.replace(exp.dino.vit, blocks=b)), pretraining
-            )
-            for augment in (False, True):
-                for seed in exp.seeds:
-                    key = (b, pretraining, augment, seed)
-                    if any(
-                        (r["blocks"], r["pretraining"], r["augment"], r["seed"]) == key
-                        for r in done
-                    ):
-                        continue
-                    params, record = train_one(
-                        exp,
-                        out,
-                        model,
-                        seed,
-                        train_data,
-                        val_data,
-                        progress,
-                        augment,
-                        finetune=False,
-                    )
-                    scores = test_scores(model, params, test_data)
+
+    def have(b, pretraining, augment, finetune, seed):
+        key = (b, pretraining, augment, finetune, seed)
+        return any(
+            (r["blocks"], r["pretraining"], r["augment"], r["finetune"], r["seed"]) == key
+            for r in done
+        )
+
+    def save():
+        write_json_atomic(path, {**_record(exp, preset, "train", t0), "rows": done})
+
+    for pretraining in ("dino", "none") if exp.depth_sweep and "sweep" in parts else ():
+        model = configs.DuckieFormerModel(cfg, pretraining, finetune=False)
+        for augment in (False, True):
+            for seed in exp.seeds:
+                if all(have(b, pretraining, augment, False, seed) for b in exp.depth_sweep):
+                    continue
+                params, record = train_one(
+                    exp,
+                    out,
+                    model,
+                    seed,
+                    train_data,
+                    val_data,
+                    progress,
+                    augment,
+                    finetune=False,
+                    net=net,
+                )
+                cms = np.asarray(confusion(params, test_data))
+                for b in exp.depth_sweep:
+                    scores = seg.segmentation_scores(cms[b - 1])
                     done.append(
                         {
                             "blocks": b,
                             "pretraining": pretraining,
                             "augment": augment,
+                            "finetune": False,
                             "seed": seed,
                             "miou": scores["miou"],
                             "macc": scores["macc"],
-                            **record,
+                            "device": device_name(),
+                            "preset": preset,
                         }
                     )
-                    write_json_atomic(path, {**_record(exp, preset, "train", t0), "rows": done})
-    lines = ["| blocks | init | augment | mIoU | mAcc | seeds |", "|---:|---|---|---|---|---:|"]
-    for key in sorted({(r["blocks"], r["pretraining"], r["augment"]) for r in done}):
-        sel = [r for r in done if (r["blocks"], r["pretraining"], r["augment"]) == key]
+                save()
+    for b in exp.sweep_finetune if "sweep_finetune" in parts else ():
+        model = configs.DuckieFormerModel(
+            seg.SegmenterConfig(vit=dataclasses.replace(exp.dino.vit, blocks=b)), "dino"
+        )
+        for seed in exp.seeds:
+            if have(b, "dino", True, True, seed):
+                continue
+            params, record = train_one(exp, out, model, seed, train_data, val_data, progress)
+            scores = test_scores(model, params, test_data)
+            done.append(
+                {
+                    "blocks": b,
+                    "pretraining": "dino",
+                    "augment": True,
+                    "finetune": True,
+                    "seed": seed,
+                    "miou": scores["miou"],
+                    "macc": scores["macc"],
+                    "device": device_name(),
+                    "preset": preset,
+                }
+            )
+            save()
+    write_text_atomic(path.with_suffix(".md"), sweep_table(done))
+    return done
+
+
+def sweep_table(rows: list[dict]) -> str:
+    """Fig. 3.4 as a table: mean +- std over seeds per (blocks, init, augment, fine-tuned)."""
+    lines = [
+        "| blocks | init | augment | fine-tuned | mIoU | mAcc | seeds | device |",
+        "|---:|---|---|---|---|---|---:|---|",
+    ]
+    fields = ("blocks", "pretraining", "augment", "finetune", "device")
+    for key in sorted({tuple(r[f] for f in fields) for r in rows}):
+        sel = [r for r in rows if tuple(r[f] for f in fields) == key]
         lines.append(
             f"| {key[0]} | {key[1]} | {'yes' if key[2] else 'no'} | "
-            f"{_mean_std(sel, 'miou')} | {_mean_std(sel, 'macc')} | {len(sel)} |"
+            f"{'yes' if key[3] else 'no'} | {_mean_std(sel, 'miou')} | "
+            f"{_mean_std(sel, 'macc')} | {len(sel)} | {key[4]} |"
         )
-    write_text_atomic(path.with_suffix(".md"), "\n".join(lines) + "\n")
-    return done
+    return "\n".join(lines) + "\n"
 
 
 def _res(hw) -> str:
@@ -504,7 +579,9 @@ def evaluate(exp, out: Path, preset: str) -> list[dict]:
     t0 = time.perf_counter()
     rows = []
     for model in exp.models:
-        seeds = [s for s in exp.seeds if has_params(out / "train" / f"{model.tag}_s{s}")]
+        seeds = [
+            s for s in model_seeds(exp, model) if has_params(out / "train" / f"{model.tag}_s{s}")
+        ]
         if not seeds:
             print(f"eval: {model.tag} is not trained (run `o4a duckieformer train`); skipped")
             continue
@@ -575,8 +652,9 @@ def bench(exp, out: Path, preset: str) -> list[dict]:
     rows = []
     for model in exp.models:
         params = seg.make_segmenter(model.segmenter).init(jax.random.key(0))["params"]
-        for hw in exp.bench_hws:
-            speed = throughput(model, params, hw, exp.bench_batch, exp.bench_dtype, 2.0)
+        batches = exp.bench_batches or (exp.bench_batch,) * len(exp.bench_hws)
+        for hw, batch in zip(exp.bench_hws, batches, strict=True):
+            speed = throughput(model, params, hw, batch, exp.bench_dtype, 2.0)
             rows.append(
                 {
                     "model": model.segmenter.name,
@@ -615,7 +693,7 @@ def drive(exp, out: Path, preset: str) -> list[dict]:
                 segment = tag
             else:
                 model = exp.model(tag)
-                params = load_params(out / "train" / f"{tag}_s{exp.seeds[0]}")
+                params = load_params(out / "train" / f"{tag}_s{model_seeds(exp, model)[0]}")
                 net = seg.make_segmenter(model.segmenter)
 
                 def segment(rgb, net=net, params=params):
@@ -654,22 +732,61 @@ def drive_table(rows: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def commit(name: str, rows: list[dict], key: tuple[str, ...], table) -> Path:
-    """Merges ``rows`` into ``experiments/results/<name>.json`` (same key: replaced)."""
-    path = RESULTS / f"{name}.json"
-    old = json.loads(path.read_text())["rows"] if path.is_file() else []
-    new_keys = {tuple(r.get(k) for k in key) for r in rows}
-    merged = [r for r in old if tuple(r.get(k) for k in key) not in new_keys] + rows
-    write_json_atomic(path, {"rows": merged})
-    write_text_atomic(path.with_suffix(".md"), table(merged))
-    print(f"recorded in {path}")
-    return path
+# kind -> (the row fields that identify a row, the markdown table)
+RESULT_KINDS = {
+    "segmentation": (
+        ("model", "pretraining", "resolution", "seed", "device", "preset"),
+        lambda rows: segmentation_table(rows),
+    ),
+    "drive": (("controller", "task", "map", "device", "preset"), lambda rows: drive_table(rows)),
+    "bench": (
+        ("model", "resolution", "device", "batch", "dtype", "preset"),
+        lambda rows: bench_table(rows),
+    ),
+    "curve": (
+        ("model", "pretraining", "labelled", "seed", "resolution", "device", "preset"),
+        lambda rows: curve_table(rows),
+    ),
+    "depth_sweep": (
+        ("blocks", "pretraining", "augment", "finetune", "seed", "device", "preset"),
+        lambda rows: sweep_table(rows),
+    ),
+}
+
+
+def commit(out: Path, kinds=tuple(RESULT_KINDS)) -> list[Path]:
+    """Merges ``out/<kind>.json`` rows into ``experiments/results/duckieformer_<kind>.json``
+    (a row with the same identifying fields is replaced) and rewrites its ``.md`` table."""
+    written = []
+    for kind in kinds:
+        src = out / f"{kind}.json"
+        if not src.is_file():
+            continue
+        rows = json.loads(src.read_text())["rows"]
+        key, table = RESULT_KINDS[kind]
+        path = RESULTS / f"duckieformer_{kind}.json"
+        old = json.loads(path.read_text())["rows"] if path.is_file() else []
+        new_keys = {tuple(r.get(k) for k in key) for r in rows}
+        merged = [r for r in old if tuple(r.get(k) for k in key) not in new_keys] + rows
+        write_json_atomic(path, {"rows": merged})
+        write_text_atomic(path.with_suffix(".md"), table(merged))
+        print(f"recorded {len(rows)} rows in {path}")
+        written.append(path)
+    return written
 
 
 # ---------------------------------------------------------------------------------------------
 # Command line.
 
-STAGES = ("pretrain", "train", "eval", "drive", "bench", "all")
+STAGES = ("pretrain", "train", "eval", "drive", "bench", "all", "commit")
+STAGE_RESULTS = {
+    "pretrain": (),
+    "train": ("curve", "depth_sweep"),
+    "eval": ("segmentation",),
+    "drive": ("drive",),
+    "bench": ("bench",),
+    "commit": tuple(RESULT_KINDS),
+}
 
 
 def add_parser(subparsers) -> None:
@@ -683,6 +800,14 @@ def add_parser(subparsers) -> None:
     p.add_argument("--out", type=Path, required=True, help="run folder (shared by the stages)")
     p.add_argument("--only", nargs="*", help="train / eval only these model tags (vit1_dino ...)")
     p.add_argument("--seeds", type=int, nargs="*", help="override the preset's seeds")
+    p.add_argument(
+        "--parts",
+        nargs="*",
+        choices=TRAIN_PARTS,
+        default=TRAIN_PARTS,
+        help="what train runs: the models, the labelled-frames curve, the depth sweep",
+    )
+    p.add_argument("--drive-maps", nargs="*", help="drive only the preset's runs on these maps")
     p.add_argument("--quiet", action="store_true", help="no per-chunk progress lines")
     p.add_argument(
         "--xla-cache", help="compilation cache folder (default OUT/xla_cache; none: off)"
@@ -713,7 +838,7 @@ def xla_cache(path: Path | None):
         "jax_persistent_cache_min_entry_size_bytes",
     )
     before = {n: getattr(jax.config, n) for n in names}
-    for n, v in zip(names, (str(path), 0.0, 0), strict=True):
+    for n, v in zip(names, (str(path), 1.0, 0), strict=True):  # only compiles worth a file
         jax.config.update(n, v)
     cc.reset_cache()
     try:
@@ -743,8 +868,14 @@ def run(args: argparse.Namespace) -> int:
             models=tuple(m for m in exp.models if m.tag in args.only),
             drive_models=tuple(d for d in exp.drive_models if d[0] in args.only),
         )
-    if args.seeds:
-        exp = dataclasses.replace(exp, seeds=tuple(args.seeds))
+    if args.seeds:  # for every model, those with seeds of their own too
+        models = tuple(dataclasses.replace(m, seeds=None) for m in exp.models)
+        exp = dataclasses.replace(exp, seeds=tuple(args.seeds), models=models)
+    if args.drive_maps:
+        drives = tuple(d for d in exp.drives if d.map in args.drive_maps)
+        if not drives:
+            raise ValueError(f"no drive of the preset is on {args.drive_maps}")
+        exp = dataclasses.replace(exp, drives=drives)
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
     progress = Progress(out / "metrics.jsonl", quiet=args.quiet)
@@ -756,36 +887,15 @@ def run(args: argparse.Namespace) -> int:
             if any(m.pretraining == "dino" for m in exp.models) or exp.depth_sweep:
                 pretrain(exp, out, args.preset, progress)
         elif stage == "train":
-            train(exp, out, args.preset, progress, only=args.only)
+            train(exp, out, args.preset, progress, only=args.only, parts=args.parts)
         elif stage == "eval":
-            rows = evaluate(exp, out, args.preset)
-            print(segmentation_table(rows))
-            if args.commit_results:
-                commit(
-                    "duckieformer_segmentation",
-                    rows,
-                    ("model", "pretraining", "resolution", "seed", "device", "preset"),
-                    segmentation_table,
-                )
+            print(segmentation_table(evaluate(exp, out, args.preset)))
         elif stage == "drive":
-            rows = drive(exp, out, args.preset)
-            print(drive_table(rows))
-            if args.commit_results:
-                commit(
-                    "duckieformer_drive",
-                    rows,
-                    ("controller", "task", "map", "device", "preset"),
-                    drive_table,
-                )
+            print(drive_table(drive(exp, out, args.preset)))
         elif stage == "bench":
-            rows = bench(exp, out, args.preset)
-            if args.commit_results:
-                commit(
-                    "duckieformer_bench",
-                    rows,
-                    ("model", "resolution", "device", "batch", "dtype", "preset"),
-                    _bench_table,
-                )
+            print(bench_table(bench(exp, out, args.preset)))
+        if args.commit_results or stage == "commit":
+            commit(out, STAGE_RESULTS[stage])
         print(f"{stage}: {time.perf_counter() - t1:.0f} s")
     if len(stages) > 1:
         print(f"all stages: {time.perf_counter() - t0:.0f} s; outputs in {out}")
@@ -793,7 +903,7 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _bench_table(rows: list[dict]) -> str:
+def bench_table(rows: list[dict]) -> str:
     lines = [
         "| model | input | params | batch | dtype | CPU im/s | GPU im/s | GPU GB | device |",
         "|---|---|---:|---:|---|---:|---:|---:|---|",

@@ -42,6 +42,18 @@ def _env(map_name: str, hw: tuple[int, int]):
     return DuckietownEnv(map_name, DuckietownConfig(height=hw[0], width=hw[1]))
 
 
+def _mjx_allows_rank_promotion(fn):
+    """MJX and the scene code rely on implicit rank promotion: allow it while ``fn`` runs
+    (traces inside included), whatever the caller's setting."""
+
+    @functools.wraps(fn)
+    def wrapped(*args, **kwargs):
+        with jax.numpy_rank_promotion("allow"):
+            return fn(*args, **kwargs)
+
+    return wrapped
+
+
 @functools.lru_cache(maxsize=16)
 def _frame_renderer(map_name: str, hw: tuple[int, int], sampling: PoseSampling):
     """A jitted ``key -> (rgb (b, H, W, 3), label (b, H, W), pose (b, 3))`` for one map
@@ -74,6 +86,7 @@ def _frame_renderer(map_name: str, hw: tuple[int, int], sampling: PoseSampling):
     return frames
 
 
+@_mjx_allows_rank_promotion
 def render_road_frames(
     maps: tuple[str, ...],
     num_frames: int,
@@ -109,8 +122,7 @@ def render_road_frames(
         k_map = jax.random.fold_in(key, m)
         for start in range(0, len(rows), sampling.batch):
             sel = rows[start : start + sampling.batch]
-            with jax.numpy_rank_promotion("allow"):  # MJX's kinematics rely on it
-                r, lab, q = render(jax.random.fold_in(k_map, start))
+            r, lab, q = render(jax.random.fold_in(k_map, start))
             rgb[sel], label[sel], pose[sel] = (np.asarray(x)[: len(sel)] for x in (r, lab, q))
     order = np.random.default_rng(np.asarray(jax.random.key_data(key)).ravel()).permutation(
         num_frames
@@ -149,6 +161,7 @@ class DriveSpec:
     seed: int = 0
 
 
+@_mjx_allows_rank_promotion
 def drive(
     spec: DriveSpec,
     hw: tuple[int, int],
@@ -200,10 +213,9 @@ def drive(
     steps = num_steps(env, config)
     if spec.max_steps is not None:
         steps = min(steps, spec.max_steps)
-    with jax.numpy_rank_promotion("allow"):  # MJX's kinematics rely on it
-        counters, target, direction = jax.jit(make_drive(env, controller, config, steps))(
-            jax.random.key(spec.seed)
-        )
+    counters, target, direction = jax.jit(make_drive(env, controller, config, steps))(
+        jax.random.key(spec.seed)
+    )
     lanes = summarize(counters, target, direction, env.lanes.num_tiles)
     return {
         "task": spec.task,

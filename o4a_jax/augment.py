@@ -354,19 +354,14 @@ def blur(image, u, sigma=(0.1, 2.0), p=0.5, kernel_size: int | None = None) -> j
     g = jnp.exp(-0.5 * jnp.square(t / s))
     g = g / g.sum()
     r = size // 2
-    c = img.shape[2]
-    x = jnp.pad(img, ((r, r), (r, r), (0, 0)), mode="reflect")[None]  # (1, H + 2r, W + 2r, C)
-    dims = ("NHWC", "HWIO", "NHWC")
-    for kernel in (g.reshape(size, 1, 1, 1), g.reshape(1, size, 1, 1)):  # rows, then columns
-        x = jax.lax.conv_general_dilated(
-            x,
-            jnp.tile(kernel, (1, 1, 1, c)),
-            (1, 1),
-            "VALID",
-            dimension_numbers=dims,
-            feature_group_count=c,
-        )
-    return from_float(jnp.where(u[0] < p, x[0], img), image.dtype)
+    h, w = img.shape[:2]
+    # separable: shifted copies of the reflect-padded image (XLA's CPU backend runs this many
+    # times faster than a grouped convolution)
+    x = jnp.pad(img, ((r, r), (0, 0), (0, 0)), mode="reflect")
+    x = sum(g[i] * x[i : i + h] for i in range(size))
+    x = jnp.pad(x, ((0, 0), (r, r), (0, 0)), mode="reflect")
+    x = sum(g[i] * x[:, i : i + w] for i in range(size))
+    return from_float(jnp.where(u[0] < p, x, img), image.dtype)
 
 
 def gaussian_blur(
@@ -459,7 +454,8 @@ def augment(key: jax.Array, image: jax.Array, labels: jax.Array | None, config: 
     box = crop_box(u_crop, hw, config.crop_scale, ratio)
     mirror = flip_matrix(hw[1], u_flip[0] < config.flip)
     sim = similarity(u_sim, hw, config.max_shift, config.scale, config.max_rotation_deg)
-    image, labels = warp(image, crop_matrix(box, hw) @ mirror @ sim, hw, labels)
+    dtype = image.dtype
+    image, labels = warp(to_float(image), crop_matrix(box, hw) @ mirror @ sim, hw, labels)
     image = jitter(
         image,
         u_jit,
@@ -469,4 +465,4 @@ def augment(key: jax.Array, image: jax.Array, labels: jax.Array | None, config: 
         config.hue,
         config.jitter_p,
     )
-    return blur(image, u_blur, config.blur_sigma, config.blur_p), labels
+    return from_float(blur(image, u_blur, config.blur_sigma, config.blur_p), dtype), labels

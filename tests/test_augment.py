@@ -68,8 +68,23 @@ def test_crop_box_is_inside_and_in_range():
 
 def test_shift_and_photometric_ops():
     image, labels, _ = blocks()
-    shifted, shifted_labels = aug.random_shift(jax.random.key(4), image, 3, labels)
-    assert shifted.dtype == jnp.uint8 and shifted.shape == image.shape
+    u = jnp.array([0.0, 0.9, 0.1, 0.5, 0.5])  # applied; brightness up, contrast down
+
+    @jax.jit  # one compile for all of them
+    def ops(image, labels):
+        return {
+            "shift": aug.random_shift(jax.random.key(4), image, 3, labels),
+            "jitter": aug.jitter(image, u),
+            "no_jitter": aug.jitter(image, u.at[0].set(0.95)),  # p = 0.8
+            "gray": aug.grayscale(image, jnp.bool_(True)),
+            "flat_blur": aug.blur(jnp.full((H, W, 3), 0.3), jnp.array([0.0, 0.7])),
+            "blur": aug.blur(image, jnp.array([0.0, 0.9])),
+            "solar": aug.solarize(jnp.array([[[0.2, 0.7, 1.0]]]), True),
+        }
+
+    out = jax.tree.map(np.asarray, ops(image, labels))
+    shifted, shifted_labels = out["shift"]
+    assert shifted.dtype == np.uint8 and shifted.shape == image.shape
     # a whole-pixel shift: some offset (dy, dx) in [-3, 3] maps the labels exactly
     padded = np.pad(np.asarray(labels), 3, mode="edge")
     assert any(
@@ -77,22 +92,14 @@ def test_shift_and_photometric_ops():
         for dy in range(7)
         for dx in range(7)
     )
-    u = jnp.array([0.0, 0.9, 0.1, 0.5, 0.5])  # applied; brightness up, contrast down
-    jittered = aug.jitter(image, u)
-    assert jittered.dtype == jnp.uint8 and not np.array_equal(jittered, image)
-    np.testing.assert_array_equal(aug.jitter(image, u.at[0].set(0.95)), image)  # p = 0.8
-    gray = np.asarray(aug.grayscale(image, jnp.bool_(True)))
+    assert out["jitter"].dtype == np.uint8 and not np.array_equal(out["jitter"], image)
+    np.testing.assert_array_equal(out["no_jitter"], image)
+    gray = out["gray"]
     assert (gray[..., 0] == gray[..., 1]).all() and (gray[..., 1] == gray[..., 2]).all()
-    flat = jnp.full((H, W, 3), 0.3)
-    np.testing.assert_allclose(aug.blur(flat, jnp.array([0.0, 0.7])), 0.3, atol=1e-6)
-    sharp = aug.blur(image, jnp.array([0.0, 0.9]))
-    assert (
-        np.abs(np.diff(np.asarray(sharp, float), axis=1)).max()
-        < np.abs(np.diff(np.asarray(image, float), axis=1)).max()
-    )
-    np.testing.assert_allclose(
-        aug.solarize(jnp.array([[[0.2, 0.7, 1.0]]]), True), [[[0.2, 0.3, 0.0]]]
-    )
+    np.testing.assert_allclose(out["flat_blur"], 0.3, atol=1e-6)
+    edges = np.abs(np.diff(np.asarray(image, float), axis=1)).max()
+    assert np.abs(np.diff(out["blur"].astype(float), axis=1)).max() < edges
+    np.testing.assert_allclose(out["solar"], [[[0.2, 0.3, 0.0]]], atol=1e-6)
     with pytest.raises(ValueError, match="one"):
         aug.to_float(jnp.zeros((2, H, W, 3)))
     with pytest.raises(ValueError, match="labels"):

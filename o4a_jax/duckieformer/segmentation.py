@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -111,6 +112,46 @@ def make_segmenter(config: SegmenterConfig) -> Network:
     return Network(init=init, apply=apply)
 
 
+def make_depth_sweep(config: SegmenterConfig) -> Network:
+    """Fig. 3.4's probe: one patch head per depth b = 1..L of the ViT (L = its blocks), all
+    trained at once on one forward pass (each head sees only its own block's features, frozen;
+    the heads are independent, so this equals L separate head-only runs).
+
+    Returns:
+      ``init(key) -> {"params": {"backbone", "head"}}`` (head params stacked over depth);
+      ``apply(variables, images, train_backbone=False)`` -> logits (L, B, H // 8, W // 8, K).
+    """
+    if config.backbone != "vit":
+        raise ValueError("the depth sweep probes a ViT")
+    depth = config.vit.num_blocks
+    backbone = make_vit(config.vit)
+    heads = nn.vmap(
+        MLP,
+        variable_axes={"params": 0},
+        split_rngs={"params": True},
+        in_axes=0,
+        out_axes=0,
+        axis_size=depth,
+    )((*config.head_hidden, config.num_classes))
+
+    def init(key: jax.Array):
+        k_b, k_h = jax.random.split(key)
+        head_params = heads.init(k_h, jnp.zeros((depth, 1, config.features)))["params"]
+        return {"params": {"backbone": backbone.init(k_b)["params"], "head": head_params}}
+
+    def apply(variables, images, return_attention: bool = False, train_backbone: bool = False):
+        if return_attention:
+            raise ValueError("the depth sweep returns no attention maps")
+        params = variables["params"]
+        feats = backbone.apply({"params": params["backbone"]}, images, return_intermediate=True)
+        feats = feats.intermediate
+        if not train_backbone:
+            feats = jax.lax.stop_gradient(feats)
+        return heads.apply({"params": params["head"]}, feats)
+
+    return Network(init=init, apply=apply)
+
+
 # ---------------------------------------------------------------------------------------------
 # Targets, loss and metrics at patch level.
 
@@ -124,9 +165,10 @@ def patch_cross_entropy(logits: jax.Array, targets: jax.Array) -> jax.Array:
     """Mean cross-entropy over patches with a label (targets < 0 are ignored).
 
     Args:
-      logits: (..., K).
+      logits: (..., K), or (L, ..., K) for L heads at once (the mean over heads).
       targets: (...) int class ids, -1 for none.
     """
+    targets = jnp.broadcast_to(targets, logits.shape[:-1])
     valid = targets >= 0
     ce = optax.softmax_cross_entropy_with_integer_labels(logits, jnp.maximum(targets, 0))
     return jnp.sum(jnp.where(valid, ce, 0.0)) / jnp.maximum(valid.sum(), 1)
@@ -266,6 +308,7 @@ def make_segmentation_step(segmenter: Network, config: SegTrainConfig):
     def loss_fn(params, images, targets):
         logits = segmenter.apply({"params": params}, images, train_backbone=config.finetune)
         loss = patch_cross_entropy(logits, targets)
+        targets = jnp.broadcast_to(targets, logits.shape[:-1])
         valid = targets >= 0
         acc = jnp.sum((jnp.argmax(logits, -1) == targets) & valid) / jnp.maximum(valid.sum(), 1)
         return loss, acc
@@ -288,7 +331,8 @@ def make_segmentation_step(segmenter: Network, config: SegTrainConfig):
 
 def make_confusion(segmenter: Network, num_classes: int, batch_size: int = 8):
     """A jitted ``confusion(params, data: SegData) -> (K, K)`` over all of ``data``, in
-    batches of ``batch_size`` images (padded with unlabelled frames)."""
+    batches of ``batch_size`` images (padded with unlabelled frames); (L, K, K) for a
+    :func:`make_depth_sweep` segmenter."""
 
     @jax.jit
     def confusion(params, data: SegData):
@@ -303,7 +347,10 @@ def make_confusion(segmenter: Network, num_classes: int, batch_size: int = 8):
         def one(batch):
             imgs, labs = batch
             pred = jnp.argmax(segmenter.apply({"params": params}, imgs), -1)
-            return confusion_matrix(pred, patch_targets(labs), num_classes)
+            targets = patch_targets(labs)
+            if pred.ndim == targets.ndim + 1:  # one prediction per depth
+                return jax.vmap(lambda p: confusion_matrix(p, targets, num_classes))(pred)
+            return confusion_matrix(pred, targets, num_classes)
 
         return jax.lax.map(one, (images, labels)).sum(0)
 
@@ -321,13 +368,22 @@ def segmentation_scores(cm) -> dict[str, float | list[float]]:
 
 def make_segmentation_eval(segmenter: Network, data: SegData, num_classes: int, batch_size=8):
     """``eval_fn(state) -> {"val_loss": 1 - mAcc, "val_macc", "val_miou"}`` for :func:`fit`
-    (which keeps the lowest val_loss: the best balanced validation accuracy)."""
+    (which keeps the lowest val_loss: the best balanced validation accuracy). For a depth
+    sweep: the means over depths, and ``val_macc_b{b}`` per depth."""
     confusion = make_confusion(segmenter, num_classes, batch_size)
 
     def eval_fn(state: TrainState):
-        cm = np.asarray(confusion(state.params, data))
-        macc = balanced_accuracy(cm)
-        return {"val_loss": 1.0 - macc, "val_macc": macc, "val_miou": mean_iou(cm)}
+        cms = np.asarray(confusion(state.params, data))
+        cms = cms.reshape((-1, num_classes, num_classes))
+        maccs = [balanced_accuracy(cm) for cm in cms]
+        out = {
+            "val_loss": 1.0 - float(np.mean(maccs)),
+            "val_macc": float(np.mean(maccs)),
+            "val_miou": float(np.mean([mean_iou(cm) for cm in cms])),
+        }
+        if len(cms) > 1:
+            out.update({f"val_macc_b{b + 1}": m for b, m in enumerate(maccs)})
+        return out
 
     return eval_fn
 

@@ -122,11 +122,14 @@ class ViTOutput(NamedTuple):
       patches: (B, gh, gw, D) patch tokens.
       attention: (B, heads, gh, gw) CLS-to-patch attention of the last block run (the softmax
         row of the CLS query, its own key left out), or None unless requested.
+      intermediate: (L, B, gh, gw, D) the patch tokens after each of the L blocks run (with
+        the final norm, as DINO's ``get_intermediate_layers``), or None unless requested.
     """
 
     cls: jax.Array
     patches: jax.Array
     attention: jax.Array | None
+    intermediate: jax.Array | None = None
 
 
 # ---------------------------------------------------------------------------------------------
@@ -311,7 +314,9 @@ class ViT(nn.Module):
     config: ViTConfig
 
     @nn.compact
-    def __call__(self, images: jax.Array, return_attention: bool = False) -> ViTOutput:
+    def __call__(
+        self, images: jax.Array, return_attention: bool = False, return_intermediate: bool = False
+    ) -> ViTOutput:
         c = self.config
         dtype = jnp.dtype(c.dtype)
         x = normalize_images(images)
@@ -338,14 +343,19 @@ class ViT(nn.Module):
             axis=1,
         )
         attention = None
+        norm = nn.LayerNorm(epsilon=c.ln_eps, name="norm") if c.final_norm else (lambda t: t)
+        layers = []
         for i in range(c.num_blocks):
             last = i == c.num_blocks - 1
             tokens, attn = Block(c, name=f"block_{i}")(tokens, return_attention and last)
             if attn is not None:
                 attention = attn.reshape(b, c.num_heads, gh, gw)
-        if c.final_norm:
-            tokens = nn.LayerNorm(epsilon=c.ln_eps, name="norm")(tokens)
-        return ViTOutput(tokens[:, 0], tokens[:, 1:].reshape(b, gh, gw, width), attention)
+            if return_intermediate:
+                layers.append(norm(tokens)[:, 1:].reshape(b, gh, gw, width))
+        tokens = norm(tokens)
+        intermediate = jnp.stack(layers) if return_intermediate else None
+        patches = tokens[:, 1:].reshape(b, gh, gw, width)
+        return ViTOutput(tokens[:, 0], patches, attention, intermediate)
 
 
 def make_vit(config: ViTConfig = ViTConfig()) -> Network:
@@ -353,8 +363,9 @@ def make_vit(config: ViTConfig = ViTConfig()) -> Network:
 
     Returns:
       ``init(key) -> {"params": ...}`` (built at the native ``pos_grid`` size);
-      ``apply(variables, images (B, H, W, 3) uint8 or [0, 1] float, return_attention=False)``
-      -> :class:`ViTOutput`. Any H, W >= p: pixels past the last full patch are dropped.
+      ``apply(variables, images (B, H, W, 3) uint8 or [0, 1] float, return_attention=False,
+      return_intermediate=False)`` -> :class:`ViTOutput`. Any H, W >= p: pixels past the last
+      full patch are dropped.
     """
     module = ViT(config)
 
@@ -363,8 +374,10 @@ def make_vit(config: ViTConfig = ViTConfig()) -> Network:
         h, w = config.pos_grid[0] * config.patch, config.pos_grid[1] * config.patch
         return module.init(key, jnp.zeros((1, h, w, 3), jnp.uint8))
 
-    def apply(variables, images: jax.Array, return_attention: bool = False) -> ViTOutput:
-        return module.apply(variables, images, return_attention)
+    def apply(
+        variables, images: jax.Array, return_attention=False, return_intermediate=False
+    ) -> ViTOutput:
+        return module.apply(variables, images, return_attention, return_intermediate)
 
     return Network(init=init, apply=apply)
 
