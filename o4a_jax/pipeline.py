@@ -53,6 +53,10 @@ class O4AConfig:
         thesis's co-training) or ``"chain"`` (the recorded transitions E_o with their recorded
         actions only, for when f-dagger's loop closures are still imprecise).
       dynamics_shift_noise: std of the shift added to both ends of f's training edges.
+      dynamics_on_navigated: f also fits the edges of every world that gets a p+ (from that
+        world's own exploration data, the data its graph and p+ are built from; no ground
+        truth). False: f sees the train worlds only (the thesis). For short schedules whose h
+        does not yet generalise to unseen worlds, f then predicts in the codes it navigates.
       closure_max_distance: a loop closure f-dagger predicts enters the graph only if the two
         codes are within this d_h (``"margin"``: the siamese loss's positive margin m+, the
         radius h is trained to keep one-step transitions in); None: every predicted closure
@@ -75,6 +79,7 @@ class O4AConfig:
     dynamics_edges: str = "all"
     dynamics_shift_noise: float = 0.0
     closure_max_distance: float | str | None = None
+    dynamics_on_navigated: bool = False
     graph_max_sources: int = 4096
     encode_batch: int = 1024
 
@@ -183,6 +188,16 @@ def world_graph(
         not_connected=num_actions,
         closure_max_distance=closure_max_distance,
     )
+
+
+def dynamics_training_worlds(
+    cfg: O4AConfig, train_worlds: Sequence[str], navigated_worlds: Sequence[str]
+) -> list[str]:
+    """The worlds whose graph edges train f (``cfg.dynamics_on_navigated``)."""
+    worlds = list(train_worlds)
+    if cfg.dynamics_on_navigated:
+        worlds += [w for w in navigated_worlds if w not in worlds]
+    return worlds
 
 
 @functools.lru_cache(maxsize=16)
@@ -357,6 +372,7 @@ def run(
 
     # --- Stage 2: forward dynamics f on the train worlds' edges ------------------------------
     t0 = time.perf_counter()
+    dynamics_worlds = dynamics_training_worlds(cfg, by_role["train"], geodesic_worlds)
     opt = cfg.optim.make(cfg.dynamics_fit.num_steps)
     dyn_step = train.make_dynamics_step(
         dynamics, cfg.dynamics_batch_size, opt, cfg.dynamics_shift_noise, mesh
@@ -370,7 +386,7 @@ def run(
         "dynamics",
         train.init_params_state(dynamics, opt, k_dyn),
         dyn_step,
-        _edge_data([graphs[w] for w in by_role["train"]], cfg.dynamics_edges),
+        _edge_data([graphs[w] for w in dynamics_worlds], cfg.dynamics_edges),
         k_dyn,
         cfg.dynamics_fit,
         eval_fn=dyn_eval,

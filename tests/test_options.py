@@ -208,3 +208,10 @@ def test_closure_max_distance_resolves_margin_and_reaches_the_graph(monkeypatch)
             assert "closure_max_distance" in str(e)
         else:
             raise AssertionError(f"closure_max_distance={bad!r} must be refused")
+
+
+def test_dynamics_on_navigated_adds_the_navigated_worlds_to_fs_data():
+    cfg = pipeline.O4AConfig()
+    assert pipeline.dynamics_training_worlds(cfg, ["a", "b"], ["t", "a"]) == ["a", "b"]
+    on = dataclasses.replace(cfg, dynamics_on_navigated=True)
+    assert pipeline.dynamics_training_worlds(on, ["a", "b"], ["t", "a"]) == ["a", "b", "t"]
