@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 
+from o4a_jax.baselines import GCBCConfig, SPTMConfig, ViNGConfig
 from o4a_jax.navigate import NavigationConfig
 from o4a_jax.nets import BackboneConfig, HeadsConfig
 from o4a_jax.pipeline import O4AConfig
@@ -128,3 +129,89 @@ def maze_learning_test() -> MazeExperiment:
 
 
 MAZE_PRESETS = {"quick": maze_quick, "paper": maze_paper, "tiny": maze_tiny}
+
+
+# --- Baselines on the mazes (thesis Table 4.3's methods, in the maze evaluator) ----------------
+
+
+@dataclasses.dataclass(frozen=True)
+class MazeBaselines:
+    """The baselines of ``o4a maze --methods ...`` (thesis 4.3.2.3, Table 4.2).
+
+    The learned baselines get the run's O4A backbone and head sizes (same capacity), whatever
+    their configs here say. Tuned values are chosen on the validation mazes only (best mean SR,
+    then SPL), each validation maze getting its own graph from its own data.
+
+    Attributes:
+      gcbc, sptm, ving: the methods' settings.
+      gcbc_greedy: the GC-BC sweep: greedy (True) or sampled (False) actions.
+      sptm_stop_thresholds: the SPTM sweep of STOP thresholds on R(current, goal).
+      ving_stop_thresholds: the ViNG sweep of STOP thresholds on T(current, goal), in steps.
+      sweep_episodes: episodes per validation maze and swept value.
+    """
+
+    gcbc: GCBCConfig = GCBCConfig()
+    sptm: SPTMConfig = SPTMConfig()
+    ving: ViNGConfig = ViNGConfig()
+    gcbc_greedy: tuple[bool, ...] = (False, True)
+    sptm_stop_thresholds: tuple[float, ...] = (0.5, 0.7, 0.9, 0.97)
+    ving_stop_thresholds: tuple[float, ...] = (0.5, 1.0, 2.0, 3.0)
+    sweep_episodes: int = 100
+
+    def __post_init__(self):
+        for name in ("gcbc_greedy", "sptm_stop_thresholds", "ving_stop_thresholds"):
+            if not getattr(self, name):
+                raise ValueError(f"MazeBaselines.{name} must name at least one value to try")
+        if self.sweep_episodes < 1:
+            raise ValueError(
+                f"MazeBaselines.sweep_episodes must be >= 1, got {self.sweep_episodes}"
+            )
+
+
+def baselines_quick() -> MazeBaselines:
+    """CPU-sized baselines beside ``maze_quick``: 3,000 steps each at batch 32.
+
+    Command: ``o4a maze --methods o4a,random,gcbc,sptm,ving,o4a_no_repulsors,o4a_no_attractor``;
+    the 3-seed table: ``python -m experiments.maze_baselines --preset quick``
+    (``experiments/results/baselines_maze.md`` has the numbers and times).
+    """
+    o4a = maze_quick().o4a
+    fit = FitConfig(3_000, 100, 500, 500)
+    return MazeBaselines(
+        gcbc=GCBCConfig(o4a.backbone, o4a.heads, batch_size=32, fit=fit),
+        sptm=SPTMConfig(o4a.backbone, o4a.heads, batch_size=32, fit=fit),
+        ving=ViNGConfig(o4a.backbone, o4a.heads, batch_size=32, fit=fit),
+    )
+
+
+def baselines_paper() -> MazeBaselines:
+    """The baselines at the paper preset's scale: O4A's local schedule (100k steps at batch 256).
+
+    The thesis trains its (Habitat) baselines 415k steps; the maze paper preset's local stage is
+    100k, and every baseline gets that. Command: ``o4a maze --preset paper --methods ...`` (GPU).
+    """
+    o4a = maze_paper().o4a
+    fit = FitConfig(100_000, 1_000, 5_000, 5_000)
+    return MazeBaselines(
+        gcbc=GCBCConfig(o4a.backbone, o4a.heads, batch_size=256, fit=fit),
+        sptm=SPTMConfig(o4a.backbone, o4a.heads, batch_size=256, fit=fit),
+        ving=ViNGConfig(o4a.backbone, o4a.heads, batch_size=256, fit=fit),
+        sweep_episodes=500,
+    )
+
+
+def baselines_tiny() -> MazeBaselines:
+    """For tests: a few steps of every baseline."""
+    o4a = maze_tiny().o4a
+    fit = FitConfig(4, 2, 2, 2)
+    return MazeBaselines(
+        gcbc=GCBCConfig(o4a.backbone, o4a.heads, batch_size=8, fit=fit),
+        sptm=SPTMConfig(o4a.backbone, o4a.heads, batch_size=8, fit=fit),
+        ving=ViNGConfig(o4a.backbone, o4a.heads, batch_size=8, fit=fit),
+        sptm_stop_thresholds=(0.5, 0.9),
+        ving_stop_thresholds=(1.0,),
+        sweep_episodes=4,
+    )
+
+
+BASELINE_PRESETS = {"quick": baselines_quick, "paper": baselines_paper, "tiny": baselines_tiny}

@@ -17,7 +17,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from experiments import configs, figures, progress
+from experiments import configs, figures, maze_baselines, progress
 from experiments.provenance import device_name, git_commit
 from o4a_jax import data as data_lib
 from o4a_jax import metrics, navigate, pipeline, sharding
@@ -56,15 +56,18 @@ def graph_quality(graph, ds: data_lib.Dataset) -> dict:
 
 
 def results_table(rows: list[dict], title: str) -> str:
+    several = len({r.get("method", "o4a") for r in rows}) > 1
     lines = [
         f"### {title}",
         "",
-        "| maze | SR | SSR | SPL | mean steps | episodes |",
-        "|---|---|---|---|---|---|",
+        "| " + ("method | " if several else "") + "maze | SR | SSR | SPL | mean steps | episodes |",
+        "|---|---|---|---|---|---|" + ("---|" if several else ""),
     ]
     for r in rows:
         lines.append(
-            f"| {r['maze']} | {r['sr']:.3f} | {r['ssr']:.3f} | {r['spl']:.3f} | "
+            "| "
+            + (f"{r.get('method', 'o4a')} | " if several else "")
+            + f"{r['maze']} | {r['sr']:.3f} | {r['ssr']:.3f} | {r['spl']:.3f} | "
             f"{r['mean_steps']:.1f} | {r['episodes']} |"
         )
     return "\n".join(lines) + "\n"
@@ -79,8 +82,12 @@ def run(
     preset: str = "custom",
     show_progress: bool = True,
     num_devices: int | None = 1,
+    methods: tuple[str, ...] = ("o4a",),
 ) -> list[dict]:
-    """Runs the whole maze experiment and writes its outputs under ``out``."""
+    """Runs the whole maze experiment and writes its outputs under ``out``.
+
+    ``methods`` (``experiments.maze_baselines.METHODS``) are evaluated on the same episodes.
+    """
     t_start = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
     layouts = {}
@@ -130,14 +137,19 @@ def run(
         starts, goals = world.sample_episodes(jax.random.fold_in(k_eval, i), exp.episodes, params)
         record = evaluate(params, model.agent_params(name), starts, goals, k_eval)
         quality = graph_quality(model.graphs[name], datasets[list(worlds).index(name)])
-        rows.append({"maze": name, **metrics.summarize(record), "graph": quality})
+        rows.append({"maze": name, "method": "o4a", **metrics.summarize(record), "graph": quality})
     t_eval = time.perf_counter() - t0
-    mean = {"maze": "mean"}
+    mean = {"maze": "mean", "method": "o4a"}
     for k in rows[0]:
-        if k not in ("maze", "graph"):
+        if k not in ("maze", "method", "graph"):
             mean[k] = float(np.mean([r[k] for r in rows]))
     mean["episodes"] = int(sum(r["episodes"] for r in rows))
     rows.append(mean)
+    others = [m for m in methods if m != "o4a"]
+    if others:
+        rows = [r for r in rows if "o4a" in methods] + maze_baselines.evaluate_methods(
+            others, model, worlds, datasets, roles, exp, out, k_eval, preset=preset
+        )
 
     wall = time.perf_counter() - t_start
     timings = {"data_s": t_data, **model.timings, "eval_s": t_eval, "total_s": wall}
@@ -145,7 +157,8 @@ def run(
         "experiment": "maze (thesis Table 4.1)",
         "preset": preset,
         "command": f"o4a maze --preset {preset}"
-        + (f" --devices {num_devices}" if num_devices != 1 else ""),
+        + (f" --devices {num_devices}" if num_devices != 1 else "")
+        + (f" --methods {','.join(methods)}" if tuple(methods) != ("o4a",) else ""),
         "device": device_name(),
         "git_commit": git_commit(),
         "wall_clock_s": wall,
@@ -190,6 +203,12 @@ def add_parser(subparsers) -> None:
         action="store_true",
         help="call jax.distributed.initialize first (multi-host; settings from the cluster)",
     )
+    p.add_argument(
+        "--methods",
+        type=maze_baselines.methods_argument,
+        default=("o4a",),
+        help=f"comma list of methods to evaluate (default o4a): {','.join(maze_baselines.METHODS)}",
+    )
     p.set_defaults(func=main)
 
 
@@ -210,6 +229,7 @@ def main(args: argparse.Namespace) -> int:
         preset=args.preset,
         show_progress=not args.no_progress,
         num_devices=args.devices or None,
+        methods=args.methods,
     )
     print(results_table(rows, f"O4A on the mazes ({args.preset})"))
     print(f"results in {args.out}/results.json, results.md, graph.png, pca.png")

@@ -1,0 +1,410 @@
+"""Thesis Table 4.3's methods on the mazes: the baselines beside O4A, in the same evaluator.
+
+Glue only. :func:`evaluate_methods` runs after O4A is trained (``experiments.maze.run`` calls it
+once per seed for ``--methods``): it trains GC-BC, SPTM and ViNG on the train mazes (checkpoints
+under ``out/checkpoints``), builds SPTM's and ViNG's graphs from each navigated maze's own data,
+tunes each method's free value on the validation mazes only, and evaluates every method on the
+test mazes' episodes, the same episodes as O4A's. ``python -m experiments.maze_baselines`` runs
+the whole maze experiment for several seeds and writes the table with means and deviations.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import platform
+import sys
+import time
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import jax
+import numpy as np
+
+from experiments import configs
+from experiments.provenance import device_name, git_commit
+from o4a_jax import baselines, metrics, navigate, pipeline
+from o4a_jax import data as data_lib
+from o4a_jax.baselines import topological as topo
+from o4a_jax.checkpoint import write_json_atomic, write_text_atomic
+
+METHODS = ("o4a", "random", "gcbc", "sptm", "ving", "o4a_no_repulsors", "o4a_no_attractor")
+_METRICS = ("sr", "ssr", "spl", "soft_spl", "cft", "dtg", "mean_steps", "stop_rate")
+
+
+def parse_methods(text: str) -> tuple[str, ...]:
+    """``"o4a,sptm"`` -> ("o4a", "sptm"); raises ValueError naming unknown methods."""
+    names = [m.strip() for m in text.split(",") if m.strip()]
+    if not names:
+        raise ValueError(f"no method given; choose from {', '.join(METHODS)}")
+    unknown = [m for m in names if m not in METHODS]
+    if unknown:
+        raise ValueError(
+            f"unknown method(s) {', '.join(unknown)}; choose from {', '.join(METHODS)}"
+        )
+    return tuple(dict.fromkeys(names))
+
+
+def methods_argument(text: str) -> tuple[str, ...]:
+    """:func:`parse_methods` for argparse (its errors become usage errors)."""
+    try:
+        return parse_methods(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
+@dataclasses.dataclass
+class _Method:
+    """One method ready to evaluate.
+
+    Attributes:
+      agent_for: tuned values -> the agent.
+      params_for: (maze, tuned values) -> the agent's params in that maze.
+      oracle_stop: evaluate with the world's oracle STOP.
+      sweep: the values tried on the validation mazes (none: nothing to tune).
+      graphs: maze -> graph sizes (graph methods).
+      timings: seconds spent preparing (training, graphs).
+    """
+
+    agent_for: Callable[[dict], Any]
+    params_for: Callable[[str, dict], Any]
+    oracle_stop: bool
+    sweep: Sequence[dict] = ()
+    graphs: Mapping[str, dict] = dataclasses.field(default_factory=dict)
+    timings: dict[str, float] = dataclasses.field(default_factory=dict)
+
+
+def _with_capacity(config, o4a_config):
+    """A baseline config with the run's O4A backbone and head sizes (same capacity)."""
+    return dataclasses.replace(config, backbone=o4a_config.backbone, heads=o4a_config.heads)
+
+
+def _prepare(method, model, dataset, datasets, roles, mazes, exp, config, out, key) -> _Method:
+    """Trains what ``method`` needs and returns how to build its agents and params."""
+    t0 = time.perf_counter()
+    stop = datasets[mazes["test"][0]].action_names.index("STOP")
+    if method in ("o4a", "o4a_no_repulsors", "o4a_no_attractor"):
+        nav = model.config.navigation
+        if method == "o4a_no_repulsors":
+            nav = dataclasses.replace(nav, use_repulsors=False)
+        elif method == "o4a_no_attractor":
+            nav = dataclasses.replace(nav, use_attractor=False)
+        agent = model.agent(navigation=nav, stop_action=stop)
+        return _Method(lambda v: agent, lambda m, v: model.agent_params(m), oracle_stop=False)
+    if method == "random":
+        agent = baselines.RandomAgent(stop)
+        return _Method(lambda v: agent, lambda m, v: None, oracle_stop=True)
+    workdir = out / "checkpoints"
+    if method == "gcbc":
+        trained = baselines.train_gcbc(
+            dataset, roles, _with_capacity(config.gcbc, exp.o4a), key, workdir
+        )
+        agents = {g: trained.agent(g, stop) for g in config.gcbc_greedy}
+        return _Method(
+            agent_for=lambda v: agents[v["greedy"]],
+            params_for=lambda m, v: trained.params,
+            oracle_stop=True,
+            sweep=[{"greedy": g} for g in config.gcbc_greedy],
+            timings={"train_s": time.perf_counter() - t0},
+        )
+    if method == "sptm":
+        trained = baselines.train_sptm(
+            dataset, roles, _with_capacity(config.sptm, exp.o4a), key, workdir
+        )
+        thresholds = config.sptm_stop_thresholds
+    else:
+        trained = baselines.train_ving(
+            dataset, roles, _with_capacity(config.ving, exp.o4a), key, workdir
+        )
+        thresholds = config.ving_stop_thresholds
+    t1 = time.perf_counter()
+    backbone, locomotion, _, _ = model.networks()
+    steer = baselines.PairModel(backbone, locomotion)
+    steer_params = {"backbone": model.backbone, "head": model.locomotion}
+    graphs = {
+        m: trained.world_graph(datasets[m], steer, steer_params, exp.o4a.encode_batch)
+        for m in mazes["val"] + mazes["test"]
+    }
+    padding = {  # one shape for every maze: one compile
+        "num_nodes": topo.padded_size(max(g.graph.num_nodes for g in graphs.values())),
+        "num_images": topo.padded_size(max(g.graph.num_images for g in graphs.values())),
+    }
+    agent = trained.agent(steer, stop_action=stop)
+    return _Method(
+        agent_for=lambda v: agent,
+        params_for=lambda m, v: trained.agent_params(
+            graphs[m], steer_params, v["stop_threshold"], **padding
+        ),
+        oracle_stop=False,
+        sweep=[{"stop_threshold": t} for t in thresholds],
+        graphs={
+            m: {
+                "nodes": g.graph.num_nodes,
+                "edges": g.graph.num_edges,
+                "images": g.graph.num_images,
+            }
+            for m, g in graphs.items()
+        },
+        timings={"train_s": t1 - t0, "graph_s": time.perf_counter() - t1},
+    )
+
+
+def _better(a: dict, b: dict | None) -> bool:
+    """Whether validation summary ``a`` beats ``b``: higher mean SR, then higher mean SPL."""
+    return b is None or (a["sr"], a["spl"]) > (b["sr"], b["spl"])
+
+
+def evaluate_methods(
+    methods: Sequence[str],
+    model: pipeline.O4AModel,
+    worlds: Mapping[str, tuple[Any, Any]],
+    datasets: Sequence[data_lib.Dataset] | Mapping[str, data_lib.Dataset],
+    roles: Mapping[str, str],
+    exp: configs.MazeExperiment,
+    out: Path,
+    key: jax.Array,
+    config: configs.MazeBaselines | None = None,
+    preset: str = "quick",
+) -> list[dict]:
+    """Evaluates ``methods`` on the test mazes, beside a trained O4A model.
+
+    Args:
+      methods: names from METHODS.
+      model: the trained O4A (its h and f-dagger steer SPTM and ViNG; its p+ per test maze
+        serves O4A and its ablations).
+      worlds: maze name -> (world, params), every role.
+      datasets: each maze's exploration data (a list in ``worlds`` order, or a mapping).
+      roles: maze name -> "train", "val" or "test".
+      exp: the run's experiment config (episodes, step cap, O4A sizes).
+      out: the run's folder (checkpoints under ``out/checkpoints``; the validation sweeps go to
+        ``out/baseline_sweeps.json``).
+      key: the evaluation key of ``experiments.maze.run``: test maze i's episodes are
+        ``world.sample_episodes(fold_in(key, i), exp.episodes, params)``, as O4A's are, and
+        "o4a" is evaluated with this key, as there.
+      config: the baselines' settings (default: ``configs.BASELINE_PRESETS[preset]()``).
+      preset: names the default config.
+
+    Returns:
+      A row per test maze and method, then a "mean" row per method; each row has ``maze``,
+      ``method``, ``sr``, ``ssr``, ``spl``, ``soft_spl``, ``episodes``, ``cft``, ``dtg``,
+      ``mean_steps``, ``stop_rate``, ``tuned`` (the values picked on the validation mazes) and,
+      for the graph methods, ``graph`` (nodes, edges, distinct images); mean rows also have
+      ``timings_s``.
+    """
+    unknown = [m for m in methods if m not in METHODS]
+    if unknown:
+        raise ValueError(f"unknown method(s) {unknown}; choose from {', '.join(METHODS)}")
+    if config is None:
+        if preset not in configs.BASELINE_PRESETS:
+            raise ValueError(
+                f"no baseline preset named {preset!r} (have {sorted(configs.BASELINE_PRESETS)}):"
+                " pass config="
+            )
+        config = configs.BASELINE_PRESETS[preset]()
+    names = list(worlds)
+    if not isinstance(datasets, Mapping):
+        datasets = dict(zip(names, datasets, strict=True))
+    mazes = {r: [n for n in names if roles[n] == r] for r in ("train", "val", "test")}
+    if not mazes["test"]:
+        raise ValueError("no test maze to evaluate")
+    tuned_methods = {"gcbc", "sptm", "ving"} & set(methods)
+    if tuned_methods and not mazes["val"]:
+        raise ValueError(f"{sorted(tuned_methods)} tune on validation mazes, but none is given")
+    dataset = data_lib.concatenate([datasets[n] for n in names])
+    k_val = jax.random.fold_in(key, 7_000)
+    episodes = {
+        m: worlds[m][0].sample_episodes(jax.random.fold_in(k, i), count, worlds[m][1])
+        for k, count, group in ((key, exp.episodes, "test"), (k_val, config.sweep_episodes, "val"))
+        for i, m in enumerate(mazes[group])
+    }
+    evaluators: dict = {}
+
+    def evaluate(agent, maze, params, oracle_stop, eval_key):
+        world, world_params = worlds[maze]
+        if (agent, world, oracle_stop) not in evaluators:  # one compile per agent and shape
+            evaluators[agent, world, oracle_stop] = navigate.make_evaluate(
+                world, agent, exp.max_steps, oracle_stop=oracle_stop
+            )
+        fn = evaluators[agent, world, oracle_stop]
+        return metrics.summarize(fn(world_params, params, *episodes[maze], eval_key))
+
+    rows, sweeps = [], []
+    for method in methods:
+        k_train, k_eval = jax.random.split(jax.random.fold_in(key, 10_000 + METHODS.index(method)))
+        prep = _prepare(method, model, dataset, datasets, roles, mazes, exp, config, out, k_train)
+        t0 = time.perf_counter()
+        tuned, best = {}, None
+        for values in prep.sweep:
+            agent = prep.agent_for(values)
+            per_maze = [
+                {
+                    "maze": m,
+                    **evaluate(agent, m, prep.params_for(m, values), prep.oracle_stop, k_eval),
+                }
+                for m in mazes["val"]
+            ]
+            mean = {k: float(np.mean([s[k] for s in per_maze])) for k in ("sr", "spl")}
+            sweeps.append({"method": method, **values, "mean": mean, "mazes": per_maze})
+            if _better(mean, best):
+                best, tuned = mean, values
+        sweep_s = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        agent = prep.agent_for(tuned)
+        eval_key = key if method == "o4a" else k_eval
+        method_rows = []
+        for m in mazes["test"]:
+            summary = evaluate(agent, m, prep.params_for(m, tuned), prep.oracle_stop, eval_key)
+            row = {"maze": m, "method": method, **summary, "tuned": tuned}
+            if m in prep.graphs:
+                row["graph"] = prep.graphs[m]
+            method_rows.append(row)
+        timings = dict(prep.timings, sweep_s=sweep_s, eval_s=time.perf_counter() - t0)
+        mean_row = {"maze": "mean", "method": method, "tuned": tuned, "timings_s": timings}
+        mean_row.update({k: float(np.mean([r[k] for r in method_rows])) for k in _METRICS})
+        mean_row["episodes"] = int(sum(r["episodes"] for r in method_rows))
+        rows += method_rows + [mean_row]
+        spent = ", ".join(f"{k} {v:.0f} s" for k, v in timings.items())
+        print(f"{method}: SR {mean_row['sr']:.3f}, SPL {mean_row['spl']:.3f}, {tuned} ({spent})")
+        write_json_atomic(out / "baseline_sweeps.json", sweeps)
+    return rows
+
+
+# --- several seeds, one table ------------------------------------------------------------------
+
+
+def aggregate(per_seed: Mapping[int, Sequence[dict]]) -> list[dict]:
+    """Every seed's rows (with ``seed``), then a "mean" and a "std" row per (method, maze).
+
+    The deviation is the sample standard deviation over seeds (ddof = 1; 0 for one seed).
+    """
+    rows = [dict(r, seed=int(s)) for s, seed_rows in per_seed.items() for r in seed_rows]
+    order = list(dict.fromkeys((r["method"], r["maze"]) for r in rows))
+    out = list(rows)
+    for method, maze in order:
+        group = [r for r in rows if r["method"] == method and r["maze"] == maze]
+        for stat in ("mean", "std"):
+            agg = {"maze": maze, "method": method, "seed": stat, "seeds": len(group)}
+            for k in _METRICS:
+                values = np.asarray([r[k] for r in group], np.float64)
+                if stat == "mean":
+                    agg[k] = float(values.mean())
+                else:
+                    agg[k] = float(values.std(ddof=1)) if len(values) > 1 else 0.0
+            agg["episodes"] = int(sum(r["episodes"] for r in group))
+            out.append(agg)
+    return out
+
+
+def cpu_model() -> str:
+    """The CPU's model name (``lscpu``'s "Model name"), from /proc/cpuinfo."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.lower().startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def table_md(rows: Sequence[dict], header: str) -> str:
+    """Markdown: per method the mean over test mazes (mean +- std over seeds), then per maze."""
+    agg = {(r["method"], r["maze"], r["seed"]): r for r in rows if isinstance(r["seed"], str)}
+    methods = list(dict.fromkeys(r["method"] for r in rows))
+    mazes = list(dict.fromkeys(r["maze"] for r in rows if r["maze"] != "mean"))
+
+    def cell(method, maze, k, digits=3):
+        m, s = agg[method, maze, "mean"][k], agg[method, maze, "std"][k]
+        return f"{m:.{digits}f} ± {s:.{digits}f}"
+
+    lines = [header, "", "| method | SR | SSR | SPL | CFT | DTG | mean steps |", "|---" * 7 + "|"]
+    for method in methods:
+        cells = [cell(method, "mean", k) for k in ("sr", "ssr", "spl", "cft")]
+        cells += [cell(method, "mean", "dtg", 1), cell(method, "mean", "mean_steps", 1)]
+        lines.append(f"| {method} | " + " | ".join(cells) + " |")
+    lines += ["", "Per test maze (SR / SPL, mean ± std over seeds):", ""]
+    lines += ["| method | " + " | ".join(mazes) + " |", "|---" * (len(mazes) + 1) + "|"]
+    for method in methods:
+        cells = [f"{cell(method, m, 'sr')} / {cell(method, m, 'spl')}" for m in mazes]
+        lines.append(f"| {method} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    from experiments import maze as maze_exp
+    from sims.maze import layout
+
+    split = layout.official_split()
+    p = argparse.ArgumentParser(
+        prog="python -m experiments.maze_baselines",
+        description="The maze experiment with every method, for several seeds: one table.",
+    )
+    p.add_argument("--preset", choices=sorted(configs.MAZE_PRESETS), default="quick")
+    p.add_argument("--methods", type=methods_argument, default=METHODS)
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    p.add_argument("--episodes", type=int, help="episodes per test maze (preset: 500)")
+    p.add_argument("--out", type=Path, default=Path("runs/maze_baselines"))
+    p.add_argument("--results", type=Path, default=Path("experiments/results/baselines_maze"))
+    p.add_argument("--no-progress", action="store_true")
+    args = p.parse_args(argv)
+    command = "python -m experiments.maze_baselines " + " ".join(
+        sys.argv[1:] if argv is None else argv
+    )
+    t_start, load_start = time.perf_counter(), os.getloadavg()
+    per_seed, walls, sweeps = {}, {}, {}
+    for seed in args.seeds:
+        exp = configs.MAZE_PRESETS[args.preset]()
+        exp = dataclasses.replace(exp, seed=seed)
+        if args.episodes is not None:
+            exp = dataclasses.replace(exp, episodes=args.episodes)
+        t0 = time.perf_counter()
+        run_dir = args.out / f"seed{seed}"
+        per_seed[seed] = maze_exp.run(
+            exp,
+            split["train"],
+            split["val"],
+            split["test"],
+            run_dir,
+            preset=args.preset,
+            show_progress=not args.no_progress,
+            methods=args.methods,
+        )
+        walls[seed] = time.perf_counter() - t0
+        sweep_file = run_dir / "baseline_sweeps.json"
+        sweeps[seed] = json.loads(sweep_file.read_text()) if sweep_file.is_file() else []
+        rows = aggregate(per_seed)
+        record = {
+            "experiment": "maze baselines (thesis Table 4.3's methods on the maze worlds)",
+            "preset": args.preset,
+            "command": command,
+            "git_commit": git_commit(),
+            "device": device_name(),
+            "cpu_model": cpu_model(),
+            "load_average_start": list(load_start),
+            "load_average_end": list(os.getloadavg()),
+            "wall_clock_s": time.perf_counter() - t_start,
+            "wall_clock_s_per_seed": walls,
+            "seeds": list(per_seed),
+            "methods": list(args.methods),
+            "split": split,
+            "rows": rows,
+            "sweeps": sweeps,
+        }
+        write_json_atomic(args.results.with_suffix(".json"), record)
+        header = (
+            f"### Baselines on the mazes ({args.preset} preset, seeds {list(per_seed)}, "
+            f"{cpu_model()})\n\n`{command}` at commit {git_commit()}; "
+            f"{time.perf_counter() - t_start:.0f} s wall clock "
+            f"(per seed: {', '.join(f'{w:.0f}' for w in walls.values())}); "
+            f"1-minute load average {load_start[0]:.1f} at the start, "
+            f"{os.getloadavg()[0]:.1f} at the end."
+        )
+        write_text_atomic(args.results.with_suffix(".md"), table_md(rows, header))
+    print(table_md(rows, "### Baselines on the mazes"))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,227 @@
+"""What the learned baselines share: trajectory data, a backbone + pair-head model, its training.
+
+GC-BC, SPTM and ViNG each train one network of O4A's capacity: the local backbone h (same
+:class:`~o4a_jax.nets.BackboneConfig`) followed by a head over a pair of codes with the locomotion
+head's architecture (:class:`~o4a_jax.nets.LocomotionHead`, its output width set per method). Their
+training samples pairs of observations from exploration trajectories, and runs through
+:func:`o4a_jax.train.fit` (resumable orbax checkpoints, non-finite-loss stop, best validation
+checkpoint kept).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from flax import struct
+
+from o4a_jax import data as data_lib
+from o4a_jax import train
+from o4a_jax.nets import BackboneConfig, HeadsConfig, Network, make_backbone, make_locomotion_head
+
+ProgressFn = Callable[[int, dict[str, float]], None]
+# (params, batch_stats, data, key, train) -> (loss, (batch_stats, metrics))
+LossFn = Callable[[Any, Any, Any, jax.Array, bool], tuple[jax.Array, tuple[Any, dict]]]
+
+
+@struct.dataclass
+class TrajectoryData:
+    """Exploration trajectories on the device, for pair sampling.
+
+    A trajectory is a maximal run of recorded transitions; its samples are contiguous.
+    """
+
+    obs: jax.Array  # (N, K, H, W, 3) uint8
+    action: jax.Array  # (N,) int32, the action taken at each sample
+    traj_first: jax.Array  # (N,) int32, first sample of each sample's trajectory
+    traj_last: jax.Array  # (N,) int32, last sample of each sample's trajectory
+    anchors: jax.Array  # (A,) int32, samples with a recorded successor
+
+
+def trajectory_bounds(has_next: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(first, last) sample of each sample's trajectory, from (N,) bool ``has_next``."""
+    has_next = np.asarray(has_next, bool)
+    n = len(has_next)
+    if n == 0:
+        return np.zeros(0, np.int32), np.zeros(0, np.int32)
+    starts = np.flatnonzero(np.concatenate([[True], ~has_next[:-1]]))
+    ends = np.concatenate([starts[1:] - 1, [n - 1]])
+    traj_id = np.cumsum(np.isin(np.arange(n), starts)) - 1
+    return starts[traj_id].astype(np.int32), ends[traj_id].astype(np.int32)
+
+
+def trajectory_data(ds: data_lib.Dataset) -> TrajectoryData:
+    """The device-side TrajectoryData of a dataset (all its samples)."""
+    has_next = ds.transitions()
+    anchors = np.flatnonzero(has_next)
+    if len(anchors) == 0:
+        raise ValueError("the dataset has no transition (no sample with a recorded successor)")
+    first, last = trajectory_bounds(has_next)
+    return TrajectoryData(
+        obs=jnp.asarray(ds.obs),
+        action=jnp.asarray(ds.action, jnp.int32),
+        traj_first=jnp.asarray(first),
+        traj_last=jnp.asarray(last),
+        anchors=jnp.asarray(anchors, jnp.int32),
+    )
+
+
+def uniform_between(key: jax.Array, low: jax.Array, high: jax.Array) -> jax.Array:
+    """Integers uniform in [low, high] (inclusive, elementwise; high >= low)."""
+    u = jax.random.uniform(key, jnp.shape(low))
+    return jnp.minimum(low + jnp.floor(u * (high - low + 1)).astype(jnp.int32), high)
+
+
+@dataclasses.dataclass(frozen=True)
+class PairModel:
+    """A backbone h and a head over pairs of codes: ``head(h(o_s), h(o_t)) -> (outputs,)``."""
+
+    backbone: Network
+    head: Network
+
+    def encode(self, params, obs: jax.Array, batch_stats=None, train: bool = False):
+        """Codes of (B, K, H, W, 3) uint8 observations; ``params`` is {"backbone", "head"}.
+
+        With ``batch_stats`` given, they are the batch-norm statistics and ``train=True``
+        returns (codes, new statistics); otherwise ``params["backbone"]`` holds both.
+        """
+        if batch_stats is None:
+            return self.backbone.apply(params["backbone"], obs)
+        variables = {"params": params["backbone"], "batch_stats": batch_stats}
+        return self.backbone.apply(variables, obs, train=train)
+
+    def pair(self, head_params, x_s: jax.Array, x_t: jax.Array) -> jax.Array:
+        """(outputs,) for one pair of codes (n,)."""
+        return self.head.apply({"params": head_params}, x_s, x_t)
+
+
+def make_pair_model(
+    backbone: BackboneConfig, heads: HeadsConfig, obs_shape: tuple[int, ...], outputs: int
+) -> PairModel:
+    """h (O4A's backbone) + a head with f-dagger's architecture and ``outputs`` outputs."""
+    return PairModel(
+        backbone=make_backbone(backbone, obs_shape),
+        head=make_locomotion_head(heads, backbone.code_dim, outputs),
+    )
+
+
+def deployed_params(best) -> dict:
+    """``fit``'s best {"params", "batch_stats"} as {"backbone": variables, "head": params}."""
+    return {
+        "backbone": {"params": best["params"]["backbone"], "batch_stats": best["batch_stats"]},
+        "head": best["params"]["head"],
+    }
+
+
+def init_state(model: PairModel, optimizer: optax.GradientTransformation, key) -> train.TrainState:
+    k_b, k_h = jax.random.split(key)
+    variables = model.backbone.init(k_b)
+    params = {"backbone": variables["params"], "head": model.head.init(k_h)["params"]}
+    return train.TrainState(jnp.int32(0), params, optimizer.init(params), variables["batch_stats"])
+
+
+def make_step(loss_fn: LossFn, optimizer: optax.GradientTransformation) -> train.StepFn:
+    """A train step from a loss ``(params, batch_stats, data, key, train) -> (loss, aux)``."""
+
+    def step(state: train.TrainState, data, key):
+        grads, (batch_stats, metrics) = jax.grad(loss_fn, has_aux=True)(
+            state.params, state.batch_stats, data, key, True
+        )
+        updates, opt_state = optimizer.update(grads, state.opt_state, state.params)
+        params = optax.apply_updates(state.params, updates)
+        return train.TrainState(state.step + 1, params, opt_state, batch_stats), metrics
+
+    return step
+
+
+def make_eval(loss_fn: LossFn, data, key: jax.Array, num_batches: int = 4):
+    """``state -> {"val_loss", ...}`` on fixed validation batches (eval-mode batch norm)."""
+
+    @jax.jit
+    def evaluate(params, batch_stats, data):
+        def one(k):
+            _, (_, metrics) = loss_fn(params, batch_stats, data, k, False)
+            return metrics
+
+        return jax.tree.map(jnp.mean, jax.lax.map(one, jax.random.split(key, num_batches)))
+
+    def eval_fn(state):
+        metrics = evaluate(state.params, state.batch_stats, data)
+        return {"val_" + k: v for k, v in metrics.items()}
+
+    return eval_fn
+
+
+def role_datasets(
+    dataset: data_lib.Dataset, roles: dict[str, str]
+) -> tuple[data_lib.Dataset, data_lib.Dataset | None]:
+    """(train data: the train worlds' train split, validation data: the val worlds' samples).
+
+    The same split as O4A's local stage (``o4a_jax.pipeline.run``).
+    """
+    names = dataset.world_names
+    unknown = set(roles) - set(names)
+    if unknown:
+        raise ValueError(f"roles name worlds not in the dataset: {sorted(unknown)}")
+    ids = {r: [names.index(w) for w, role in roles.items() if role == r] for r in ("train", "val")}
+    if not ids["train"]:
+        raise ValueError("no train world: a learned baseline needs at least one to train on")
+    train_ds = dataset.select(np.isin(dataset.world, ids["train"]) & (dataset.split == 0))
+    val_ds = dataset.select(np.isin(dataset.world, ids["val"])) if ids["val"] else None
+    return train_ds, val_ds
+
+
+def fit_pair_model(
+    name: str,
+    model: PairModel,
+    loss_fn: Callable[[PairModel], LossFn],
+    dataset: data_lib.Dataset,
+    roles: dict[str, str],
+    fit_config: train.FitConfig,
+    optim: train.OptimConfig,
+    key: jax.Array,
+    workdir: str | Path | None = None,
+    progress_fn: ProgressFn | None = None,
+) -> tuple[dict, list[dict[str, float]]]:
+    """Trains a baseline's network with :func:`o4a_jax.train.fit`.
+
+    Args:
+      name: the stage name (metrics prefix, checkpoint folder ``workdir/name``).
+      model: the network.
+      loss_fn: ``loss_fn(model)`` is the method's loss over TrajectoryData.
+      dataset, roles: all worlds' data and their roles (see :func:`role_datasets`).
+      fit_config, optim: the schedule and the optimizer.
+      key: the stage's key.
+      workdir: the run's checkpoint folder (resumable); None for no checkpoints.
+      progress_fn: ``(step, metrics)`` after every chunk.
+
+    Returns:
+      ({"backbone": variables, "head": params} with the best validation loss, history).
+    """
+    k_init, k_fit, k_val = jax.random.split(key, 3)
+    train_ds, val_ds = role_datasets(dataset, roles)
+    loss = loss_fn(model)
+    optimizer = optim.make(fit_config.num_steps)
+    eval_fn = make_eval(loss, trajectory_data(val_ds), k_val) if val_ds is not None else None
+    result = train.fit(
+        name,
+        init_state(model, optimizer, k_init),
+        make_step(loss, optimizer),
+        trajectory_data(train_ds),
+        k_fit,
+        fit_config,
+        eval_fn=eval_fn,
+        checkpoint_dir=str(Path(workdir) / name) if workdir is not None else None,
+        progress_fn=progress_fn,
+    )
+    return deployed_params(result.best), result.history
+
+
+def masked_mean(values: jax.Array, mask: jax.Array) -> jax.Array:
+    return jnp.sum(jnp.where(mask, values, 0.0)) / jnp.maximum(jnp.sum(mask), 1)
