@@ -77,6 +77,17 @@ class _Method:
     timings: dict[str, float] = dataclasses.field(default_factory=dict)
 
 
+def _jsonl_log(path: Path):
+    """A ``progress_fn(step, metrics)`` appending one JSON line per report (flushed)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+
+    def log(step, metrics):
+        with path.open("a") as f:
+            f.write(json.dumps({"step": step, **metrics}) + "\n")
+
+    return log
+
+
 def _with_capacity(config, o4a_config):
     """A baseline config with the run's O4A backbone and head sizes (same capacity)."""
     return dataclasses.replace(config, backbone=o4a_config.backbone, heads=o4a_config.heads)
@@ -98,9 +109,10 @@ def _prepare(method, model, dataset, datasets, roles, mazes, exp, config, out, k
         agent = baselines.RandomAgent(stop)
         return _Method(lambda v: agent, lambda m, v: None, oracle_stop=True)
     workdir = out / "checkpoints"
+    log = _jsonl_log(out / "baseline_metrics.jsonl")
     if method == "gcbc":
         trained = baselines.train_gcbc(
-            dataset, roles, _with_capacity(config.gcbc, exp.o4a), key, workdir
+            dataset, roles, _with_capacity(config.gcbc, exp.o4a), key, workdir, log
         )
         agents = {g: trained.agent(g, stop) for g in config.gcbc_greedy}
         return _Method(
@@ -112,12 +124,12 @@ def _prepare(method, model, dataset, datasets, roles, mazes, exp, config, out, k
         )
     if method == "sptm":
         trained = baselines.train_sptm(
-            dataset, roles, _with_capacity(config.sptm, exp.o4a), key, workdir
+            dataset, roles, _with_capacity(config.sptm, exp.o4a), key, workdir, log
         )
         thresholds = config.sptm_stop_thresholds
     else:
         trained = baselines.train_ving(
-            dataset, roles, _with_capacity(config.ving, exp.o4a), key, workdir
+            dataset, roles, _with_capacity(config.ving, exp.o4a), key, workdir, log
         )
         thresholds = config.ving_stop_thresholds
     t1 = time.perf_counter()

@@ -147,9 +147,26 @@ def sample_reachability_pairs(
     left = jnp.maximum(0, anchor - gap - first + 1)  # samples first .. anchor - gap
     right = jnp.maximum(0, last - anchor - gap + 1)  # samples anchor + gap .. last
     u = common.uniform_between(k_t, jnp.zeros_like(left), jnp.maximum(left + right - 1, 0))
+    has_temporal = left + right > 0
     temporal = jnp.where(u < left, first + u, anchor + gap + (u - left))
-    valid = jnp.stack([is_negative(data, anchor, uniform, gap), left + right > 0], axis=1)
+    temporal = jnp.where(has_temporal, temporal, anchor)  # a valid index either way
+    valid = jnp.stack([is_negative(data, anchor, uniform, gap), has_temporal], axis=1)
     return anchor, positive, jnp.stack([uniform, temporal], axis=1), valid
+
+
+def hardest_negatives(logits: jax.Array, is_negative: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Each row's highest logit among its valid negatives (the choice carries no gradient).
+
+    Args:
+      logits: (B, M) R's logits of each anchor against M candidates.
+      is_negative: (B, M) which candidates are negatives of the anchor.
+
+    Returns:
+      (B,) the hardest negative's logit, (B,) whether the row had a negative at all.
+    """
+    masked = jnp.where(is_negative, jax.lax.stop_gradient(logits), -jnp.inf)
+    pick = jnp.argmax(masked, axis=1)
+    return jnp.take_along_axis(logits, pick[:, None], 1)[:, 0], is_negative.any(1)
 
 
 def make_loss(model: common.PairModel, config: SPTMConfig) -> common.LossFn:
@@ -170,17 +187,17 @@ def make_loss(model: common.PairModel, config: SPTMConfig) -> common.LossFn:
         logit = jax.vmap(lambda s, t: model.pair(params["head"], s, t)[0])
         pos = logit(x_a, codes[b : 2 * b])
         neg = jnp.stack([logit(x_a, codes[2 * b : 3 * b]), logit(x_a, codes[3 * b :])], 1)
+        hard_share = jnp.float32(0.0)
         if config.hard_negatives:
             # Every anchor against every image of the batch; the best-scoring valid negative.
             def row(s):  # (n,) -> (4B,)
                 return jax.vmap(lambda t: model.pair(params["head"], s, t)[0])(codes)
 
-            all_logits = jax.vmap(row)(x_a)  # (B, 4B)
-            ok = is_negative(data, anchor[:, None], idx[None, :], gap)
-            pick = jnp.argmax(jnp.where(ok, jax.lax.stop_gradient(all_logits), -jnp.inf), 1)
-            hard = jnp.take_along_axis(all_logits, pick[:, None], 1)
-            neg = jnp.concatenate([neg, hard], 1)
-            valid = jnp.concatenate([valid, ok.any(1, keepdims=True)], 1)
+            ok = is_negative(data, anchor[:, None], idx[None, :], gap)  # (B, 4B)
+            hard, hard_ok = hardest_negatives(jax.vmap(row)(x_a), ok)
+            neg = jnp.concatenate([neg, hard[:, None]], 1)
+            valid = jnp.concatenate([valid, hard_ok[:, None]], 1)
+            hard_share = hard_ok.mean()
         pos_ce = optax.sigmoid_binary_cross_entropy(pos, jnp.ones_like(pos)).mean()
         neg_ce = common.masked_mean(
             optax.sigmoid_binary_cross_entropy(neg, jnp.zeros_like(neg)), valid
@@ -188,6 +205,8 @@ def make_loss(model: common.PairModel, config: SPTMConfig) -> common.LossFn:
         loss = pos_ce + neg_ce
         metrics = {
             "loss": loss,
+            "negatives": valid.sum(1).mean(),  # per anchor
+            "hard_negatives": hard_share,  # share of anchors with one
             "pos_acc": jnp.mean(pos > 0),
             "neg_acc": common.masked_mean((neg < 0).astype(jnp.float32), valid),
         }
