@@ -20,13 +20,18 @@ def git_commit(repo: Path = REPO) -> str | None:
     """The checked-out commit, read from .git without running git (the GPU machine has none)."""
     git = repo / ".git"
     try:
+        if git.is_file():  # a linked worktree: .git names its own git dir, refs live in common
+            git = Path(git.read_text().split("gitdir:", 1)[1].strip())
+        common = (
+            git / (git / "commondir").read_text().strip() if (git / "commondir").is_file() else git
+        )
         head = (git / "HEAD").read_text().strip()
         if not head.startswith("ref: "):
             return head
         ref = head[5:]
-        if (git / ref).is_file():
-            return (git / ref).read_text().strip()
-        packed = git / "packed-refs"
+        if (common / ref).is_file():
+            return (common / ref).read_text().strip()
+        packed = common / "packed-refs"
         if packed.is_file():
             for line in packed.read_text().splitlines():
                 if line.endswith(" " + ref):

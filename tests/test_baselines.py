@@ -247,6 +247,8 @@ def test_next_hop_tables_match_scipy_dijkstra():
             np.testing.assert_allclose(weight[u, nh] + dist[goal, nh], d_u[goal], rtol=1e-5)
             path = np.asarray(walk(jnp.asarray(next_hop[goal]), jnp.int32(u), v))
             assert path[0] == u and path[-1] == goal
+    for goal in range(v):  # one goal's row from one Dijkstra: the same table row
+        np.testing.assert_array_equal(topo.goal_next_hops(g, goal), next_hop[goal])
 
 
 def test_padded_arrays_lead_nowhere_and_keep_the_table():

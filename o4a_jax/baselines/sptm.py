@@ -224,25 +224,39 @@ def _frames_by_image(node_image: np.ndarray, num_images: int) -> list[np.ndarray
     return [order[bounds[a] : bounds[a + 1]] for a in range(num_images)]
 
 
-def shortcut_candidates(
-    scores: np.ndarray, node_image: np.ndarray, traj_first: np.ndarray, config: SPTMGraphConfig
+def shortcuts(
+    scores: np.ndarray,
+    node_image: np.ndarray,
+    traj_first: np.ndarray,
+    traj_last: np.ndarray,
+    config: SPTMGraphConfig,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Sample pairs (i < j) whose own score reaches s_shortcut and that dT_l allows."""
+    """The visual shortcuts (i < j) of one world, image by image (memory O(candidates of one
+    image)): the pair's own score reaches s_shortcut, dT_l allows it, and the median over the
+    dT_w aligned pairs reaches s_shortcut too.
+
+    Args:
+      scores: (U, U) symmetric R between distinct images.
+      node_image, traj_first, traj_last: (N,) per sample.
+      config: the rule.
+    """
     frames = _frames_by_image(node_image, scores.shape[0])
-    src, dst = [], []
+    src, dst = [np.zeros(0, np.int64)], [np.zeros(0, np.int64)]
     for a in range(scores.shape[0]):
-        partners = scores[a][node_image] >= config.shortcut_threshold  # (N,)
-        fb = np.flatnonzero(partners)
-        fa = frames[a]
+        fa, fb = frames[a], np.flatnonzero(scores[a][node_image] >= config.shortcut_threshold)
         if len(fa) == 0 or len(fb) == 0:
             continue
         i, j = np.repeat(fa, len(fb)), np.tile(fb, len(fa))
         keep = (i < j) & ((traj_first[i] != traj_first[j]) | (j - i > config.min_shortcut_gap))
-        src.append(i[keep])
-        dst.append(j[keep])
-    if not src:
-        return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    return np.concatenate(src).astype(np.int64), np.concatenate(dst).astype(np.int64)
+        i, j = i[keep], j[keep]
+        if config.shortcut_window > 1 and len(i):
+            med = window_median(
+                scores, node_image, traj_first, traj_last, i, j, config.shortcut_window
+            )
+            i, j = i[med >= config.shortcut_threshold], j[med >= config.shortcut_threshold]
+        src.append(i.astype(np.int64))
+        dst.append(j.astype(np.int64))
+    return np.concatenate(src), np.concatenate(dst)
 
 
 def window_median(
@@ -289,11 +303,7 @@ def build_memory_graph(
     sym = 0.5 * (scores + scores.T)
     i = np.flatnonzero(np.arange(n) < traj_last)
     temporal = (i, i + 1)
-    si, sj = shortcut_candidates(sym, node_image, traj_first, config)
-    if config.shortcut_window > 1 and len(si):
-        med = window_median(sym, node_image, traj_first, traj_last, si, sj, config.shortcut_window)
-        keep = med >= config.shortcut_threshold
-        si, sj = si[keep], sj[keep]
+    si, sj = shortcuts(sym, node_image, traj_first, traj_last, config)
     src = np.concatenate([temporal[0], temporal[1], si, sj])
     dst = np.concatenate([temporal[1], temporal[0], sj, si])
     src, dst, weight = topo.unique_edges(src, dst, np.ones(len(src), np.float32), n)
@@ -368,13 +378,18 @@ class SPTMAgent:
         pick = jnp.where(ok.any(), jnp.max(jnp.where(ok, hops, -1)), lo)
         return path[pick]
 
-    def act(self, params: SPTMParams, state: SPTMState, obs: jax.Array, free_actions: jax.Array):
+    def plan(self, params: SPTMParams, state: SPTMState, x: jax.Array):
+        """The planning query of one step: (vertex, waypoint) for R's code ``x`` (n,)."""
         g = params.graph
-        x = self.reach.encode(params.reach, obs[None])[0]
         per_image = topo.image_scores(lambda x, c: self.reachability(params, x, c), g, x, -jnp.inf)
         scores = topo.node_values(g, per_image, -jnp.inf)
         node = self.localise(g, scores, state.node)
-        waypoint = self.waypoint(scores, state.next_to_goal, node)
+        return node, self.waypoint(scores, state.next_to_goal, node)
+
+    def act(self, params: SPTMParams, state: SPTMState, obs: jax.Array, free_actions: jax.Array):
+        g = params.graph
+        x = self.reach.encode(params.reach, obs[None])[0]
+        node, waypoint = self.plan(params, state, x)
         move = topo.steer_towards(
             self.steer, params.steer, g, obs, waypoint, free_actions, self.stop_action
         )

@@ -142,6 +142,18 @@ def planning_tables(graph: TopologicalGraph) -> tuple[np.ndarray, np.ndarray]:
     return next_hop, dist.astype(np.float32)
 
 
+def goal_next_hops(graph: TopologicalGraph, goal: int) -> np.ndarray:
+    """(V,) int32 the row ``planning_tables(graph)[0][goal]`` from one Dijkstra (for graphs too
+    large for the all-pairs table)."""
+    v = graph.num_nodes
+    if graph.num_edges == 0:
+        return np.arange(v, dtype=np.int32)
+    _, pred = dijkstra(
+        graph.adjacency().T.tocsr(), directed=True, indices=goal, return_predecessors=True
+    )
+    return np.where(pred < 0, np.arange(v), pred).astype(np.int32)
+
+
 def table_dtype(num_nodes: int) -> np.dtype:
     """The narrowest signed integer type that indexes ``num_nodes`` vertices."""
     return np.dtype(np.int16 if num_nodes <= np.iinfo(np.int16).max else np.int32)

@@ -243,12 +243,17 @@ class ViNGAgent:
             x_goal=x_goal, goal=goal, next_to_goal=g.next_hop[goal], node=goal, waypoint=goal
         )
 
+    def plan(self, params: ViNGParams, state: ViNGState, x: jax.Array):
+        """The planning query of one step: (vertex, waypoint) for T's code ``x`` (n,)."""
+        g = params.graph
+        per_image = topo.image_scores(lambda x, c: self.distance(params, x, c), g, x, jnp.inf)
+        node = jnp.argmin(topo.node_values(g, per_image, jnp.inf)).astype(jnp.int32)
+        return node, state.next_to_goal[node].astype(jnp.int32)
+
     def act(self, params: ViNGParams, state: ViNGState, obs: jax.Array, free_actions: jax.Array):
         g = params.graph
         x = self.temporal.encode(params.distance, obs[None])[0]
-        per_image = topo.image_scores(lambda x, c: self.distance(params, x, c), g, x, jnp.inf)
-        node = jnp.argmin(topo.node_values(g, per_image, jnp.inf)).astype(jnp.int32)
-        waypoint = state.next_to_goal[node].astype(jnp.int32)
+        node, waypoint = self.plan(params, state, x)
         move = topo.steer_towards(
             self.steer, params.steer, g, obs, waypoint, free_actions, self.stop_action
         )
