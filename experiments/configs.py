@@ -58,6 +58,26 @@ def maze_paper() -> MazeExperiment:
     )
 
 
+def maze_fast() -> MazeExperiment:
+    """The paper preset's networks on a short schedule (one GPU).
+
+    Each stage is one ``lax.scan`` (no host round trip inside a stage); h + f-dagger 4k steps at
+    batch 256 in bfloat16, f 4k, p+ 3k; ``experiments.maze_sweep`` showed 1k-2k local steps fail.
+
+    Command: ``o4a maze --preset fast --seeds 0 1 2`` (one GPU).
+    Measured on one H200 (``experiments/results/maze_fast.md``): SR 0.998 +- 0.003, SPL 0.980 +-
+    0.009 over 3 seeds (room 0.982 on seed 2); 243 s for 3 seeds, compilation included.
+    """
+    paper = maze_paper()
+    o4a = dataclasses.replace(
+        paper.o4a,
+        local_fit=FitConfig(4_000, 4_000, 4_000, 4_000),
+        dynamics_fit=FitConfig(4_000, 4_000, 4_000, 4_000),
+        geodesic_fit=FitConfig(3_000, 3_000, 0, 3_000),
+    )
+    return dataclasses.replace(paper, o4a=o4a)
+
+
 def maze_quick() -> MazeExperiment:
     """A CPU-sized run of the same pipeline: smaller networks, data and schedules.
 
@@ -128,7 +148,7 @@ def maze_learning_test() -> MazeExperiment:
     )
 
 
-MAZE_PRESETS = {"quick": maze_quick, "paper": maze_paper, "tiny": maze_tiny}
+MAZE_PRESETS = {"quick": maze_quick, "paper": maze_paper, "fast": maze_fast, "tiny": maze_tiny}
 
 
 # --- Baselines on the mazes (thesis Table 4.3's methods, in the maze evaluator) ----------------
@@ -200,6 +220,19 @@ def baselines_paper() -> MazeBaselines:
     )
 
 
+def baselines_fast() -> MazeBaselines:
+    """The baselines beside ``maze_fast``: its networks and its local schedule (4k steps at batch
+    256, one scan). Command: ``o4a maze --preset fast --methods ...`` (GPU)."""
+    o4a = maze_fast().o4a
+    fit = FitConfig(4_000, 4_000, 4_000, 4_000)
+    return MazeBaselines(
+        gcbc=GCBCConfig(o4a.backbone, o4a.heads, batch_size=256, fit=fit),
+        sptm=SPTMConfig(o4a.backbone, o4a.heads, batch_size=256, fit=fit),
+        ving=ViNGConfig(o4a.backbone, o4a.heads, batch_size=256, fit=fit),
+        sweep_episodes=500,
+    )
+
+
 def baselines_tiny() -> MazeBaselines:
     """For tests: a few steps of every baseline."""
     o4a = maze_tiny().o4a
@@ -214,4 +247,9 @@ def baselines_tiny() -> MazeBaselines:
     )
 
 
-BASELINE_PRESETS = {"quick": baselines_quick, "paper": baselines_paper, "tiny": baselines_tiny}
+BASELINE_PRESETS = {
+    "quick": baselines_quick,
+    "paper": baselines_paper,
+    "fast": baselines_fast,
+    "tiny": baselines_tiny,
+}

@@ -32,7 +32,6 @@ from o4a_jax.baselines import topological as topo
 from o4a_jax.checkpoint import write_json_atomic, write_text_atomic
 
 METHODS = ("o4a", "random", "gcbc", "sptm", "ving", "o4a_no_repulsors", "o4a_no_attractor")
-_METRICS = ("sr", "ssr", "spl", "soft_spl", "cft", "dtg", "mean_steps", "stop_rate")
 
 
 def parse_methods(text: str) -> tuple[str, ...]:
@@ -200,11 +199,11 @@ def evaluate_methods(
       preset: names the default config.
 
     Returns:
-      A row per test maze and method, then a "mean" row per method; each row has ``maze``,
-      ``method``, ``sr``, ``ssr``, ``spl``, ``soft_spl``, ``episodes``, ``cft``, ``dtg``,
-      ``mean_steps``, ``stop_rate``, ``tuned`` (the values picked on the validation mazes) and,
-      for the graph methods, ``graph`` (nodes, edges, distinct images); mean rows also have
-      ``timings_s``.
+      A row per test maze and method (``experiments.maze.aggregate`` adds the means): ``maze``,
+      ``method``, ``seed`` (``exp.seed``), ``sr``, ``ssr``, ``spl``, ``soft_spl``, ``episodes``,
+      ``cft``, ``dtg``, ``mean_steps``, ``stop_rate``, ``tuned`` (the values picked on the
+      validation mazes), ``timings_s`` (the method's training, graphs, sweep, evaluation) and,
+      for the graph methods, ``graph`` (nodes, edges, distinct images).
     """
     unknown = [m for m in methods if m not in METHODS]
     if unknown:
@@ -269,45 +268,22 @@ def evaluate_methods(
         method_rows = []
         for m in mazes["test"]:
             summary = evaluate(agent, m, prep.params_for(m, tuned), prep.oracle_stop, eval_key)
-            row = {"maze": m, "method": method, **summary, "tuned": tuned}
+            row = {"maze": m, "method": method, "seed": exp.seed, **summary, "tuned": tuned}
             if m in prep.graphs:
                 row["graph"] = prep.graphs[m]
             method_rows.append(row)
         timings = dict(prep.timings, sweep_s=sweep_s, eval_s=time.perf_counter() - t0)
-        mean_row = {"maze": "mean", "method": method, "tuned": tuned, "timings_s": timings}
-        mean_row.update({k: float(np.mean([r[k] for r in method_rows])) for k in _METRICS})
-        mean_row["episodes"] = int(sum(r["episodes"] for r in method_rows))
-        rows += method_rows + [mean_row]
+        for row in method_rows:
+            row["timings_s"] = timings
+        rows += method_rows
+        sr, spl = (np.mean([r[k] for r in method_rows]) for k in ("sr", "spl"))
         spent = ", ".join(f"{k} {v:.0f} s" for k, v in timings.items())
-        print(f"{method}: SR {mean_row['sr']:.3f}, SPL {mean_row['spl']:.3f}, {tuned} ({spent})")
+        print(f"seed {exp.seed} {method}: SR {sr:.3f}, SPL {spl:.3f}, {tuned} ({spent})")
         write_json_atomic(out / "baseline_sweeps.json", sweeps)
     return rows
 
 
 # --- several seeds, one table ------------------------------------------------------------------
-
-
-def aggregate(per_seed: Mapping[int, Sequence[dict]]) -> list[dict]:
-    """Every seed's rows (with ``seed``), then a "mean" and a "std" row per (method, maze).
-
-    The deviation is the sample standard deviation over seeds (ddof = 1; 0 for one seed).
-    """
-    rows = [dict(r, seed=int(s)) for s, seed_rows in per_seed.items() for r in seed_rows]
-    order = list(dict.fromkeys((r["method"], r["maze"]) for r in rows))
-    out = list(rows)
-    for method, maze in order:
-        group = [r for r in rows if r["method"] == method and r["maze"] == maze]
-        for stat in ("mean", "std"):
-            agg = {"maze": maze, "method": method, "seed": stat, "seeds": len(group)}
-            for k in _METRICS:
-                values = np.asarray([r[k] for r in group], np.float64)
-                if stat == "mean":
-                    agg[k] = float(values.mean())
-                else:
-                    agg[k] = float(values.std(ddof=1)) if len(values) > 1 else 0.0
-            agg["episodes"] = int(sum(r["episodes"] for r in group))
-            out.append(agg)
-    return out
 
 
 def cpu_model() -> str:
@@ -341,10 +317,24 @@ def table_md(rows: Sequence[dict], header: str) -> str:
     for method in methods:
         cells = [f"{cell(method, m, 'sr')} / {cell(method, m, 'spl')}" for m in mazes]
         lines.append(f"| {method} | " + " | ".join(cells) + " |")
+    ranked = sorted(methods, key=lambda m: -agg[m, "mean", "mean"]["sr"])
+    lines += ["", f"Ranked by mean SR: {' > '.join(ranked)}.", ""]
+    per_seed = [r for r in rows if isinstance(r["seed"], int) and r.get("tuned")]
+    if per_seed:
+        lines += ["Chosen on the validation mazes (per seed):", ""]
+        for method in methods:
+            chosen = {r["seed"]: r["tuned"] for r in per_seed if r["method"] == method}
+            if chosen:
+                text = "; ".join(
+                    f"seed {s}: " + ", ".join(f"{k} {v}" for k, v in t.items())
+                    for s, t in chosen.items()
+                )
+                lines.append(f"- {method}: {text}")
     return "\n".join(lines) + "\n"
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """``o4a maze --methods ...`` for several seeds, then the baselines table with provenance."""
     from experiments import maze as maze_exp
     from sims.maze import layout
 
@@ -361,60 +351,58 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--results", type=Path, default=Path("experiments/results/baselines_maze"))
     p.add_argument("--no-progress", action="store_true")
     args = p.parse_args(argv)
-    command = "python -m experiments.maze_baselines " + " ".join(
-        sys.argv[1:] if argv is None else argv
+    given = sys.argv[1:] if argv is None else list(argv)
+    command = " ".join(["python -m experiments.maze_baselines", *given])
+    load_start, t_start = os.getloadavg(), time.perf_counter()
+    exp = configs.MAZE_PRESETS[args.preset]()
+    if args.episodes is not None:
+        exp = dataclasses.replace(exp, episodes=args.episodes)
+    rows = maze_exp.run(
+        exp,
+        split["train"],
+        split["val"],
+        split["test"],
+        args.out,
+        preset=args.preset,
+        show_progress=not args.no_progress,
+        seeds=args.seeds,
+        methods=args.methods,
     )
-    t_start, load_start = time.perf_counter(), os.getloadavg()
-    per_seed, walls, sweeps = {}, {}, {}
+    wall = time.perf_counter() - t_start
+    run_record = json.loads((args.out / "results.json").read_text())
+    sweeps = {}
     for seed in args.seeds:
-        exp = configs.MAZE_PRESETS[args.preset]()
-        exp = dataclasses.replace(exp, seed=seed)
-        if args.episodes is not None:
-            exp = dataclasses.replace(exp, episodes=args.episodes)
-        t0 = time.perf_counter()
-        run_dir = args.out / f"seed{seed}"
-        per_seed[seed] = maze_exp.run(
-            exp,
-            split["train"],
-            split["val"],
-            split["test"],
-            run_dir,
-            preset=args.preset,
-            show_progress=not args.no_progress,
-            methods=args.methods,
-        )
-        walls[seed] = time.perf_counter() - t0
-        sweep_file = run_dir / "baseline_sweeps.json"
-        sweeps[seed] = json.loads(sweep_file.read_text()) if sweep_file.is_file() else []
-        rows = aggregate(per_seed)
-        record = {
-            "experiment": "maze baselines (thesis Table 4.3's methods on the maze worlds)",
-            "preset": args.preset,
-            "command": command,
-            "git_commit": git_commit(),
-            "device": device_name(),
-            "cpu_model": cpu_model(),
-            "load_average_start": list(load_start),
-            "load_average_end": list(os.getloadavg()),
-            "wall_clock_s": time.perf_counter() - t_start,
-            "wall_clock_s_per_seed": walls,
-            "seeds": list(per_seed),
-            "methods": list(args.methods),
-            "split": split,
-            "rows": rows,
-            "sweeps": sweeps,
-        }
-        write_json_atomic(args.results.with_suffix(".json"), record)
-        header = (
-            f"### Baselines on the mazes ({args.preset} preset, seeds {list(per_seed)}, "
-            f"{cpu_model()})\n\n`{command}` at commit {git_commit()}; "
-            f"{time.perf_counter() - t_start:.0f} s wall clock "
-            f"(per seed: {', '.join(f'{w:.0f}' for w in walls.values())}); "
-            f"1-minute load average {load_start[0]:.1f} at the start, "
-            f"{os.getloadavg()[0]:.1f} at the end."
-        )
-        write_text_atomic(args.results.with_suffix(".md"), table_md(rows, header))
-    print(table_md(rows, "### Baselines on the mazes"))
+        path = args.out / f"seed_{seed}" / "baseline_sweeps.json"
+        sweeps[seed] = json.loads(path.read_text()) if path.is_file() else []
+    record = {
+        "experiment": "maze baselines (thesis Table 4.3's methods on the maze worlds)",
+        "preset": args.preset,
+        "command": command,
+        "git_commit": git_commit(),
+        "device": device_name(),
+        "cpu_model": cpu_model(),
+        "load_average_start": list(load_start),
+        "load_average_end": list(os.getloadavg()),
+        "wall_clock_s": wall,
+        "timings_s": run_record["timings_s"],
+        "seeds": list(args.seeds),
+        "methods": list(args.methods),
+        "config": run_record["config"],
+        "baselines_config": dataclasses.asdict(configs.BASELINE_PRESETS[args.preset]()),
+        "split": split,
+        "rows": rows,
+        "sweeps": sweeps,
+    }
+    write_json_atomic(args.results.with_suffix(".json"), record)
+    header = (
+        f"### Baselines on the mazes ({args.preset} preset, seeds {list(args.seeds)}, "
+        f"{cpu_model()})\n\n`{command}` at commit {git_commit()}; {wall:.0f} s wall clock; "
+        f"1-minute load average {load_start[0]:.1f} at the start, {os.getloadavg()[0]:.1f} "
+        "at the end (times measured under that load)."
+    )
+    text = table_md(rows, header)
+    write_text_atomic(args.results.with_suffix(".md"), text)
+    print(text)
     return 0
 
 

@@ -465,9 +465,7 @@ def test_evaluate_methods_tunes_on_validation_mazes_only(tmp_path):
     rows = maze_baselines.evaluate_methods(
         methods, model, worlds, parts, roles, exp, tmp_path, jax.random.key(1), cfg
     )
-    assert [(r["method"], r["maze"]) for r in rows] == [
-        (m, maze) for m in methods for maze in ("te", "mean")
-    ]
+    assert [(r["method"], r["maze"], r["seed"]) for r in rows] == [("sptm", "te", exp.seed)]
     for r in rows:
         assert {"sr", "ssr", "spl", "episodes", "cft", "dtg", "mean_steps"} <= set(r)
         assert r["episodes"] == 6
