@@ -141,7 +141,9 @@ def _prepare(method, model, dataset, datasets, roles, mazes, exp, config, out, k
     }
     padding = {  # one shape for every maze: one compile
         "num_nodes": topo.padded_size(max(g.graph.num_nodes for g in graphs.values())),
-        "num_images": topo.padded_size(max(g.graph.num_images for g in graphs.values())),
+        "num_images": topo.padded_size(
+            max(g.graph.num_images for g in graphs.values()), topo.IMAGE_BUCKET
+        ),
     }
     agent = trained.agent(steer, stop_action=stop)
     return _Method(
@@ -203,7 +205,7 @@ def evaluate_methods(
       ``method``, ``seed`` (``exp.seed``), ``sr``, ``ssr``, ``spl``, ``soft_spl``, ``episodes``,
       ``cft``, ``dtg``, ``mean_steps``, ``stop_rate``, ``tuned`` (the values picked on the
       validation mazes), ``timings_s`` (the method's training, graphs, sweep, evaluation) and,
-      for the graph methods, ``graph`` (nodes, edges, distinct images).
+      for the graph methods, ``method_graph`` (its nodes, edges, distinct images).
     """
     unknown = [m for m in methods if m not in METHODS]
     if unknown:
@@ -270,7 +272,7 @@ def evaluate_methods(
             summary = evaluate(agent, m, prep.params_for(m, tuned), prep.oracle_stop, eval_key)
             row = {"maze": m, "method": method, "seed": exp.seed, **summary, "tuned": tuned}
             if m in prep.graphs:
-                row["graph"] = prep.graphs[m]
+                row["method_graph"] = prep.graphs[m]
             method_rows.append(row)
         timings = dict(prep.timings, sweep_s=sweep_s, eval_s=time.perf_counter() - t0)
         for row in method_rows:

@@ -262,6 +262,22 @@ def test_padded_arrays_lead_nowhere_and_keep_the_table():
     with pytest.raises(ValueError, match="padded sizes"):
         topo.graph_arrays(g, np.ones((2, 4)), np.ones((2, 4)), np.zeros(3, int), next_hop, 2)
 
+    assert arrays.image_codes.shape == (32, 4) and not bool(arrays.image_valid[2])
+
+
+def test_world_graph_keeps_only_the_images_its_vertices_show():
+    rng = np.random.default_rng(4)
+    codes, steer_codes = rng.normal(size=(6, 3)), rng.normal(size=(6, 2))
+    world = topo.EncodedWorld(np.arange(6), np.zeros(6, int), np.full(6, 5), codes, steer_codes)
+    shown = np.array([4, 1, 4, 5])  # images 0, 2 and 3 are on no vertex (sparsified away)
+    g = topo.TopologicalGraph(np.array([0, 2, 3, 5]), shown, np.array([0, 1, 2]),
+                              np.array([1, 2, 3]), np.ones(3, np.float32), 6)  # fmt: skip
+    wg = world.with_graph(g)
+    assert wg.graph.num_images == 3 and wg.image_codes.shape == (3, 3)
+    np.testing.assert_array_equal(wg.image_codes[wg.graph.node_image], codes[shown])
+    np.testing.assert_array_equal(wg.image_steer[wg.graph.node_image], steer_codes[shown])
+    np.testing.assert_array_equal(wg.next_hop, topo.planning_tables(g)[0])
+
 
 # --- agents --------------------------------------------------------------------------------
 
@@ -381,6 +397,8 @@ def test_graph_agents_move_freely_and_stop_by_their_threshold(method, networks, 
     def first_step(agent_params):
         return agent.act(agent_params, agent.init(agent_params, goal, jax.random.key(0)), obs, free)
 
+    shown = np.unique(world.graph.node_image)  # the agent keeps the vertices' images only
+    assert world.graph.num_images == len(shown) == world.image_codes.shape[0] == shown[-1] + 1
     for threshold, expect in ((never, {3, 7}), (always, {0})):
         action, state = first_step(trained.agent_params(world, steer_params, threshold))
         assert int(action) in expect
@@ -392,7 +410,9 @@ def test_one_compiled_evaluate_serves_two_mazes(networks, sptm_worlds):
     mazes = sptm_worlds
     padding = {
         "num_nodes": max(topo.padded_size(m[3].graph.num_nodes) for m in mazes),
-        "num_images": max(topo.padded_size(m[3].graph.num_images) for m in mazes),
+        "num_images": max(
+            topo.padded_size(m[3].graph.num_images, topo.IMAGE_BUCKET) for m in mazes
+        ),
     }
     assert mazes[0][3].graph.num_images != mazes[1][3].graph.num_images
     agent = mazes[0][2].agent(steer, stop_action=0)
@@ -476,7 +496,7 @@ def test_evaluate_methods_tunes_on_validation_mazes_only(tmp_path):
     best = max(sweeps, key=lambda s: (s["mean"]["sr"], s["mean"]["spl"]))
     sptm_row = next(r for r in rows if r["method"] == "sptm")
     assert sptm_row["tuned"] == {"stop_threshold": best["stop_threshold"]}
-    assert sptm_row["graph"]["nodes"] == 80  # every sample of the test maze is a vertex
+    assert sptm_row["method_graph"]["nodes"] == 80  # every sample of the test maze is a vertex
     assert (tmp_path / "checkpoints" / "sptm").is_dir()
     log = [json.loads(line) for line in (tmp_path / "baseline_metrics.jsonl").open()]
     hard = [r["sptm/hard_negatives"] for r in log if "sptm/hard_negatives" in r]

@@ -32,7 +32,8 @@ from o4a_jax.graph import MIN_WEIGHT
 
 # A network over one pair of codes: (params, x_s (n,), x_t (n,)) -> () score.
 ScoreFn = Callable[[object, jax.Array, jax.Array], jax.Array]
-BUCKET = 256  # vertex and image counts are padded to multiples of this
+BUCKET = 256  # vertex counts are padded to multiples of this
+IMAGE_BUCKET = 32  # image counts to multiples of this (every image is scored at every step)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -194,12 +195,13 @@ def graph_arrays(
       image_steer: (U, m) O4A's codes of the same images.
       traj_first: (N,) first sample of each sample's trajectory (for local localisation).
       next_hop: (V, V) from :func:`planning_tables`.
-      num_nodes, num_images: padded sizes (default: the next multiple of BUCKET). Padded
-        vertices are invalid and lead nowhere (their next hop is themselves).
+      num_nodes, num_images: padded sizes (default: the next multiple of BUCKET and of
+        IMAGE_BUCKET). Padded vertices are invalid and lead nowhere (their next hop is
+        themselves); padded images are invalid.
     """
     v, u = graph.num_nodes, graph.num_images
     v_pad = num_nodes or padded_size(v)
-    u_pad = num_images or padded_size(u)
+    u_pad = num_images or padded_size(u, IMAGE_BUCKET)
     if v_pad < v or u_pad < u:
         raise ValueError(f"padded sizes ({v_pad}, {u_pad}) below the graph's ({v}, {u})")
     if image_codes.shape[0] != u or image_steer.shape[0] != u:
@@ -276,8 +278,16 @@ class EncodedWorld:
     steer_codes: np.ndarray
 
     def with_graph(self, graph: TopologicalGraph) -> WorldGraph:
+        """The graph with its planning table, keeping only the images its vertices show (the
+        agents score every kept image at every step)."""
+        used, node_image = np.unique(graph.node_image, return_inverse=True)
+        graph = dataclasses.replace(
+            graph, node_image=node_image.astype(np.int32), num_images=len(used)
+        )
         next_hop, _ = planning_tables(graph)
-        return WorldGraph(graph, self.codes, self.steer_codes, self.traj_first, next_hop)
+        return WorldGraph(
+            graph, self.codes[used], self.steer_codes[used], self.traj_first, next_hop
+        )
 
 
 def encode_world(
