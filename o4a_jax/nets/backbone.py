@@ -8,6 +8,7 @@ concatenated before the linear layers (the fusion the thesis does with 1-D convo
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Sequence
 
 import flax.linen as nn
@@ -15,7 +16,28 @@ import jax
 import jax.numpy as jnp
 
 from o4a_jax.nets.common import MLP, Network
+from o4a_jax.nets.conv import INPUT_GRADS, Conv
 from o4a_jax.nets.resnet import ResNetConfig, make_resnet_backbone
+
+CONV_IMPLS = ("auto", "xla", "im2col")
+
+
+def resolve_conv_impl(conv_impl: str, backend: str | None = None) -> str:
+    """The convolution path a backbone uses: "xla" (stock ``nn.Conv``) or "im2col".
+
+    "auto" picks "im2col" on the CPU backend, where XLA's filter gradient is slow
+    (experiments/results/conv_bench_cpu.md), and "xla" on every other backend.
+
+    Args:
+      conv_impl: "auto", "xla" or "im2col".
+      backend: the platform deciding "auto"; ``jax.default_backend()`` when None.
+    """
+    if conv_impl not in CONV_IMPLS:
+        raise ValueError(f"conv_impl must be one of {CONV_IMPLS}, got {conv_impl!r}")
+    if conv_impl != "auto":
+        return conv_impl
+    backend = jax.default_backend() if backend is None else backend
+    return "im2col" if backend == "cpu" else "xla"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -28,6 +50,13 @@ class BackboneConfig:
       hidden: widths of the linear layers before the code layer.
       code_dim: n, the size of the codes x = h(o).
       compute_dtype: dtype of the convolutions ("float32" or "bfloat16"); codes are float32.
+      conv_impl: how the convolutions run: "xla" (``nn.Conv``), "im2col"
+        (:class:`o4a_jax.nets.conv.Conv`: the same parameters and values, a faster weight
+        gradient on CPU) or "auto" (see :func:`resolve_conv_impl`, decided when the network
+        is traced). Parameter trees are the same for all three.
+      conv_input_grad: the im2col path's input gradient, "xla" (fastest in a Python loop of
+        jitted steps, as o4a_jax.train runs on CPU) or "col2im" (all matmuls: fast inside
+        ``lax.scan`` on CPU too, where XLA's backward convolutions are many times slower).
       bn_momentum: batch-norm running-average momentum (0.9 settles in tens of steps, so short
         CPU runs evaluate with statistics that match training).
     """
@@ -38,6 +67,8 @@ class BackboneConfig:
     code_dim: int = 32
     compute_dtype: str = "float32"
     bn_momentum: float = 0.9
+    conv_impl: str = "auto"
+    conv_input_grad: str = "xla"
 
     def __post_init__(self):
         if len(self.channels) != len(self.strides):
@@ -46,10 +77,23 @@ class BackboneConfig:
             )
         if self.code_dim < 1:
             raise ValueError(f"BackboneConfig: code_dim must be positive, got {self.code_dim}")
+        if self.conv_impl not in CONV_IMPLS:
+            raise ValueError(
+                f"BackboneConfig: conv_impl must be one of {CONV_IMPLS}, got {self.conv_impl!r}"
+            )
+        if self.conv_input_grad not in INPUT_GRADS:
+            raise ValueError(
+                f"BackboneConfig: conv_input_grad must be one of {INPUT_GRADS}, "
+                f"got {self.conv_input_grad!r}"
+            )
 
 
 class ConvBackbone(nn.Module):
-    """h: (B, K, H, W, 3) uint8 -> (B, code_dim) float32."""
+    """h: (B, K, H, W, 3) uint8 -> (B, code_dim) float32.
+
+    ``conv_impl`` and ``conv_input_grad`` as in :class:`BackboneConfig`; "auto" is resolved
+    at trace time.
+    """
 
     channels: Sequence[int]
     strides: Sequence[int]
@@ -57,6 +101,8 @@ class ConvBackbone(nn.Module):
     code_dim: int
     dtype: jnp.dtype = jnp.float32
     bn_momentum: float = 0.9
+    conv_impl: str = "auto"
+    conv_input_grad: str = "xla"
 
     @nn.compact
     def __call__(self, obs: jax.Array, train: bool = False) -> jax.Array:
@@ -64,10 +110,14 @@ class ConvBackbone(nn.Module):
             raise ValueError(f"backbone expects (B, K, H, W, 3) observations, got {obs.shape}")
         if obs.dtype != jnp.uint8:
             raise TypeError(f"backbone expects uint8 observations, got {obs.dtype}")
+        if resolve_conv_impl(self.conv_impl) == "xla":
+            conv = nn.Conv
+        else:
+            conv = functools.partial(Conv, input_grad=self.conv_input_grad)
         b, k = obs.shape[:2]
         x = obs.reshape((b * k,) + obs.shape[2:]).astype(self.dtype) / 255.0 - 0.5
         for i, (c, s) in enumerate(zip(self.channels, self.strides, strict=True)):
-            x = nn.Conv(c, (3, 3), strides=s, dtype=self.dtype, name=f"conv_{i}")(x)
+            x = conv(c, (3, 3), strides=s, dtype=self.dtype, name=f"conv_{i}")(x)
             x = nn.BatchNorm(
                 use_running_average=not train,
                 momentum=self.bn_momentum,
@@ -102,6 +152,8 @@ def make_backbone(config: BackboneConfig | ResNetConfig, obs_shape: tuple[int, .
         code_dim=config.code_dim,
         dtype=jnp.dtype(config.compute_dtype),
         bn_momentum=config.bn_momentum,
+        conv_impl=config.conv_impl,
+        conv_input_grad=config.conv_input_grad,
     )
 
     def init(key: jax.Array):
