@@ -227,14 +227,15 @@ def baselines_paper() -> MazeBaselines:
 
 
 def baselines_fast() -> MazeBaselines:
-    """The baselines beside ``maze_fast``: its networks and its local schedule (4k steps at batch
-    256, one scan). Command: ``o4a maze --preset fast --methods ...`` (GPU)."""
+    """The baselines beside ``maze_fast``: its networks, batch and local schedule (one scan),
+    whatever that preset's local stage is. Command: ``o4a maze --preset fast --methods ...``
+    (GPU)."""
     o4a = maze_fast().o4a
-    fit = FitConfig(4_000, 4_000, 4_000, 4_000)
+    fit, batch = o4a.local_fit, o4a.local.batch_size
     return MazeBaselines(
-        gcbc=GCBCConfig(o4a.backbone, o4a.heads, batch_size=256, fit=fit),
-        sptm=SPTMConfig(o4a.backbone, o4a.heads, batch_size=256, fit=fit),
-        ving=ViNGConfig(o4a.backbone, o4a.heads, batch_size=256, fit=fit),
+        gcbc=GCBCConfig(o4a.backbone, o4a.heads, batch_size=batch, fit=fit),
+        sptm=SPTMConfig(o4a.backbone, o4a.heads, batch_size=batch, fit=fit),
+        ving=ViNGConfig(o4a.backbone, o4a.heads, batch_size=batch, fit=fit),
         sweep_episodes=500,
     )
 
