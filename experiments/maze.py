@@ -19,7 +19,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from experiments import configs, figures, progress
+from experiments import configs, figures, maze_baselines, progress
 from experiments.provenance import device_name, git_commit
 from o4a_jax import data as data_lib
 from o4a_jax import graph as graph_lib
@@ -133,7 +133,8 @@ def run_seed(
 
     Returns:
       rows: one per test maze (``maze``, ``method``, ``seed``, the metrics, ``graph``).
-      extra: ``model``, ``worlds`` (name -> (world, params)), ``datasets``, ``timings_s``.
+      extra: ``model``, ``worlds`` (name -> (world, params)), ``datasets``, ``eval_key`` (the
+        key the test episodes come from), ``timings_s``.
     """
     t_start = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
@@ -196,7 +197,8 @@ def run_seed(
     figures.pca_figure(model, maze_params, datasets, out / "pca.png")
     timings = {"data_s": t_data, **model.timings, "eval_s": t_eval}
     timings["total_s"] = time.perf_counter() - t_start
-    return rows, {"model": model, "worlds": worlds, "datasets": datasets, "timings_s": timings}
+    extra = {"model": model, "worlds": worlds, "datasets": datasets, "eval_key": k_eval}
+    return rows, dict(extra, timings_s=timings)
 
 
 def aggregate(rows: list[dict]) -> list[dict]:
@@ -286,8 +288,11 @@ def run(
     show_progress: bool = True,
     num_devices: int | None = 1,
     seeds: list[int] | None = None,
+    methods: tuple[str, ...] = ("o4a",),
 ) -> list[dict]:
     """Runs the experiment for each seed (default: the config's) and writes the table in ``out``.
+
+    ``methods`` (``experiments.maze_baselines.METHODS``) are evaluated on O4A's test episodes.
 
     Returns:
       The rows: per test maze and seed, ``maze: "mean"`` per seed, ``seed: "mean"/"std"``.
@@ -304,13 +309,21 @@ def run(
         seed_rows, extra = run_seed(
             dataclasses.replace(exp, seed=seed), layouts, out / f"seed_{seed}", show_progress, mesh
         )
-        rows += seed_rows
+        rows += seed_rows if "o4a" in methods else []
+        if others := [m for m in methods if m != "o4a"]:
+            rows += maze_baselines.evaluate_methods(
+                others, extra["model"], extra["worlds"], extra["datasets"],
+                {n: r for n, (r, _) in layouts.items()}, dataclasses.replace(exp, seed=seed),
+                out / f"seed_{seed}", extra["eval_key"], preset=preset,
+            )  # fmt: skip
         timings[f"seed_{seed}"] = extra["timings_s"]
     rows = aggregate(rows)
     wall = time.perf_counter() - t_start
     command = f"o4a maze --preset {preset} --seeds {' '.join(map(str, seeds))}"
     if num_devices != 1:
         command += f" --devices {num_devices}"
+    if tuple(methods) != ("o4a",):
+        command += f" --methods {','.join(methods)}"
     record = {
         "experiment": "maze (thesis Table 4.1)",
         "preset": preset,
@@ -360,6 +373,12 @@ def add_parser(subparsers) -> None:
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument(
+        "--methods",
+        type=maze_baselines.methods_argument,
+        default=("o4a",),
+        help=f"comma list of methods to evaluate (default o4a): {','.join(maze_baselines.METHODS)}",
+    )
+    p.add_argument(
         "--devices",
         type=int,
         default=1,
@@ -389,6 +408,7 @@ def main(args: argparse.Namespace) -> int:
         show_progress=not args.no_progress,
         num_devices=args.devices or None,
         seeds=args.seeds,
+        methods=args.methods,
     )
     print(results_table(rows, f"O4A on the mazes ({args.preset})"))
     print(f"results in {args.out}/results.json, results.md; figures in {args.out}/seed_*/")
