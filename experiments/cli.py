@@ -7,7 +7,7 @@ import sys
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from experiments import duckieformer, duckietown, indoor, maze
+    from experiments import duckieformer, duckietown, indoor, indoor_o4a, maze
 
     parser = argparse.ArgumentParser(
         prog="o4a", description="One-4-All / Duckie-Former experiments in JAX."
@@ -15,6 +15,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     maze.add_parser(sub)
     indoor.add_parser(sub)
+    indoor_o4a.add_parser(sub)
     duckietown.add_parser(sub)
     duckieformer.add_parser(sub)
     return parser

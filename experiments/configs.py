@@ -9,12 +9,15 @@ from o4a_jax.augment import AugmentConfig
 from o4a_jax.dino import DinoConfig
 from o4a_jax.duckieformer.segmentation import SegmenterConfig, SegTrainConfig
 from o4a_jax.navigate import NavigationConfig
-from o4a_jax.nets import BackboneConfig, HeadsConfig
+from o4a_jax.nets import BackboneConfig, HeadsConfig, ResNetConfig
 from o4a_jax.nets.patch_cnn import PatchCNNConfig
 from o4a_jax.nets.vit import ViTConfig
 from o4a_jax.pipeline import O4AConfig
 from o4a_jax.train import FitConfig, GeodesicConfig, LocalConfig, OptimConfig
+from sims.indoor import DIFFICULTY_BINS, IndoorConfig
+from sims.indoor import ExploreConfig as IndoorExploreConfig
 from sims.maze.explore import ExploreConfig
+from sims.render import RenderConfig
 
 
 @dataclasses.dataclass(frozen=True)
@@ -461,3 +464,205 @@ DUCKIEFORMER_PRESETS = {
     "paper": duckieformer_paper,
     "tiny": duckieformer_tiny,
 }
+
+
+# ---------------------------------------------------------------------------------------------
+# O4A indoors (thesis 4.3.2, Tables 4.2 and 4.3) on the MJX indoor world.
+
+# Eight procedural scenes spanning the thesis's 67-121 m^2 of free floor (its Gibson scenes:
+# 67, 75, 90, 90, 107, 114, 114, 121 m^2); the free areas are those of ``sims.indoor.procgen``.
+INDOOR_SCENES = (
+    "office_3",  # 71.0 m^2
+    "apartment_3",  # 73.6
+    "office_2",  # 80.0
+    "apartment_2",  # 83.3
+    "office_1",  # 93.3
+    "apartment_1",  # 95.6
+    "office_5",  # 108.3
+    "apartment_4",  # 118.8
+)
+INDOOR_METHODS = ("o4a", "o4a_no_repulsors", "o4a_no_attractor", "random")
+
+# Fig. 4.6's augmentations for navigation images: small crops and shifts, colour jitter, blur;
+# no mirror (it would swap the rotations) and no rotation (the cameras stay level).
+INDOOR_AUGMENT = AugmentConfig(
+    crop_scale=(0.8, 1.0),
+    flip=0.0,
+    max_shift=0.05,
+    scale=(1.0, 1.0),
+    max_rotation_deg=0.0,
+    brightness=0.3,
+    contrast=0.3,
+    saturation=0.3,
+    hue=0.02,
+    jitter_p=0.8,
+    blur_sigma=(0.1, 1.0),
+    blur_p=0.3,
+)
+
+
+@dataclasses.dataclass(frozen=True)
+class IndoorNavExperiment:
+    """Table 4.3: O4A and its baselines on indoor scenes, per difficulty bin.
+
+    Every scene of ``scenes`` trains h, f-dagger and f on its train split (as the thesis's
+    eight Gibson scenes do) and gets its own graph and p+; scenes given as test scenes (the
+    command's ``--test-scenes``) only get a graph and p+ from their own exploration data.
+    Navigation runs in every scene over the difficulty bins.
+
+    Attributes:
+      scenes: procedural scene names or map_server YAML paths (``PATH.yaml[@x0,y0,x1,y1]``
+        crops to that box, metres).
+      world: the indoor world's static settings (cameras, image size, sensors, goal pool).
+      explore: exploration data (thesis: 30,000 observations per scene, 70/30 split).
+      o4a: the O4A pipeline's settings (ResNet backbone, margins, schedules, navigation).
+      methods: rows of the table, among ``INDOOR_METHODS``.
+      bins: difficulty bins (name, min m, max m or None) by geodesic start-goal distance.
+      episodes: episodes per bin per scene (thesis: 1,000).
+      max_steps: the step cap of an episode (thesis: 500).
+      map_resolution: cell size map_server maps are downsampled to, metres.
+      seed: the run's seed (data, initialisation, episodes).
+    """
+
+    scenes: tuple[str, ...] = INDOOR_SCENES
+    world: IndoorConfig = IndoorConfig()
+    explore: IndoorExploreConfig = IndoorExploreConfig()
+    o4a: O4AConfig = O4AConfig()
+    methods: tuple[str, ...] = INDOOR_METHODS
+    bins: tuple[tuple[str, float, float | None], ...] = tuple(
+        (name, lo, hi) for name, (lo, hi) in DIFFICULTY_BINS.items()
+    )
+    episodes: int = 1000
+    max_steps: int = 500
+    map_resolution: float = 0.1
+    seed: int = 0
+
+    def __post_init__(self):
+        bad = set(self.methods) - set(INDOOR_METHODS)
+        if bad or not self.methods:
+            raise ValueError(f"methods must be among {INDOOR_METHODS}, got {self.methods}")
+        if self.episodes < 1 or self.max_steps < 1:
+            raise ValueError("episodes and max_steps must be positive")
+        if not isinstance(self.o4a.backbone, ResNetConfig):
+            raise ValueError("the indoor experiment uses the ResNet backbone (thesis 4.3.2.2)")
+
+
+def _indoor_o4a(
+    resnet: ResNetConfig,
+    heads: HeadsConfig,
+    batch: int,
+    fits: tuple[FitConfig, FitConfig, FitConfig],
+    dynamics_batch: int,
+    geodesic_batch: int,
+    augment: AugmentConfig | None,
+    encode_batch: int,
+) -> O4AConfig:
+    """Table 4.2's O4A settings (m+ 1, m- 10, |B| 500, m_r 2.5, thresh 3.5) at some scale."""
+    return O4AConfig(
+        backbone=resnet,
+        heads=heads,
+        local=LocalConfig(
+            batch_size=batch,
+            margin_pos=1.0,
+            margin_neg=10.0,
+            negatives_temporal=1,
+            augment=augment,
+        ),
+        local_fit=fits[0],
+        dynamics_fit=fits[1],
+        geodesic_fit=fits[2],
+        optim=OptimConfig(5e-4),
+        dynamics_batch_size=dynamics_batch,
+        geodesic=GeodesicConfig(batch_size=geodesic_batch, input_noise=0.1),
+        navigation=NavigationConfig(buffer_size=500, repulsor_radius=2.5, stop_threshold=3.5),
+        dynamics_edges="all",
+        encode_batch=encode_batch,
+    )
+
+
+def indoor_paper() -> IndoorNavExperiment:
+    """The thesis's protocol (4.3.2) scaled to one H100, in stages of under 9 minutes each.
+
+    Eight scenes, 60 trajectories x 500 steps each (30,000 observations per scene, 70/30
+    split), two 96x96 cameras, ResNet-18 + 1-D fusion in bfloat16, batch 512 with Fig. 4.6's
+    augmentations; h + f-dagger 24k steps (thesis 410k), f and p+ 30k each (thesis 330k);
+    1,000 episodes per bin per scene, at most 500 steps.
+
+    Commands (one device call each, resuming from ``--out``): ``--stage local`` (twice if
+    the first is cut at its time limit), ``--stage heads``, ``--stage eval --methods ...``.
+    Expected (thesis Table 4.3, O4A row): SR 0.95 / 0.93 / 0.90 / 0.85, SPL 0.65, CFT 0.96.
+    """
+    resnet = ResNetConfig(code_dim=256, compute_dtype="bfloat16")
+    fits = (
+        FitConfig(24_000, 1_000, 0, 1_000),
+        FitConfig(30_000, 5_000, 0, 5_000),
+        FitConfig(30_000, 5_000, 0, 5_000),
+    )
+    o4a = _indoor_o4a(resnet, HeadsConfig(), 512, fits, 1024, 1024, INDOOR_AUGMENT, 2048)
+    return IndoorNavExperiment(
+        world=IndoorConfig(),
+        explore=IndoorExploreConfig(
+            num_trajectories=8 * 60, steps=500, val_fraction=0.3, batch=480
+        ),
+        o4a=o4a,
+        episodes=1000,
+        max_steps=500,
+    )
+
+
+def indoor_quick() -> IndoorNavExperiment:
+    """A CPU-sized run on the two smallest scenes: 32x32 cameras, a narrow ResNet (one block
+    per stage), 3,000 observations per scene, 24 episodes per bin, 250 steps at most.
+
+    Command: ``o4a indoor-nav --preset quick --out runs/indoor_quick`` (2 CPU cores).
+    Expected: O4A's SR on the easy and medium bins well above Random's (README has the table).
+    """
+    resnet = ResNetConfig(
+        stage_widths=(16, 32, 64, 64),
+        blocks_per_stage=(1, 1, 1, 1),
+        stem_width=16,
+        fusion_channels=(16, 16, 8, 8, 8),
+        code_dim=32,
+    )
+    heads = HeadsConfig((128,) * 3, (128,) * 3, (128,) * 5)
+    fits = (
+        FitConfig(2_000, 100, 0, 500),
+        FitConfig(2_000, 500, 0, 1_000),
+        FitConfig(4_000, 1_000, 0, 2_000),
+    )
+    return IndoorNavExperiment(
+        scenes=INDOOR_SCENES[:2],
+        world=IndoorConfig(image=RenderConfig(32, 32, hfov_deg=90.0, max_dist=60.0)),
+        explore=IndoorExploreConfig(num_trajectories=12, steps=500, val_fraction=0.3, batch=12),
+        o4a=_indoor_o4a(resnet, heads, 32, fits, 256, 256, INDOOR_AUGMENT, 512),
+        methods=("o4a", "random"),
+        episodes=24,
+        max_steps=250,
+    )
+
+
+def indoor_tiny() -> IndoorNavExperiment:
+    """For tests: two scenes, 12x12 cameras, a few steps of everything."""
+    resnet = ResNetConfig(
+        stage_widths=(4, 8),
+        blocks_per_stage=(1, 1),
+        stem_width=4,
+        fusion_channels=(4, 4),
+        code_dim=8,
+    )
+    heads = HeadsConfig((16,), (16,), (16, 16))
+    fits = (FitConfig(2, 2, 0, 2), FitConfig(2, 2, 0, 2), FitConfig(2, 2, 0, 2))
+    return IndoorNavExperiment(
+        scenes=INDOOR_SCENES[:2],
+        world=IndoorConfig(
+            image=RenderConfig(12, 12, hfov_deg=90.0, max_dist=30.0), num_range_rays=8, goal_pool=8
+        ),
+        explore=IndoorExploreConfig(num_trajectories=4, steps=12, val_fraction=0.25, batch=4),
+        o4a=_indoor_o4a(resnet, heads, 4, fits, 8, 8, INDOOR_AUGMENT, 64),
+        methods=("o4a", "random"),
+        episodes=2,
+        max_steps=4,
+    )
+
+
+INDOOR_PRESETS = {"tiny": indoor_tiny, "quick": indoor_quick, "paper": indoor_paper}

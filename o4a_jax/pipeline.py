@@ -35,6 +35,7 @@ from o4a_jax.nets import (
 )
 
 ProgressFn = Callable[[int, dict[str, float]], None]
+STAGES = ("local", "dynamics", "geodesic")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -229,6 +230,7 @@ def run(
     geodesic_worlds: Sequence[str] | None = None,
     progress_fn: ProgressFn | None = None,
     mesh: jax.sharding.Mesh | None = None,
+    until: str = "geodesic",
 ) -> O4AModel:
     """Trains O4A on a multi-world dataset.
 
@@ -242,10 +244,15 @@ def run(
       geodesic_worlds: worlds that get a graph and p+ (default: the test worlds).
       progress_fn: ``(step, metrics)`` after every chunk of every stage.
       mesh: train h, f-dagger and f data-parallel on this mesh (``o4a_jax.sharding``).
+      until: the last stage to run: ``"local"`` (h and f-dagger; no graphs), ``"dynamics"``
+        (graphs and f too) or ``"geodesic"`` (everything). Splits a long run into device
+        calls that each resume from the checkpoints of the one before.
 
     Returns:
-      The trained O4AModel.
+      The trained O4AModel (stages after ``until`` left empty: ``dynamics`` None, no p+).
     """
+    if until not in STAGES:
+        raise ValueError(f"until must be one of {STAGES}, got {until!r}")
     names = dataset.world_names
     unknown = set(roles) - set(names)
     if unknown:
@@ -318,6 +325,23 @@ def run(
 
     pair_fn = _pair_fn(head)
 
+    def partial_model(dynamics_params, graphs):
+        return O4AModel(
+            config=cfg,
+            num_actions=num_actions,
+            obs_shape=obs_shape,
+            backbone=backbone_vars,
+            locomotion=head_params,
+            dynamics=dynamics_params,
+            geodesic={},
+            graphs=graphs,
+            timings=timings,
+            history=history,
+        )
+
+    if until == "local":
+        return partial_model(None, {})
+
     # --- Graphs ------------------------------------------------------------------------
     t0 = time.perf_counter()
     graphs = {}
@@ -361,6 +385,8 @@ def run(
     )
     dynamics_params = result.best["params"]
     timings["dynamics_s"] = time.perf_counter() - t0
+    if until == "dynamics":
+        return partial_model(dynamics_params, graphs)
 
     # --- Stage 3: one p+ per navigated world, trained together by vmap ------------------------
     t0 = time.perf_counter()

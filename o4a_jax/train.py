@@ -21,6 +21,7 @@ import numpy as np
 import optax
 from flax import struct
 
+from o4a_jax import augment as augment_lib
 from o4a_jax import losses
 from o4a_jax import sharding as shard_lib
 from o4a_jax.checkpoint import Checkpointer
@@ -256,6 +257,9 @@ class LocalConfig:
       locomotion_weight: weight of f-dagger's cross-entropy beside the siamese loss.
       stop_on_self: also train f-dagger to answer STOP on (x, x) pairs, so loop closures
         between views of one place are recognised.
+      augment: image augmentations applied on the device to every camera image of a training
+        batch, independently per image (thesis Fig. 4.6); None: none. Keep ``flip`` at 0: a
+        mirror swaps ROTATE_LEFT and ROTATE_RIGHT.
     """
 
     batch_size: int = 256
@@ -267,8 +271,11 @@ class LocalConfig:
     margin_neg: float = 2.0
     locomotion_weight: float = 1.0
     stop_on_self: bool = True
+    augment: augment_lib.AugmentConfig | None = None
 
     def __post_init__(self):
+        if self.augment is not None and self.augment.flip > 0:
+            raise ValueError("LocalConfig.augment.flip must be 0: a mirror swaps the rotations")
         if not 0 < self.margin_pos < self.margin_neg:
             raise ValueError(
                 f"LocalConfig needs 0 < margin_pos < margin_neg, got {self.margin_pos}, "
@@ -374,6 +381,16 @@ def sample_local_batch(data: LocalData, key: jax.Array, config: LocalConfig):
     return anchor, anchor + 1, jnp.concatenate(negatives, axis=1)
 
 
+def augment_observations(
+    key: jax.Array, obs: jax.Array, config: augment_lib.AugmentConfig
+) -> jax.Array:
+    """(B, K, H, W, 3) uint8 -> the same, each of the B * K images augmented with its own key."""
+    flat = obs.reshape((-1,) + obs.shape[2:])
+    keys = jax.random.split(key, flat.shape[0])
+    out = jax.vmap(lambda k, im: augment_lib.augment(k, im, None, config)[0])(keys, flat)
+    return out.reshape(obs.shape)
+
+
 def local_loss(
     backbone: Network,
     head: Network,
@@ -389,17 +406,24 @@ def local_loss(
     """The joint loss of h and f-dagger on one sampled batch; returns (loss, (stats, metrics)).
 
     With a ``mesh`` the batch is split over its devices (batch norm still sees the global
-    batch: XLA computes its statistics across devices).
+    batch: XLA computes its statistics across devices). ``config.augment`` acts in training
+    only (``train=True``).
     """
+    augment = train and config.augment is not None
+    if augment:  # without augmentations the batch key stays the key (same batches as before)
+        key, k_aug = jax.random.split(key)
     anchor, pos, neg = sample_local_batch(data, key, config)
     b, m = neg.shape
     idx = jnp.concatenate([anchor, pos, neg.reshape(-1)])
     idx = shard_lib.constrain_batch(idx, mesh)
     variables = {"params": params["backbone"], "batch_stats": batch_stats}
+    obs = data.obs[idx]
+    if augment:
+        obs = augment_observations(k_aug, obs, config.augment)
     if train:
-        codes, batch_stats = backbone.apply(variables, data.obs[idx], train=True)
+        codes, batch_stats = backbone.apply(variables, obs, train=True)
     else:
-        codes = backbone.apply(variables, data.obs[idx])
+        codes = backbone.apply(variables, obs)
     x_t, x_pos, x_neg = codes[:b], codes[b : 2 * b], codes[2 * b :].reshape(b, m, -1)
     siamese = jax.vmap(losses.siamese_loss, in_axes=(0, 0, 0, None, None))(
         x_t, x_pos, x_neg, config.margin_pos, config.margin_neg

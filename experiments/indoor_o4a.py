@@ -1,0 +1,427 @@
+"""Table 4.3: One-4-All on indoor scenes, from exploration to per-difficulty navigation rows.
+
+Glue only: scenes and exploration come from ``sims.indoor``, the learning from
+``o4a_jax.pipeline`` (ResNet-18 backbone, augmentations inside the jitted local step), the
+episodes from ``o4a_jax.navigate.make_evaluate`` in the indoor world, the metrics from
+``o4a_jax.metrics``. A seed fixes the exploration data, the initialisation and the episodes; the
+data are regenerated from the seed on every call (never carried between device calls), the
+networks resume from their orbax checkpoints under ``--out``.
+
+Stages (``--stage``): ``local`` trains h and f-dagger; ``heads`` builds the graphs and trains f
+and every scene's p+; ``eval`` navigates (``--methods``) and writes the table; ``all`` does
+everything. Each resumes from what the ones before left in ``--out``.
+
+Outputs in ``--out DIR``: ``results.json`` / ``results.md`` (rows per method, scene,
+difficulty and seed; ``scene: "mean"`` over scenes, ``difficulty: "mean"`` over bins,
+``seed: "mean"/"std"`` over seeds), built from every ``seed_S/eval_<method>.json`` present, so
+seeds and methods evaluated by separate calls merge; per seed ``seed_S/metrics.jsonl`` (training
+curves) and ``seed_S/checkpoints/``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from experiments import configs, progress
+from experiments.maze import use_compile_cache
+from experiments.provenance import device_name, git_commit
+from o4a_jax import data as data_lib
+from o4a_jax import metrics, navigate, pipeline
+from o4a_jax.baselines.random_agent import RandomAgent
+from o4a_jax.checkpoint import write_json_atomic, write_text_atomic
+from sims.indoor import STOP, FloorPlanError, Scene, explore, load_scene, make_indoor
+
+METRIC_KEYS = ("sr", "ssr", "spl", "soft_spl", "cft", "dtg", "mean_steps", "stop_rate")
+STAGES = ("local", "heads", "eval", "all")
+_UNTIL = {"local": "local", "heads": "geodesic", "eval": "geodesic", "all": "geodesic"}
+
+
+def parse_scene_spec(spec: str) -> tuple[str, tuple[float, float, float, float] | None]:
+    """``"PATH.yaml@x0,y0,x1,y1"`` -> (PATH.yaml, crop box in metres); names pass through."""
+    if "@" not in spec:
+        return spec, None
+    path, box = spec.rsplit("@", 1)
+    try:
+        crop = tuple(float(v) for v in box.split(","))
+    except ValueError:
+        crop = ()
+    if len(crop) != 4 or not (crop[0] < crop[2] and crop[1] < crop[3]):
+        raise ValueError(f"scene {spec!r}: the crop must be @x_min,y_min,x_max,y_max in metres")
+    return path, crop  # type: ignore[return-value]
+
+
+def load_scenes(
+    train: list[str], test: list[str], resolution: float, seed: int = 0
+) -> tuple[list[Scene], dict[str, str]]:
+    """The scenes (train first, then test) and name -> role ("train" / "test").
+
+    Raises:
+      ValueError: a malformed or missing map file (naming it), or a name given twice.
+    """
+    scenes, roles = [], {}
+    for role, specs in (("train", train), ("test", test)):
+        for spec in specs:
+            path, crop = parse_scene_spec(spec)
+            if path.endswith((".yaml", ".yml", ".txt")) and not Path(path).is_file():
+                raise FileNotFoundError(f"scene {spec!r}: no such map file {path}")
+            try:
+                scene = load_scene(path, resolution=resolution, seed=seed, crop=crop)
+            except (FloorPlanError, OSError) as e:
+                raise ValueError(f"scene {spec!r}: {e}") from None
+            name = scene.name if crop is None else f"{scene.name}@{','.join(map(str, crop))}"
+            if name in roles:
+                raise ValueError(f"scene {name!r} given twice; scene names must be unique")
+            roles[name] = role
+            scenes.append(
+                dataclasses.replace(scene, plan=dataclasses.replace(scene.plan, name=name))
+            )
+    if not any(r == "train" for r in roles.values()):
+        raise ValueError("no training scene: O4A needs at least one scene to train h on")
+    return scenes, roles
+
+
+def group_by_world(ds: data_lib.Dataset) -> data_lib.Dataset:
+    """The samples reordered so that each world's are contiguous (the local stage's layout);
+    whole trajectories move together, so every transition is kept."""
+    order = np.argsort(ds.world, kind="stable")
+    arrays = {f: getattr(ds, f)[order] for f in ("obs", "action", "traj", "step", "world")}
+    arrays.update(pose=ds.pose[order], split=ds.split[order])
+    return data_lib.Dataset(**arrays, action_names=ds.action_names, world_names=ds.world_names)
+
+
+def agent_for(method: str, model: pipeline.O4AModel | None):
+    """(agent, oracle_stop) of a method; the ablations change the potential only."""
+    if method == "random":
+        return RandomAgent(stop_action=STOP), True
+    nav = model.config.navigation
+    if method == "o4a_no_repulsors":
+        nav = dataclasses.replace(nav, use_repulsors=False)
+    elif method == "o4a_no_attractor":
+        nav = dataclasses.replace(nav, use_attractor=False)
+    return model.agent(navigation=nav, stop_action=STOP), False
+
+
+def episodes_by_bin(world, params, exp: configs.IndoorNavExperiment, scene: int, key):
+    """bin name -> (starts, goals) of ``exp.episodes`` episodes in ``scene``; bins the scene has
+    no start/goal pair for are left out."""
+    out = {}
+    for i, (name, lo, hi) in enumerate(exp.bins):
+        try:
+            out[name] = world.sample_episodes(
+                jax.random.fold_in(key, i), exp.episodes, params, lo, hi, scenes=[scene]
+            )
+        except ValueError:
+            continue
+    return out
+
+
+def evaluate_method(
+    method: str,
+    model: pipeline.O4AModel | None,
+    world,
+    params,
+    names: list[str],
+    exp: configs.IndoorNavExperiment,
+    key: jax.Array,
+) -> list[dict]:
+    """Rows (scene, difficulty) of one method, every episode of a bin in one vmapped rollout.
+
+    Every method sees the same episodes (they depend on ``key`` and the scene only); one
+    compile serves every scene and bin (a bin is always ``exp.episodes`` episodes).
+    """
+    agent, oracle_stop = agent_for(method, model)
+    evaluate = navigate.make_evaluate(world, agent, exp.max_steps, oracle_stop=oracle_stop)
+    k_episodes, k_run = jax.random.split(key)
+    rows = []
+    for s, name in enumerate(names):
+        agent_params = None if method == "random" else model.agent_params(name)
+        for b, (difficulty, (starts, goals)) in enumerate(
+            episodes_by_bin(world, params, exp, s, jax.random.fold_in(k_episodes, s)).items()
+        ):
+            t0 = time.perf_counter()
+            k = jax.random.fold_in(jax.random.fold_in(k_run, s), b)
+            record = jax.block_until_ready(evaluate(params, agent_params, starts, goals, k))
+            rows.append(
+                {
+                    "method": method,
+                    "scene": name,
+                    "difficulty": difficulty,
+                    "seed": exp.seed,
+                    **metrics.summarize(record),
+                    "eval_s": time.perf_counter() - t0,
+                }  # fmt: skip
+            )
+    return rows
+
+
+def run_seed(
+    exp: configs.IndoorNavExperiment,
+    train_scenes: list[str],
+    test_scenes: list[str],
+    out: Path,
+    stage: str = "all",
+    methods: tuple[str, ...] | None = None,
+    show_progress: bool = True,
+) -> dict:
+    """One seed's stage in ``out``: explore, train (resuming), evaluate ``methods``.
+
+    Returns:
+      ``timings_s`` and, after ``eval``/``all``, ``rows`` per method.
+    """
+    t_start = time.perf_counter()
+    out.mkdir(parents=True, exist_ok=True)
+    scenes, roles = load_scenes(train_scenes, test_scenes, exp.map_resolution, exp.seed)
+    names = [s.name for s in scenes]
+    world, params = make_indoor(scenes, exp.world)
+    key = jax.random.key(exp.seed)
+    k_data, k_train, k_eval = jax.random.split(key, 3)
+    timings = {}
+
+    methods = tuple(methods or exp.methods)
+    learned = any(m != "random" for m in methods) or stage in ("local", "heads")
+    model = None
+    if learned:
+        t0 = time.perf_counter()
+        dataset = group_by_world(explore(k_data, world, params, exp.explore, tuple(names)))
+        timings["data_s"] = time.perf_counter() - t0
+        bar = progress.StageProgress(exp.o4a, out / "metrics.jsonl", enabled=show_progress)
+        model = pipeline.run(
+            dataset,
+            roles,
+            exp.o4a,
+            k_train,
+            workdir=out / "checkpoints",
+            geodesic_worlds=names,
+            progress_fn=bar,
+            until=_UNTIL[stage],
+        )
+        bar.close()
+        del dataset
+        timings.update(model.timings)
+        graphs = {n: [g.num_nodes, g.num_edges] for n, g in model.graphs.items()}
+        write_json_atomic(out / f"train_{stage}.json", {"timings_s": timings, "graphs": graphs})
+    result = {"timings_s": timings, "rows": {}}
+    if stage in ("eval", "all"):
+        for method in methods:
+            t0 = time.perf_counter()
+            rows = evaluate_method(method, model, world, params, names, exp, k_eval)
+            timings[f"eval_{method}_s"] = time.perf_counter() - t0
+            result["rows"][method] = rows
+            write_json_atomic(
+                out / f"eval_{method}.json",
+                {"rows": rows, "roles": roles, "eval_s": timings[f"eval_{method}_s"]},
+            )
+    timings["total_s"] = time.perf_counter() - t_start
+    return result
+
+
+def _mean_row(rows: list[dict], keys, **fields) -> dict:
+    row = dict(fields)
+    row.update({k: float(np.mean([r[k] for r in rows])) for k in keys})
+    row["episodes"] = int(sum(r["episodes"] for r in rows))
+    return row
+
+
+def aggregate(rows: list[dict]) -> list[dict]:
+    """Adds, per (method, seed): ``difficulty: "mean"`` rows per scene (the mean over its bins)
+    and ``scene: "mean"`` rows per difficulty (the mean over scenes); then ``seed: "mean"`` /
+    ``"std"`` rows per (method, scene, difficulty) over the seeds (std with ddof=0)."""
+    keys = [k for k in METRIC_KEYS if k in rows[0]]
+    out = list(rows)
+    for method in dict.fromkeys(r["method"] for r in rows):
+        for seed in dict.fromkeys(r["seed"] for r in rows if r["method"] == method):
+            mine = [r for r in rows if r["method"] == method and r["seed"] == seed]
+            for scene in dict.fromkeys(r["scene"] for r in mine):
+                sub = [r for r in mine if r["scene"] == scene]
+                out.append(
+                    _mean_row(sub, keys, method=method, scene=scene, difficulty="mean", seed=seed)
+                )
+            with_means = [r for r in out if r["method"] == method and r["seed"] == seed]
+            for diff in dict.fromkeys(r["difficulty"] for r in with_means):
+                sub = [r for r in with_means if r["difficulty"] == diff]
+                out.append(
+                    _mean_row(sub, keys, method=method, scene="mean", difficulty=diff, seed=seed)
+                )
+    per_seed = list(out)
+    groups = dict.fromkeys((r["method"], r["scene"], r["difficulty"]) for r in per_seed)
+    for method, scene, diff in groups:
+        mine = [
+            r
+            for r in per_seed
+            if (r["method"], r["scene"], r["difficulty"]) == (method, scene, diff)
+        ]
+        for stat, fn in (("mean", np.mean), ("std", np.std)):
+            agg = {"method": method, "scene": scene, "difficulty": diff, "seed": stat}
+            agg.update({k: float(fn([r[k] for r in mine])) for k in keys})
+            agg["seeds"] = len(mine)
+            agg["episodes"] = int(sum(r["episodes"] for r in mine))
+            out.append(agg)
+    return out
+
+
+def results_table(rows: list[dict], bins: list[str], title: str) -> str:
+    """Markdown in Table 4.3's layout (SR / SSR / SPL per bin, CFT over all bins), averaged
+    over scenes, mean +- std over seeds; then per scene (mean over seeds)."""
+    stats = {(r["method"], r["scene"], r["difficulty"], r["seed"]): r for r in rows}
+    methods = list(dict.fromkeys(r["method"] for r in rows))
+    scenes = [s for s in dict.fromkeys(r["scene"] for r in rows) if s != "mean"]
+    n_seeds = max((r.get("seeds", 0) for r in rows if r["seed"] == "mean"), default=0)
+    head = "| method | " + " | ".join(f"{b} SR | {b} SSR | {b} SPL" for b in bins) + " | CFT |"
+    sep = "|---|" + "---|" * (3 * len(bins) + 1)
+
+    def cell(method, scene, diff, key):
+        m, s = stats.get((method, scene, diff, "mean")), stats.get((method, scene, diff, "std"))
+        if m is None:
+            return "–"
+        return f"{m[key]:.2f} ± {s[key]:.2f}" if n_seeds > 1 else f"{m[key]:.2f}"
+
+    def line(method, scene):
+        cells = [cell(method, scene, b, k) for b in bins for k in ("sr", "ssr", "spl")]
+        return f"| {method} | " + " | ".join(cells) + f" | {cell(method, scene, 'mean', 'cft')} |"
+
+    lines = [f"### {title}", "", f"Averaged over {len(scenes)} scene(s); {n_seeds} seed(s).", ""]
+    lines += [head, sep] + [line(m, "mean") for m in methods]
+    for scene in scenes:
+        lines += ["", f"Scene {scene}:", "", head, sep] + [line(m, scene) for m in methods]
+    return "\n".join(lines) + "\n"
+
+
+def collect_rows(out: Path, seeds: list[int]) -> list[dict]:
+    """Every per-seed, per-method row under ``out`` for ``seeds`` (sorted by seed, method)."""
+    rows = []
+    for seed in seeds:
+        for path in sorted((out / f"seed_{seed}").glob("eval_*.json")):
+            rows += json.loads(path.read_text())["rows"]
+    return rows
+
+
+def run(
+    exp: configs.IndoorNavExperiment,
+    train_scenes: list[str],
+    test_scenes: list[str],
+    out: Path,
+    preset: str = "custom",
+    stage: str = "all",
+    methods: tuple[str, ...] | None = None,
+    seeds: list[int] | None = None,
+    show_progress: bool = True,
+) -> list[dict]:
+    """Runs ``stage`` for each seed, then rewrites the table from every evaluated row in ``out``.
+
+    Returns:
+      The aggregated rows (empty when nothing has been evaluated yet).
+    """
+    if stage not in STAGES:
+        raise ValueError(f"stage must be one of {STAGES}, got {stage!r}")
+    methods = tuple(methods or exp.methods)
+    bad = set(methods) - set(configs.INDOOR_METHODS)
+    if bad:
+        raise ValueError(f"unknown methods {sorted(bad)}; choose among {configs.INDOOR_METHODS}")
+    seeds = list(seeds) if seeds else [exp.seed]
+    if len(set(seeds)) != len(seeds):
+        raise ValueError(f"seeds must be distinct, got {seeds}")
+    load_scenes(train_scenes, test_scenes, exp.map_resolution)  # fail early on bad maps
+    t_start = time.perf_counter()
+    use_compile_cache(out / ".xla_cache")
+    timings = {}
+    for seed in seeds:
+        result = run_seed(
+            dataclasses.replace(exp, seed=seed),
+            train_scenes,
+            test_scenes,
+            out / f"seed_{seed}",
+            stage,
+            methods,
+            show_progress,
+        )
+        timings[f"seed_{seed}"] = result["timings_s"]
+    wall = time.perf_counter() - t_start
+    rows = collect_rows(out, seeds)
+    if not rows:
+        return []
+    rows = aggregate(rows)
+    command = (
+        f"o4a indoor-nav --preset {preset} --stage {stage} --methods {' '.join(methods)} "
+        f"--seeds {' '.join(map(str, seeds))}"
+    )
+    record = {
+        "experiment": "indoor navigation (thesis Table 4.3)",
+        "preset": preset,
+        "command": command,
+        "device": device_name(),
+        "git_commit": git_commit(),
+        "seeds": seeds,
+        "wall_clock_s": wall,
+        "timings": timings,
+        "config": dataclasses.asdict(exp),
+        "scenes": {"train": list(train_scenes), "test": list(test_scenes)},
+        "rows": rows,
+    }
+    out.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(out / "results.json", record)
+    bins = [b for b, _, _ in exp.bins]
+    md = results_table(rows, bins, f"O4A indoors ({preset} preset, {device_name()})")
+    md += f"\nThis call: {stage}, {wall:.0f} s for {len(seeds)} seed(s); per seed: "
+    md += "; ".join(
+        f"{s}: " + ", ".join(f"{k} {v:.0f}" for k, v in t.items()) for s, t in timings.items()
+    )
+    write_text_atomic(out / "results.md", md + ".\n")
+    return rows
+
+
+def add_parser(subparsers) -> None:
+    p = subparsers.add_parser(
+        "indoor-nav",
+        help="O4A on indoor scenes (Table 4.3)",
+        description="Explore indoor scenes, train O4A, navigate by difficulty, write the table.",
+    )
+    p.add_argument("--preset", choices=sorted(configs.INDOOR_PRESETS), default="quick")
+    p.add_argument(
+        "--scenes",
+        nargs="+",
+        help="training scenes: apartment_<n>, office_<n> or map_server YAMLs "
+        "(PATH.yaml@x0,y0,x1,y1 crops, metres); default: the preset's",
+    )
+    p.add_argument(
+        "--test-scenes",
+        nargs="*",
+        default=[],
+        help="scenes only navigated (their graph and p+ from their own exploration data)",
+    )
+    p.add_argument("--out", type=Path, default=Path("runs/indoor_nav"), help="output folder")
+    p.add_argument("--stage", choices=STAGES, default="all", help="what this call runs")
+    p.add_argument("--methods", nargs="+", choices=configs.INDOOR_METHODS, help="rows to evaluate")
+    p.add_argument("--episodes", type=int, help="episodes per bin per scene (preset's default)")
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=main)
+
+
+def main(args: argparse.Namespace) -> int:
+    exp = configs.INDOOR_PRESETS[args.preset]()
+    if args.episodes is not None:
+        exp = dataclasses.replace(exp, episodes=args.episodes)
+    rows = run(
+        exp,
+        list(args.scenes or exp.scenes),
+        list(args.test_scenes),
+        args.out,
+        preset=args.preset,
+        stage=args.stage,
+        methods=tuple(args.methods) if args.methods else None,
+        seeds=args.seeds,
+        show_progress=not args.no_progress,
+    )
+    if rows:
+        print(results_table(rows, [b for b, _, _ in exp.bins], f"O4A indoors ({args.preset})"))
+        print(f"results in {args.out}/results.json, results.md")
+    else:
+        print(f"stage {args.stage} done; checkpoints in {args.out}/seed_*/checkpoints")
+    return 0
