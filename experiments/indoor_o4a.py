@@ -330,7 +330,7 @@ def run(
     load_scenes(train_scenes, test_scenes, exp.map_resolution)  # fail early on bad maps
     t_start = time.perf_counter()
     use_compile_cache(out / ".xla_cache")
-    timings = {}
+    timings, rows = {}, []
     for seed in seeds:
         result = run_seed(
             dataclasses.replace(exp, seed=seed),
@@ -342,11 +342,22 @@ def run(
             show_progress,
         )
         timings[f"seed_{seed}"] = result["timings_s"]
-    wall = time.perf_counter() - t_start
+        # rewritten after every seed: a run cut short keeps the table of the seeds it finished
+        rows = write_results(
+            exp, train_scenes, test_scenes, out, preset, stage, methods, seeds, timings, t_start
+        )
+    return rows
+
+
+def write_results(
+    exp, train_scenes, test_scenes, out: Path, preset, stage, methods, seeds, timings, t_start
+) -> list[dict]:
+    """Aggregates every evaluated row of ``seeds`` in ``out`` into results.json / results.md."""
     rows = collect_rows(out, seeds)
     if not rows:
         return []
     rows = aggregate(rows)
+    wall = time.perf_counter() - t_start
     command = (
         f"o4a indoor-nav --preset {preset} --stage {stage} --methods {' '.join(methods)} "
         f"--seeds {' '.join(map(str, seeds))}"
@@ -357,7 +368,7 @@ def run(
         "command": command,
         "device": device_name(),
         "git_commit": git_commit(),
-        "seeds": seeds,
+        "seeds": sorted({r["seed"] for r in rows if isinstance(r["seed"], int)}),
         "wall_clock_s": wall,
         "timings": timings,
         "config": dataclasses.asdict(exp),
@@ -368,7 +379,7 @@ def run(
     write_json_atomic(out / "results.json", record)
     bins = [b for b, _, _ in exp.bins]
     md = results_table(rows, bins, f"O4A indoors ({preset} preset, {device_name()})")
-    md += f"\nThis call: {stage}, {wall:.0f} s for {len(seeds)} seed(s); per seed: "
+    md += f"\nThis call: {stage}, {wall:.0f} s so far; per seed: "
     md += "; ".join(
         f"{s}: " + ", ".join(f"{k} {v:.0f}" for k, v in t.items()) for s, t in timings.items()
     )

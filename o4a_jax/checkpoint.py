@@ -58,9 +58,13 @@ class Checkpointer:
         self.directory = Path(directory).absolute()
         self.directory.mkdir(parents=True, exist_ok=True)
         self.save_every = save_every
+        # Without OCDBT every array is its own file (at most one array's bytes, e.g. 9 MiB for
+        # ResNet-18's largest kernel) instead of one file holding all of them: checkpoints then
+        # travel back from a device whose output files are size-limited.
         self._manager = ocp.CheckpointManager(
             self.directory,
             options=ocp.CheckpointManagerOptions(max_to_keep=max_to_keep, create=True),
+            item_handlers=ocp.StandardCheckpointHandler(use_ocdbt=False),
         )
         if config is not None:
             write_json_atomic(self.directory / "config.json", config)
