@@ -634,7 +634,12 @@ def indoor_quick() -> IndoorNavExperiment:
         scenes=INDOOR_SCENES[:2],
         world=IndoorConfig(image=RenderConfig(32, 32, hfov_deg=90.0, max_dist=60.0)),
         explore=IndoorExploreConfig(num_trajectories=12, steps=500, val_fraction=0.3, batch=12),
-        o4a=_indoor_o4a(resnet, heads, 32, fits, 256, 256, INDOOR_AUGMENT, 512),
+        # f on the recorded transitions only: a short local stage leaves f-dagger's loop
+        # closures too imprecise to label f's edges (as in the maze's quick preset)
+        o4a=dataclasses.replace(
+            _indoor_o4a(resnet, heads, 32, fits, 256, 256, INDOOR_AUGMENT, 512),
+            dynamics_edges="chain",
+        ),
         methods=("o4a", "random"),
         episodes=24,
         max_steps=250,
