@@ -1,0 +1,168 @@
+"""``o4a indoor-nav`` (Table 4.3 indoors): the tiny preset end to end through its stages, the
+table's aggregation against numpy, the scene list, map errors, the augmentation hook."""
+
+import dataclasses
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import pytest
+
+from experiments import cli, configs
+from experiments import indoor_o4a as nav
+from o4a_jax import train
+from o4a_jax.augment import AugmentConfig
+from o4a_jax.nets import HeadsConfig, ResNetConfig, make_backbone, make_locomotion_head
+from sims.indoor import load_scene
+
+pytestmark = pytest.mark.usefixtures("allow_rank_promotion")  # MJX promotes ranks
+
+
+def test_tiny_preset_runs_every_stage_and_merges_methods(tmp_path):
+    out = tmp_path / "run"
+    base = ["indoor-nav", "--preset", "tiny", "--out", str(out), "--seeds", "0", "--no-progress"]
+    assert cli.main(base + ["--stage", "local"]) == 0
+    assert not (out / "results.json").exists()  # nothing evaluated yet
+    assert (out / "seed_0" / "checkpoints" / "local").is_dir()
+    assert not (out / "seed_0" / "checkpoints" / "dynamics").exists()
+    assert cli.main(base + ["--stage", "all"]) == 0
+    curve = [json.loads(line) for line in (out / "seed_0" / "metrics.jsonl").open()]
+    assert any("local/resumed_from" in r for r in curve)  # the second call resumed h
+    record = json.loads((out / "results.json").read_text())
+    exp = configs.indoor_tiny()
+    rows = record["rows"]
+    keys = {"method", "scene", "difficulty", "seed", "sr", "ssr", "spl", "cft", "dtg", "episodes"}
+    assert all(keys <= set(r) for r in rows)
+    per = [r for r in rows if isinstance(r["seed"], int) and r["scene"] != "mean"]
+    per = [r for r in per if r["difficulty"] != "mean"]
+    assert {r["method"] for r in per} == {"o4a", "random"}
+    assert {r["scene"] for r in per} == set(exp.scenes)
+    # the tiny scenes are 71-74 m^2: every bin has pairs, each with the preset's episodes
+    assert {r["difficulty"] for r in per} == {"easy", "medium", "hard", "very_hard"}
+    assert len(per) == 2 * 2 * 4 and all(r["episodes"] == exp.episodes for r in per)
+    assert all(0 <= r[k] <= 1 for r in per for k in ("sr", "ssr", "spl", "cft"))
+    assert all(r["sr"] <= r["ssr"] + 1e-9 for r in per)
+    mean = [r for r in rows if r["scene"] == "mean" and r["seed"] == "mean"]
+    assert {(r["method"], r["difficulty"]) for r in mean} == {
+        (m, d) for m in ("o4a", "random") for d in ("easy", "medium", "hard", "very_hard", "mean")
+    }
+    assert {r["seed"] for r in rows} == {0, "mean", "std"}
+    assert "| o4a |" in (out / "results.md").read_text()
+    # an eval call for one method replaces its rows and keeps the other's
+    o4a_before = json.loads((out / "seed_0" / "eval_o4a.json").read_text())["rows"]
+    argv = base + ["--stage", "eval", "--methods", "random"]
+    assert cli.main(argv) == 0
+    rows = json.loads((out / "results.json").read_text())["rows"]
+    o4a_rows = [r for r in rows if r["method"] == "o4a" and r["seed"] == 0]
+    assert [r["sr"] for r in o4a_rows][: len(o4a_before)] == [r["sr"] for r in o4a_before]
+
+
+def test_bad_maps_give_clear_errors(tmp_path, capsys):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("image: missing.pgm\nresolution: 0.05\norigin: [0, 0]\n")
+    argv = ["indoor-nav", "--preset", "tiny", "--out", str(tmp_path / "o"), "--seeds", "0"]
+    assert cli.main(argv + ["--scenes", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert "bad.yaml" in err and "origin" in err
+    assert cli.main(argv + ["--test-scenes", str(tmp_path / "none.yaml")]) == 2
+    assert "no such map file" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="crop"):
+        nav.parse_scene_spec("map.yaml@1,2,3")
+    assert nav.parse_scene_spec("map.yaml@0,0,8.5,9") == ("map.yaml", (0.0, 0.0, 8.5, 9.0))
+    with pytest.raises(ValueError, match="twice"):
+        nav.load_scenes(["office_3"], ["office_3"], 0.1)
+
+
+def test_real_floor_plan_crop_is_a_scene(shared_data):
+    path = shared_data / "floorplans" / "brsu_c069" / "map.yaml"
+    scenes, roles = nav.load_scenes(["office_3"], [f"{path}@0,0,8,8"], 0.1)
+    assert roles == {"office_3": "train", "brsu_c069@0.0,0.0,8.0,8.0": "test"}
+    assert scenes[1].plan.name == "brsu_c069@0.0,0.0,8.0,8.0" and scenes[1].plan.free.any()
+
+
+def test_config_scenes_span_the_thesis_areas():
+    exp = configs.indoor_paper()
+    assert len(exp.scenes) == 8 and len(set(exp.scenes)) == 8
+    areas = [load_scene(s).plan.free_area() for s in exp.scenes]
+    assert all(67 <= a <= 121 for a in areas) and max(areas) - min(areas) > 40
+    nav_cfg = exp.o4a.navigation  # Table 4.2
+    assert (nav_cfg.buffer_size, nav_cfg.repulsor_radius, nav_cfg.stop_threshold) == (500, 2.5, 3.5)
+    assert (exp.o4a.local.margin_pos, exp.o4a.local.margin_neg) == (1.0, 10.0)
+    with pytest.raises(ValueError, match="methods"):
+        dataclasses.replace(exp, methods=("gcbc",))
+
+
+def test_aggregate_against_numpy():
+    rng = np.random.default_rng(0)
+    rows = []
+    for seed in (0, 1, 2):
+        for method in ("o4a", "random"):
+            for scene in ("a", "b"):
+                for diff in ("easy", "hard"):
+                    vals = rng.uniform(size=4)
+                    rows.append(
+                        {
+                            "method": method,
+                            "scene": scene,
+                            "difficulty": diff,
+                            "seed": seed,
+                            "sr": vals[0],
+                            "ssr": vals[1],
+                            "spl": vals[2],
+                            "cft": vals[3],
+                            "episodes": 5,
+                        }  # fmt: skip
+                    )
+    out = nav.aggregate(rows)
+    get = {(r["method"], r["scene"], r["difficulty"], r["seed"]): r for r in out}
+
+    def sr(method, scene, diff, seed):
+        return get[(method, scene, diff, seed)]["sr"]
+
+    for seed in (0, 1, 2):
+        # scene "mean" averages scenes; difficulty "mean" averages bins
+        assert np.isclose(
+            sr("o4a", "mean", "easy", seed), np.mean([sr("o4a", s, "easy", seed) for s in "ab"])
+        )
+        assert np.isclose(
+            sr("o4a", "a", "mean", seed),
+            np.mean([sr("o4a", "a", d, seed) for d in ("easy", "hard")]),
+        )
+        grand = np.mean([sr("o4a", s, d, seed) for s in "ab" for d in ("easy", "hard")])
+        assert np.isclose(sr("o4a", "mean", "mean", seed), grand)
+    seeds = [sr("random", "b", "hard", s) for s in (0, 1, 2)]
+    assert np.isclose(sr("random", "b", "hard", "mean"), np.mean(seeds))
+    assert np.isclose(sr("random", "b", "hard", "std"), np.std(seeds))
+    assert get[("o4a", "mean", "mean", "mean")]["seeds"] == 3
+    assert get[("o4a", "a", "easy", 0)]["episodes"] == 5
+    assert get[("o4a", "mean", "easy", 0)]["episodes"] == 10
+    table = nav.results_table(out, ["easy", "hard"], "t")
+    assert "| o4a | " in table and "Scene a:" in table and "±" in table
+
+
+def test_augmentations_act_in_the_local_step_only_when_asked():
+    obs = jax.random.randint(jax.random.key(0), (3, 2, 12, 12, 3), 0, 256).astype(jnp.uint8)
+    with pytest.raises(ValueError, match="flip"):
+        train.LocalConfig(augment=AugmentConfig())  # mirrors swap the rotations
+    backbone = make_backbone(ResNetConfig((4,), (1,), 4, (4,), 4), (2, 12, 12, 3))
+    head = make_locomotion_head(HeadsConfig((8,), (8,), (8,)), 4, 5)
+    data = train.make_local_data(
+        np.asarray(jnp.tile(obs, (4, 1, 1, 1, 1))),
+        np.zeros(12),
+        np.zeros(12),
+        np.arange(12) % 6 < 5,
+    )
+    state = train.init_local_state(backbone, head, optax.adam(1e-3), jax.random.key(2))
+
+    def loss(config, training):
+        fn = jax.jit(
+            lambda p, s, d, k: train.local_loss(backbone, head, config, 4, p, s, d, k, training)[0]
+        )
+        return float(fn(state.params, state.batch_stats, data, jax.random.key(3)))
+
+    plain = train.LocalConfig(batch_size=4)
+    augmented = dataclasses.replace(plain, augment=configs.INDOOR_AUGMENT)
+    assert loss(augmented, False) == loss(plain, False)  # evaluation never augments
+    assert loss(augmented, True) != loss(plain, True)
