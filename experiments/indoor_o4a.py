@@ -11,6 +11,10 @@ Stages (``--stage``): ``local`` trains h and f-dagger; ``heads`` builds the grap
 and every scene's p+; ``eval`` navigates (``--methods``) and writes the table; ``all`` does
 everything. Each resumes from what the ones before left in ``--out``.
 
+``heads`` (and ``all``) export what navigation needs to ``seed_S/model/`` (safetensors files of
+at most 16 MiB); an ``eval`` call that finds it navigates without data or training, so it can run
+on a fresh machine given only that folder.
+
 Outputs in ``--out DIR``: ``results.json`` / ``results.md`` (rows per method, scene,
 difficulty and seed; ``scene: "mean"`` over scenes, ``difficulty: "mean"`` over bins,
 ``seed: "mean"/"std"`` over seeds), built from every ``seed_S/eval_<method>.json`` present, so
@@ -30,6 +34,7 @@ import jax
 import numpy as np
 
 from experiments import configs, progress
+from experiments.duckieformer import load_params, save_params
 from experiments.maze import use_compile_cache
 from experiments.provenance import device_name, git_commit
 from o4a_jax import data as data_lib
@@ -161,6 +166,47 @@ def evaluate_method(
     return rows
 
 
+def export_model(model: pipeline.O4AModel, folder: Path) -> None:
+    """What navigation needs (h, f-dagger, f, every scene's p+) as safetensors files of at most
+    16 MiB (about 50 MB in all for ResNet-18) plus ``model.json``: small enough to travel to a
+    fresh device for the ``eval`` stage, which then needs neither data nor training."""
+    tree = {
+        "backbone": model.backbone,
+        "locomotion": model.locomotion,
+        "dynamics": model.dynamics,
+        "geodesic": model.geodesic,
+    }
+    save_params(folder / "o4a", jax.device_get(tree))
+    meta = {
+        "num_actions": model.num_actions,
+        "obs_shape": list(model.obs_shape),
+        "scenes": list(model.geodesic),
+        "timings_s": model.timings,
+    }
+    write_json_atomic(folder / "model.json", meta)
+
+
+def load_model(folder: Path, config: pipeline.O4AConfig, scenes: list[str]) -> pipeline.O4AModel:
+    """The model :func:`export_model` wrote; raises ValueError if it lacks one of ``scenes``."""
+    meta = json.loads((folder / "model.json").read_text())
+    missing = sorted(set(scenes) - set(meta["scenes"]))
+    if missing:
+        raise ValueError(f"{folder}: the exported model has no p+ for scenes {missing}")
+    tree = load_params(folder / "o4a")
+    return pipeline.O4AModel(
+        config=config,
+        num_actions=meta["num_actions"],
+        obs_shape=tuple(meta["obs_shape"]),
+        backbone=tree["backbone"],
+        locomotion=tree["locomotion"],
+        dynamics=tree["dynamics"],
+        geodesic=tree["geodesic"],
+        graphs={},
+        timings=meta["timings_s"],
+        history=[],
+    )
+
+
 def run_seed(
     exp: configs.IndoorNavExperiment,
     train_scenes: list[str],
@@ -185,9 +231,12 @@ def run_seed(
     timings = {}
 
     methods = tuple(methods or exp.methods)
+    exported = out / "model"
     learned = any(m != "random" for m in methods) or stage in ("local", "heads")
     model = None
-    if learned:
+    if learned and stage == "eval" and (exported / "model.json").is_file():
+        model = load_model(exported, exp.o4a, names)
+    elif learned:
         t0 = time.perf_counter()
         dataset = group_by_world(explore(k_data, world, params, exp.explore, tuple(names)))
         timings["data_s"] = time.perf_counter() - t0
@@ -207,6 +256,8 @@ def run_seed(
         timings.update(model.timings)
         graphs = {n: [g.num_nodes, g.num_edges] for n, g in model.graphs.items()}
         write_json_atomic(out / f"train_{stage}.json", {"timings_s": timings, "graphs": graphs})
+        if stage != "local":
+            export_model(model, exported)
     result = {"timings_s": timings, "rows": {}}
     if stage in ("eval", "all"):
         for method in methods:

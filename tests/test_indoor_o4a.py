@@ -2,8 +2,10 @@
 table's aggregation against numpy, the scene list, map errors, the augmentation hook."""
 
 import dataclasses
+import functools
 import json
 
+import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -12,24 +14,23 @@ import pytest
 
 from experiments import cli, configs
 from experiments import indoor_o4a as nav
-from o4a_jax import train
+from o4a_jax import pipeline, train
 from o4a_jax.augment import AugmentConfig
 from o4a_jax.nets import HeadsConfig, ResNetConfig, make_backbone, make_locomotion_head
 from sims.indoor import load_scene
+from sims.maze import env as maze_env
+from sims.maze import explore as maze_explore
+from sims.maze import layout
+
+MAZE = "#######\n#.....#\n#.#.#.#\n#.....#\n#######\n"
 
 pytestmark = pytest.mark.usefixtures("allow_rank_promotion")  # MJX promotes ranks
 
 
-def test_tiny_preset_runs_every_stage_and_merges_methods(tmp_path):
+def test_tiny_preset_end_to_end_and_eval_from_the_export(tmp_path):
     out = tmp_path / "run"
     base = ["indoor-nav", "--preset", "tiny", "--out", str(out), "--seeds", "0", "--no-progress"]
-    assert cli.main(base + ["--stage", "local"]) == 0
-    assert not (out / "results.json").exists()  # nothing evaluated yet
-    assert (out / "seed_0" / "checkpoints" / "local").is_dir()
-    assert not (out / "seed_0" / "checkpoints" / "dynamics").exists()
     assert cli.main(base + ["--stage", "all"]) == 0
-    curve = [json.loads(line) for line in (out / "seed_0" / "metrics.jsonl").open()]
-    assert any("local/resumed_from" in r for r in curve)  # the second call resumed h
     record = json.loads((out / "results.json").read_text())
     exp = configs.indoor_tiny()
     rows = record["rows"]
@@ -39,7 +40,7 @@ def test_tiny_preset_runs_every_stage_and_merges_methods(tmp_path):
     per = [r for r in per if r["difficulty"] != "mean"]
     assert {r["method"] for r in per} == {"o4a", "random"}
     assert {r["scene"] for r in per} == set(exp.scenes)
-    # the tiny scenes are 71-74 m^2: every bin has pairs, each with the preset's episodes
+    # the tiny preset's scenes are 71-74 m^2: every bin has pairs, each the preset's episodes
     assert {r["difficulty"] for r in per} == {"easy", "medium", "hard", "very_hard"}
     assert len(per) == 2 * 2 * 4 and all(r["episodes"] == exp.episodes for r in per)
     assert all(0 <= r[k] <= 1 for r in per for k in ("sr", "ssr", "spl", "cft"))
@@ -50,13 +51,38 @@ def test_tiny_preset_runs_every_stage_and_merges_methods(tmp_path):
     }
     assert {r["seed"] for r in rows} == {0, "mean", "std"}
     assert "| o4a |" in (out / "results.md").read_text()
-    # an eval call for one method replaces its rows and keeps the other's
-    o4a_before = json.loads((out / "seed_0" / "eval_o4a.json").read_text())["rows"]
-    argv = base + ["--stage", "eval", "--methods", "random"]
-    assert cli.main(argv) == 0
+    seed_dir = out / "seed_0"
+    files = [p for p in (seed_dir / "model").iterdir()]
+    assert files and all(p.stat().st_size <= 16 * 2**20 for p in files)
+    # an eval call finds the exported model: no data, no training, the same O4A rows
+    before = json.loads((seed_dir / "eval_o4a.json").read_text())["rows"]
+    (seed_dir / "train_all.json").unlink()
+    assert cli.main(base + ["--stage", "eval", "--methods", "o4a"]) == 0
+    assert not (seed_dir / "train_eval.json").exists()
+    after = json.loads((seed_dir / "eval_o4a.json").read_text())["rows"]
+    assert [(r["sr"], r["spl"], r["dtg"]) for r in after] == [
+        (r["sr"], r["spl"], r["dtg"]) for r in before
+    ]
     rows = json.loads((out / "results.json").read_text())["rows"]
-    o4a_rows = [r for r in rows if r["method"] == "o4a" and r["seed"] == 0]
-    assert [r["sr"] for r in o4a_rows][: len(o4a_before)] == [r["sr"] for r in o4a_before]
+    assert {r["method"] for r in rows} == {"o4a", "random"}  # random's rows were kept
+
+
+def test_pipeline_stops_after_the_requested_stage_and_resumes(tmp_path):
+    exp = configs.maze_tiny()
+    world, params = maze_env.make_maze(layout.parse(MAZE, name="m"), exp.image_size)
+    ds = maze_explore.explore(world, params, jax.random.key(0), exp.explore, name="m")
+    key = jax.random.key(1)
+    run = functools.partial(pipeline.run, ds, {"m": "train"}, exp.o4a, key, tmp_path, ["m"])
+    local = run(until="local")
+    assert local.dynamics is None and local.geodesic == {} and local.graphs == {}
+    assert (tmp_path / "local").is_dir() and not (tmp_path / "dynamics").exists()
+    history = []
+    full = run(until="geodesic", progress_fn=lambda step, m: history.append(m))
+    assert "local/resumed_from" in history[0]  # h and f-dagger were not trained again
+    assert set(full.geodesic) == {"m"} and full.dynamics is not None
+    chex.assert_trees_all_equal(full.backbone, local.backbone)
+    with pytest.raises(ValueError, match="until"):
+        run(until="graphs")
 
 
 def test_bad_maps_give_clear_errors(tmp_path, capsys):
