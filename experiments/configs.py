@@ -585,16 +585,18 @@ def indoor_paper() -> IndoorNavExperiment:
 
     Eight scenes, 60 trajectories x 500 steps each (30,000 observations per scene, 70/30
     split), two 96x96 cameras, ResNet-18 + 1-D fusion in bfloat16, batch 512 with Fig. 4.6's
-    augmentations; h + f-dagger 24k steps (thesis 410k), f and p+ 30k each (thesis 330k);
-    1,000 episodes per bin per scene, at most 500 steps.
+    augmentations; h + f-dagger 10k steps (thesis 410k; sized by FLOPs, about 40 ms a step,
+    not measured), f and p+ 30k each (thesis 330k), p+ targets from 256 Dijkstra sources per
+    scene; 1,000 episodes per bin per scene, at most 500 steps.
 
-    Commands (one device call each, resuming from ``--out``): ``--stage local`` (twice if
-    the first is cut at its time limit), ``--stage heads``, ``--stage eval --methods ...``.
+    Commands (one device call each, resuming from ``--out``): ``--stage local`` (again if the
+    first is cut at its time limit: checkpoints every 1,000 steps), ``--stage heads`` (exports
+    the model), ``--stage eval --methods M`` once per method. Not run yet.
     Expected (thesis Table 4.3, O4A row): SR 0.95 / 0.93 / 0.90 / 0.85, SPL 0.65, CFT 0.96.
     """
     resnet = ResNetConfig(code_dim=256, compute_dtype="bfloat16")
     fits = (
-        FitConfig(24_000, 1_000, 0, 1_000),
+        FitConfig(10_000, 500, 0, 1_000),
         FitConfig(30_000, 5_000, 0, 5_000),
         FitConfig(30_000, 5_000, 0, 5_000),
     )
@@ -602,9 +604,9 @@ def indoor_paper() -> IndoorNavExperiment:
     return IndoorNavExperiment(
         world=IndoorConfig(),
         explore=IndoorExploreConfig(
-            num_trajectories=8 * 60, steps=500, val_fraction=0.3, batch=480
+            num_trajectories=8 * 60, steps=500, val_fraction=0.3, batch=120
         ),
-        o4a=o4a,
+        o4a=dataclasses.replace(o4a, graph_max_sources=256),
         episodes=1000,
         max_steps=500,
     )
