@@ -58,6 +58,7 @@ class O4AConfig:
         world's own exploration data, the data its graph and p+ are built from; no ground
         truth). False: f sees the train worlds only (the thesis). For short schedules whose h
         does not yet generalise to unseen worlds, f then predicts in the codes it navigates.
+        f is then kept at its last step (no selection on the val worlds).
       closure_max_distance: a loop closure f-dagger predicts enters the graph only if the two
         codes are within this d_h (``"margin"``: the siamese loss's positive margin m+, the
         radius h is trained to keep one-step transitions in); None: every predicted closure
@@ -402,7 +403,9 @@ def run(
         dynamics, cfg.dynamics_batch_size, opt, cfg.dynamics_shift_noise, mesh
     )
     dyn_eval = None
-    if by_role["val"]:
+    # Trained on the navigated worlds too, f is kept at its last step: unseen val worlds' loss
+    # no longer measures what navigation needs (f's accuracy in the navigated worlds' codes).
+    if by_role["val"] and not cfg.dynamics_on_navigated:
         dyn_eval = train.make_dynamics_eval(
             dynamics, _edge_data([graphs[w] for w in by_role["val"]], cfg.dynamics_edges), k_val
         )
