@@ -1,214 +1,479 @@
-"""The ``o4a duckietown`` commands: look at a map, drive closed-loop laps and count infractions.
+"""The ``o4a duckietown`` commands: look at any map, drive closed-loop laps, run whole tables.
 
-o4a duckietown render --map small_loop --out small_loop.png [--res 240p] [--progress 1.5]
-o4a duckietown drive --map small_loop --controller oracle --task lane_following --out runs/x
-o4a duckietown drive --map loop_obstacles --controller oracle --task obstacle_avoidance \
-    --out runs/y --commit-results
+    o4a duckietown render --map udem1 --out udem1.png [--realistic] [--lens duckiebot]
+    o4a duckietown drive --map small_loop --controller oracle --task lane_following --out DIR
+    o4a duckietown table --preset main --out DIR [--commit-results]
+    o4a duckietown table --preset all_maps --out DIR [--commit-results]
+    o4a duckietown tune --task lane_following --out DIR
 
-``drive`` writes ``DIR/results.json`` (controller, task, map, loops, minor, major, per-lane rows,
-device, command, wall time) and prints the infraction table in the layout of Tables 3.2 / 3.3;
-``--commit-results`` also records the run in ``experiments/results/duckietown_drive.{json,md}``
-(replacing an earlier row of the same map, controller, task, resolution and device).
+``--map`` takes a shipped map name, a name from the folders of ``O4A_DUCKIETOWN_MAPS`` (point it
+at duckietown-world's ``data/gd1/maps`` for the official collection) or a path to any map YAML.
+``drive`` writes ``DIR/results.json``: one row per map (controller, task, map, images, loops,
+minor, major, and the per-lane rows) in the layout of Tables 3.2 / 3.3. ``table`` drives every
+row of a preset (controllers x maps x lanes x flat / realistic images) as one vmapped rollout and
+records its wall-clock and CPU time. This module only maps the world's classes and cameras onto
+the agents of ``o4a_jax.duckieformer``; the algorithms live there and in ``sims/duckietown``.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import platform
 import sys
 import time
+import warnings
 from pathlib import Path
 
-RESULTS = Path(__file__).resolve().parent / "results" / "duckietown_drive"
+RESULTS = Path(__file__).resolve().parent / "results"
 CONTROLLERS = ("oracle", "oracle_pixels", "hsv")
+TASKS = ("lane_following", "obstacle_avoidance")
+
+# Eq. 3.2.2 settings. "authors": the authors' ROS node (REFERENCE.md). "tuned": chosen by
+# ``o4a duckietown tune`` on maps other than the evaluation ones (experiments/results/
+# duckietown_tune.{json,md} records the search, its maps and its scores).
+STEERING = {
+    "authors": {"lane_following": {}, "obstacle_avoidance": {}},
+}
+DEFAULT_STEERING = "authors"
+
+MAIN_TABLE = {
+    "lane_following": ("loop_empty", "small_loop"),
+    "obstacle_avoidance": ("loop_obstacles",),
+}
 
 
-def _env(args):
-    from sims.duckietown import DuckietownConfig, DuckietownEnv, image_size
-
-    height, width = image_size(args.res)
-    return DuckietownEnv(args.map, DuckietownConfig(height=height, width=width))
-
-
-def render_command(args) -> int:
-    """Writes top view | camera | label map as one PNG."""
-    import jax
-    import numpy as np
-
-    from sims.duckietown import MapError, lane_pose
-    from sims.duckietown.preview import compose_views, label_colours, top_view
-    from sims.indoor.preview import save_png
-
-    env = _env(args)
-    params = env.default_params()
+def _cpu_model() -> str:
     try:
-        pose = lane_pose(env.lanes, args.progress, float(args.direction))
-    except MapError:  # maps without a single loop: the map's centre, heading east
-        width, height = env.town.tmap.extent
-        pose = jax.numpy.asarray([width / 2, height / 2, 0.0], jax.numpy.float32)
-    state = env.reset_to(jax.random.key(args.seed), params, pose, pose)
-    frame = jax.jit(env.camera)(state)
-    image = compose_views(
-        top_view(env, state, np.asarray(pose)),
-        np.asarray(frame.rgb),
-        label_colours(np.asarray(frame.label)),
-    )
-    save_png(args.out, image)
-    print(f"wrote {args.out} ({image.shape[1]}x{image.shape[0]}), pose {np.round(pose, 3)}")
-    return 0
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
 
 
-def make_controller(name: str, task: str, env, args):
-    from o4a_jax.duckieformer.controller import SteeringConfig
+def steering(task: str, preset: str = DEFAULT_STEERING, **overrides):
+    """The potential-field controller's settings for ``task`` in the world's class order."""
+    from o4a_jax.duckieformer.controller import SteeringConfig, class_weights
+    from sims.duckietown.labels import CLASS_NAMES
+
+    if preset not in STEERING:
+        raise ValueError(f"unknown steering preset {preset!r} (one of {sorted(STEERING)})")
+    settings = dict(STEERING[preset][task])
+    weights = settings.pop("weights", None)
+    settings.update({k: v for k, v in overrides.items() if v is not None})
+    return SteeringConfig(class_weights=class_weights(task, CLASS_NAMES, weights), **settings)
+
+
+def driving_group(
+    controller: str,
+    task: str,
+    resolution: str = "240p",
+    realistic: bool = False,
+    lens: str = "pinhole",
+    dt: float = 0.05,
+    speed: float = 0.25,
+    preset: str = DEFAULT_STEERING,
+    maps: tuple[int, ...] | None = None,
+    cull: int = 16,
+    **overrides,
+):
+    """A ``DriveGroup``: ``controller`` with the camera it reads, for ``task``.
+
+    oracle: Eq. 3.2.2 on the exact labels of 8 x 8 patches (the camera renders the top-left
+    pixel of each patch, which is the nearest-neighbour patch label), with the route's lane
+    lines drawn through intersections; oracle_pixels: the same on every pixel; hsv: the
+    classic stack on the nearest-neighbour 120 x 160 image (rendered directly).
+    """
+    from o4a_jax.duckieformer.agents import hsv_agent, mask_agent
+    from o4a_jax.duckieformer.hsv import CameraModel, LineDetectorConfig
     from o4a_jax.duckieformer.lane_filter import LaneFilterConfig
-    from sims.duckietown.evaluate import hsv_controller, oracle_controller
+    from sims.duckietown.camera import DUCKIEBOT_LENS, CameraConfig, image_size
+    from sims.duckietown.evaluate import DriveGroup
 
-    if name in ("oracle", "oracle_pixels"):
-        steering = SteeringConfig.for_task(task, gamma=args.gamma, speed=args.speed)
-        return oracle_controller(steering, patch=8 if name == "oracle" else 1)
-    if name == "hsv":
-        if task != "lane_following":
-            raise ValueError("the hsv baseline is a lane-following stack (--task lane_following)")
-        return hsv_controller(LaneFilterConfig(dt=env.duck_config.dt, speed=args.speed))
-    raise ValueError(f"unknown controller {name!r} (one of {CONTROLLERS})")
+    if controller not in CONTROLLERS:
+        raise ValueError(f"unknown controller {controller!r} (one of {CONTROLLERS})")
+    height, width = image_size(resolution)
+    if controller == "hsv":
+        stride = max(1, height // 120)
+        lens_model = None
+        if lens == "duckiebot":
+            k = DUCKIEBOT_LENS
+            lens_model = (*k["size"], k["fx"], k["fy"], k["cx"], k["cy"], k["k1"], k["k2"])
+            lens_model += (k["p1"], k["p2"])
+        detector = LineDetectorConfig(camera=CameraModel(lens=lens_model))
+        camera = CameraConfig(height, width, stride, lens, realistic=realistic, cull=cull)
+        agent = hsv_agent(LaneFilterConfig(dt=dt, speed=speed, detector=detector))
+        return DriveGroup("hsv", agent, camera, task, maps, guide=False, params=None)
+    stride = 8 if controller == "oracle" else 1
+    camera = CameraConfig(height, width, stride, lens, realistic=realistic, cull=cull)
+    params = steering(task, preset, speed=speed, **overrides)
+    return DriveGroup(controller, mask_agent(), camera, task, maps, guide=True, params=params)
 
 
-def table(rows: list[dict]) -> str:
+def load_maps(names, turns=None, seed: int = 0):
+    """(TileMaps, their lanes) of map names or paths; ``turns``: a turn sequence for maps with
+    intersections (None: random turns)."""
+    from sims.duckietown.maps import load_map
+    from sims.duckietown.routes import default_routes
+
+    tmaps = [load_map(n) for n in names]
+    routes = [default_routes(t, turns, seed) for t in tmaps]
+    return tmaps, routes
+
+
+def run_table(tmaps, routes, groups, config, steps=None):
+    """Drives every row: (per group, its rows), wall-clock s, CPU s, steps, compile s."""
+    import jax
+
+    from sims.duckietown.evaluate import make_table, summarize
+
+    drive, jobs, steps = make_table(tmaps, routes, groups, config, steps=steps)
+    t0, c0 = time.perf_counter(), time.process_time()
+    compiled = jax.jit(drive).lower(jax.random.key(config.seed)).compile()
+    compile_s = time.perf_counter() - t0
+    counters = jax.block_until_ready(compiled(jax.random.key(config.seed)))
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    names = [t.name for t in tmaps]
+    out = []
+    for g, c, j in zip(groups, counters, jobs, strict=True):
+        for v in range(g.variants):
+            out.append((g, v, summarize(c, j, routes, names, v)))
+    return out, wall, cpu, steps, compile_s
+
+
+def result_rows(summaries, resolution: str, extra: dict) -> list[dict]:
+    """One row per (group, map): totals over its lanes, with the lanes inside."""
+    rows = []
+    for group, _, lanes in summaries:
+        by_map: dict[str, list[dict]] = {}
+        for lane in lanes:
+            by_map.setdefault(lane["map"], []).append(lane)
+        for name, ls in by_map.items():
+            rows.append(
+                {
+                    "controller": group.name,
+                    "task": group.task,
+                    "map": name,
+                    "images": group.images,
+                    "lens": group.camera.lens,
+                    "resolution": resolution,
+                    "loops": round(sum(x["loops"] for x in ls), 2),
+                    "minor": sum(x["minor"] for x in ls),
+                    "major": sum(x["major"] for x in ls),
+                    "collisions": sum(x["collisions"] for x in ls),
+                    "off_route": sum(x["off_route"] for x in ls),
+                    "lanes": ls,
+                    **extra,
+                }
+            )
+    return rows
+
+
+def table_md(rows: list[dict]) -> str:
     """The infraction table, Tables 3.2 / 3.3 layout (one line per lane)."""
     lines = [
-        "| map | controller | task | input | outer loop | inner loop | loops | minor | major |",
-        "|---|---|---|---|:-:|:-:|---:|---:|---:|",
+        "| controller | task | map | images | input | lane | loops | minor | major |",
+        "|---|---|---|---|---|---|---:|---:|---:|",
     ]
-    for run in rows:
-        for lane in run["lanes"]:
-            outer, inner = ("x", "-") if lane["lane"] == "outer" else ("-", "x")
+    for r in rows:
+        for lane in r["lanes"]:
             lines.append(
-                f"| {run['map']} | {run['controller']} | {run['task']} | {run['resolution']} | "
-                f"{outer} | {inner} | {lane['loops']:g} | {lane['minor']} | {lane['major']} |"
+                f"| {r['controller']} | {r['task']} | {r['map']} | {r['images']} | "
+                f"{r['resolution']} {r['lens']} | {lane['lane']} | {lane['loops']:g} | "
+                f"{lane['minor']} | {lane['major']} |"
             )
     return "\n".join(lines)
 
 
-def drive_command(args) -> int:
-    import jax
-
+def _provenance(argv_tail: str, wall: float, cpu: float, steps: int, compile_s: float) -> dict:
     from experiments.provenance import device_name, git_commit
-    from experiments.provenance import write_text_atomic as _write_atomic
-    from sims.duckietown.evaluate import DriveConfig, make_drive, num_steps, summarize
 
-    env = _env(args)
-    config = DriveConfig(
-        task=args.task,
-        outer_loops=args.outer_loops,
-        inner_loops=args.inner_loops,
-        robots=args.robots,
-        speed=args.speed,
-        seed=args.seed,
-    )
-    controller = make_controller(args.controller, args.task, env, args)
-    steps = num_steps(env, config)
-    print(
-        f"driving {args.map} ({args.task}, {args.controller}, {env.duck_config.height}p): "
-        f"{2 * args.robots} robots x {steps} steps of {env.duck_config.dt:g} s",
-        flush=True,
-    )
-    t0 = time.perf_counter()
-    counters, target, direction = jax.jit(make_drive(env, controller, config))(
-        jax.random.key(args.seed)
-    )
-    jax.block_until_ready(counters)
-    wall = time.perf_counter() - t0
-    lanes = summarize(counters, target, direction, env.lanes.num_tiles)
-    result = {
-        "controller": args.controller,
-        "task": args.task,
-        "map": env.town.tmap.name,
-        "loops": round(sum(r["loops"] for r in lanes), 2),
-        "minor": sum(r["minor"] for r in lanes),
-        "major": sum(r["major"] for r in lanes),
-        "resolution": f"{env.duck_config.height}p",
-        "lanes": lanes,
-        "steps": steps,
-        "dt_s": env.duck_config.dt,
-        "speed_m_s": args.speed,
-        "gamma": args.gamma if args.controller.startswith("oracle") else None,
-        "device": device_name("auto"),
-        "wall_s": round(wall, 1),
+    return {
+        "command": "o4a duckietown " + argv_tail,
         "git_commit": git_commit(Path(__file__).resolve().parents[1]),
-        "command": "o4a duckietown " + " ".join(sys.argv[2:] if len(sys.argv) > 2 else []),
+        "device": device_name("auto"),
+        "cpu_model": _cpu_model(),
+        "steps": steps,
+        "wall_s": round(wall, 1),
+        "cpu_s": round(cpu, 1),
+        "compile_s": round(compile_s, 1),
     }
-    out = Path(args.out)
-    _write_atomic(out / "results.json", json.dumps(result, indent=2) + "\n")
-    print(table([result]))
-    print(f"wrote {out / 'results.json'} ({wall:.0f} s)")
-    if args.commit_results:
-        _commit(result, _write_atomic)
+
+
+def _argv_tail() -> str:
+    return " ".join(sys.argv[2:]) if len(sys.argv) > 2 else ""
+
+
+# -- render ---------------------------------------------------------------------------------
+
+
+def render_command(args) -> int:
+    """Writes top view (route and turns drawn) | camera | label map as one PNG."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from sims.duckietown import appearance
+    from sims.duckietown.camera import CameraConfig, image_size, render_frame
+    from sims.duckietown.labels import label_colours
+    from sims.duckietown.maps import MapError, load_map
+    from sims.duckietown.preview import compose_views, draw_robot, draw_route, top_view
+    from sims.duckietown.routes import LaneWidths, build_route, default_routes, route_pose
+    from sims.duckietown.town import build_town
+    from sims.indoor.preview import save_png
+
+    tmap = load_map(args.map)
+    town = build_town(tmap)
+    height, width = image_size(args.res)
+    camera = CameraConfig(height, width, lens=args.lens, realistic=args.realistic, cull=args.cull)
+    view = top_view(town, tmap, args.pixels_per_tile)
+    try:
+        lanes = default_routes(tmap, args.turns.split(",") if args.turns else None, args.seed)
+        lane = args.lane or next(iter(lanes))
+        if lane not in lanes:
+            raise ValueError(f"{tmap.name} has lanes {sorted(lanes)}, not {lane!r}")
+        moves = lanes[lane]
+        route = build_route(tmap, moves)
+        pose = route_pose(route, args.progress, LaneWidths.of(tmap.tile_size))
+        view = draw_route(view, tmap, moves, args.pixels_per_tile)
+        where = f"lane {lane}, turns {''.join('LSR'[1 - m.turn] for m in moves)}"
+    except MapError as e:  # no closed route: the start pose, else the map's centre
+        width_m, height_m = tmap.extent
+        pose = jnp.asarray(tmap.start_pose or (width_m / 2, height_m / 2, 0.0), jnp.float32)
+        where = f"no route ({e})"
+    key = jax.random.key(args.seed)
+    look = appearance.sample_look(key, town) if args.realistic else appearance.flat_look()
+    shot = jax.jit(lambda t, lk, p, k: render_frame(t, lk, p, k, camera))(town, look, pose, key)
+    image = compose_views(
+        draw_robot(view, tmap, np.asarray(pose), args.pixels_per_tile),
+        np.asarray(shot.rgb),
+        label_colours(np.asarray(shot.label)),
+    )
+    save_png(args.out, image)
+    print(f"wrote {args.out} ({image.shape[1]}x{image.shape[0]}): {tmap.name}, {where}")
     return 0
 
 
-def _commit(result: dict, write) -> None:
-    path = RESULTS.with_suffix(".json")
-    rows = json.loads(path.read_text())["rows"] if path.is_file() else []
-    key = ("map", "controller", "task", "resolution", "device")
-    rows = [r for r in rows if tuple(r[k] for k in key) != tuple(result[k] for k in key)]
-    rows.append(result)
-    rows.sort(key=lambda r: (r["task"], r["map"], r["controller"], r["resolution"]))
-    write(path, json.dumps({"rows": rows}, indent=2) + "\n")
-    md = [
-        "# Duckietown closed-loop driving",
+# -- drive ----------------------------------------------------------------------------------
+
+
+def drive_command(args) -> int:
+    from experiments.provenance import write_text_atomic
+    from sims.duckietown.evaluate import DriveConfig
+
+    config = DriveConfig(
+        loops=(args.outer_loops, args.inner_loops),
+        robots=args.robots,
+        speed=args.speed,
+        dt=args.dt,
+        seed=args.seed,
+    )
+    tmaps, routes = load_maps(args.map, args.turns.split(",") if args.turns else None, args.seed)
+    group = driving_group(
+        args.controller,
+        args.task,
+        args.res,
+        args.realistic,
+        args.lens,
+        args.dt,
+        args.speed,
+        args.steering,
+        gamma=args.gamma,
+    )
+    print(
+        f"driving {', '.join(t.name for t in tmaps)} ({args.task}, {args.controller}, {args.res}, "
+        f"{group.images} images): {config.robots} robots a lane",
+        flush=True,
+    )
+    summaries, wall, cpu, steps, compile_s = run_table(tmaps, routes, [group], config, args.steps)
+    rows = result_rows(summaries, args.res, {})
+    meta = _provenance(_argv_tail(), wall, cpu, steps, compile_s)
+    result = {**(rows[0] if len(rows) == 1 else {}), "rows": rows, **meta}
+    out = Path(args.out)
+    write_text_atomic(out / "results.json", json.dumps(result, indent=2) + "\n")
+    print(table_md(rows))
+    print(f"wrote {out / 'results.json'} ({wall:.0f} s, {cpu:.0f} CPU s)")
+    return 0
+
+
+# -- tables ---------------------------------------------------------------------------------
+
+
+def main_table_groups(args, tmaps):
+    """Every row of the main table: oracle and hsv, flat and realistic images, both tasks."""
+    names = [t.name for t in tmaps]
+    groups = []
+    for task, maps in MAIN_TABLE.items():
+        idx = tuple(names.index(m) for m in maps)
+        for controller, res in (("oracle", args.res), ("hsv", args.hsv_res)):
+            for realistic in (False, True):
+                lens = "duckiebot" if realistic else "pinhole"
+                groups.append(
+                    driving_group(
+                        controller,
+                        task,
+                        res,
+                        realistic,
+                        lens,
+                        args.dt,
+                        args.speed,
+                        args.steering,
+                        idx,
+                    )
+                )
+    return groups
+
+
+def table_command(args) -> int:
+    from experiments.provenance import write_text_atomic
+    from sims.duckietown.evaluate import DriveConfig
+    from sims.duckietown.maps import MapError, load_map, map_names
+
+    config = DriveConfig(
+        loops=(args.outer_loops, args.inner_loops),
+        robots=args.robots,
+        speed=args.speed,
+        dt=args.dt,
+        seed=args.seed,
+    )
+    skipped = []
+    if args.preset == "main":
+        names = [m for maps in MAIN_TABLE.values() for m in maps]
+        tmaps, routes = load_maps(names, seed=args.seed)
+        groups = main_table_groups(args, tmaps)
+    else:  # every map that has a closed route, oracle lane following
+        from sims.duckietown.routes import default_routes
+
+        tmaps, routes = [], []
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            for name in args.maps or map_names():
+                tmap = load_map(name)
+                try:
+                    routes.append(default_routes(tmap, None, args.seed))
+                    tmaps.append(tmap)
+                except MapError as e:
+                    skipped.append({"map": name, "reason": str(e)})
+        groups = [
+            driving_group(
+                "oracle",
+                "lane_following",
+                args.res,
+                False,
+                "pinhole",
+                args.dt,
+                args.speed,
+                args.steering,
+            )
+        ]
+    print(f"table {args.preset}: {len(tmaps)} maps, {len(groups)} groups; compiling", flush=True)
+    summaries, wall, cpu, steps, compile_s = run_table(tmaps, routes, groups, config, args.steps)
+    rows = []
+    for group, _, lanes in summaries:
+        res = args.hsv_res if group.name == "hsv" else args.res
+        rows += result_rows([(group, 0, lanes)], res, {})
+    meta = _provenance(_argv_tail(), wall, cpu, steps, compile_s)
+    meta["robots"] = sum(len(lane["lanes"]) * config.robots for lane in rows)
+    doc = {"rows": rows, "skipped": skipped, **meta}
+    out = Path(args.out)
+    name = "duckietown_drive" if args.preset == "main" else "duckietown_all_maps"
+    md = _table_doc(args.preset, rows, skipped, meta, config)
+    write_text_atomic(out / "results.json", json.dumps(doc, indent=2) + "\n")
+    write_text_atomic(out / "results.md", md)
+    print(md)
+    if args.commit_results:
+        write_text_atomic(RESULTS / f"{name}.json", json.dumps(doc, indent=2) + "\n")
+        write_text_atomic(RESULTS / f"{name}.md", md)
+        print(f"recorded in {RESULTS / name}.json / .md")
+    return 0
+
+
+def _table_doc(preset, rows, skipped, meta, config) -> str:
+    title = (
+        "Duckietown closed-loop driving"
+        if preset == "main"
+        else "Oracle lane following on every map"
+    )
+    lines = [
+        f"# {title}",
         "",
         "Minor infraction: a wheel reaches a white line or (lane following) the yellow line;",
-        "major: leaving the road, touching an object or driving the wrong way (the robot is then",
-        "put back on its lane). Outer loop = the loop's counter-clockwise lane, inner = the other.",
-        "Totals over the robots of each lane (each robot drives the row's loops).",
+        "major: leaving the road, a wrong turn at an intersection, touching an object or driving",
+        "the wrong way (the robot is then put back on its lane). Outer / inner: a loop's",
+        "counter-clockwise / clockwise lane; route / reverse: a closed route through",
+        "intersections (random turns, seed in the command) and the same route driven backwards.",
+        f"Each lane: {config.robots} robots, {config.loops[0]} laps on the first lane and",
+        f"{config.loops[1]} on the second each; loops = laps completed, summed over robots.",
         "",
-        table(rows),
+        table_md(rows),
         "",
-        "| map | controller | task | input | robots x loops (outer, inner) | device | wall s |",
-        "|---|---|---|---|---|---|---:|",
+        f"All rows in one vmapped rollout of {meta['steps']} control periods "
+        f"({config.dt} s): {meta['wall_s']} s wall clock, {meta['cpu_s']} s CPU time "
+        f"(compile {meta['compile_s']} s), on {meta['device']} ({meta['cpu_model']}).",
+        "",
+        f"Command: `{meta['command']}` at commit {meta['git_commit']}.",
     ]
-    for r in rows:
-        lanes = ", ".join(f"{x['robots']}x{x['loops_per_robot']}" for x in r["lanes"])
-        md.append(
-            f"| {r['map']} | {r['controller']} | {r['task']} | {r['resolution']} | {lanes} | "
-            f"{r['device']} | {r['wall_s']} |"
-        )
-    md += ["", "Commands:", ""] + [f"    {r['command']}" for r in rows]
-    write(path.with_suffix(".md"), "\n".join(md) + "\n")
-    print(f"recorded in {path}")
+    if skipped:
+        lines += ["", "Maps without a closed route (not driven):", ""]
+        lines += [f"- {s['map']}: {s['reason']}" for s in skipped]
+    return "\n".join(lines) + "\n"
+
+
+# -- the parser -----------------------------------------------------------------------------
 
 
 def add_parser(subparsers) -> None:
-    """Registers ``o4a duckietown {render,drive}``."""
+    """Registers ``o4a duckietown {render,drive,table}``."""
     p = subparsers.add_parser("duckietown", help="Duckietown roads: render maps, drive laps")
     sub = p.add_subparsers(dest="duckietown_command", required=True)
 
     def common(q):
-        q.add_argument("--map", required=True, help="a shipped map name or a map YAML path")
         q.add_argument("--res", default="240p", help="240p, 480p, 960p or a height (4:3)")
         q.add_argument("--seed", type=int, default=0)
+        q.add_argument("--turns", default=None, help="turns at intersections, e.g. L,S,R")
 
-    r = sub.add_parser("render", help="top view + camera + label map PNG")
+    r = sub.add_parser("render", help="top view (route drawn) + camera + label map PNG")
+    r.add_argument("--map", required=True, help="a map name or a map YAML path")
     common(r)
     r.add_argument("--out", required=True, help="PNG path")
-    r.add_argument("--progress", type=float, default=0.5, help="loop position, tiles")
-    r.add_argument("--direction", type=int, choices=(1, -1), default=1, help="+1 outer lane")
+    r.add_argument("--lane", default=None, help="outer / inner, or route / reverse")
+    r.add_argument("--progress", type=float, default=0.5, help="route position, tiles")
+    r.add_argument("--lens", default="pinhole", choices=("pinhole", "duckiebot"))
+    r.add_argument("--realistic", action="store_true", help="textures, lights, distractors")
+    r.add_argument("--pixels-per-tile", type=int, default=48)
+    r.add_argument("--cull", type=int, default=0, help="nearest geoms per type (0: all)")
     r.set_defaults(func=render_command)
 
+    def driving(q):
+        common(q)
+        q.add_argument("--robots", type=int, default=2, help="start poses per lane")
+        q.add_argument("--outer-loops", type=int, default=2, help="laps on the first lane")
+        q.add_argument("--inner-loops", type=int, default=3, help="laps on the second lane")
+        q.add_argument("--speed", type=float, default=0.25, help="forward speed, m/s")
+        q.add_argument("--dt", type=float, default=0.05, help="control period, s")
+        q.add_argument("--steering", default=DEFAULT_STEERING, choices=sorted(STEERING))
+        q.add_argument("--steps", type=int, default=None, help="control periods (default: laps)")
+        q.add_argument("--out", required=True, help="directory for results.json")
+
     d = sub.add_parser("drive", help="closed-loop laps, infraction table")
-    common(d)
+    d.add_argument("--map", required=True, action="append", help="map name or YAML (repeatable)")
+    driving(d)
     d.add_argument("--controller", required=True, choices=CONTROLLERS)
-    d.add_argument(
-        "--task", default="lane_following", choices=("lane_following", "obstacle_avoidance")
-    )
-    d.add_argument("--out", required=True, help="directory for results.json")
-    d.add_argument("--robots", type=int, default=2, help="start poses per lane")
-    d.add_argument("--outer-loops", type=int, default=2)
-    d.add_argument("--inner-loops", type=int, default=3)
-    d.add_argument("--speed", type=float, default=0.25, help="forward speed, m/s")
-    d.add_argument("--gamma", type=float, default=23.0, help="potential-field gain")
-    d.add_argument("--commit-results", action="store_true")
+    d.add_argument("--task", default="lane_following", choices=TASKS)
+    d.add_argument("--lens", default="pinhole", choices=("pinhole", "duckiebot"))
+    d.add_argument("--realistic", action="store_true", help="realistic images")
+    d.add_argument("--gamma", type=float, default=None, help="override the steering gain")
     d.set_defaults(func=drive_command)
+
+    t = sub.add_parser("table", help="every row of a preset in one vmapped rollout")
+    t.add_argument("--preset", required=True, choices=("main", "all_maps"))
+    driving(t)
+    t.add_argument("--hsv-res", default="480p", help="the HSV baseline's input (thesis: 480p)")
+    t.add_argument("--maps", nargs="*", default=None, help="all_maps: these instead of all")
+    t.add_argument("--commit-results", action="store_true", help="also write experiments/results")
+    t.set_defaults(func=table_command)
 
 
 def main(argv=None) -> int:

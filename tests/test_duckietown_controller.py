@@ -8,14 +8,13 @@ import numpy as np
 import pytest
 
 from o4a_jax.duckieformer import (
-    WHITE,
-    YELLOW,
     SteeringConfig,
+    class_weights,
     command,
     navigation_mask,
     patch_labels,
     steer,
-    task_weights,
+    steering_matrix,
 )
 from o4a_jax.duckieformer.hsv import CameraModel, ground_points, rgb_to_hsv
 from o4a_jax.duckieformer.lane_filter import (
@@ -26,9 +25,12 @@ from o4a_jax.duckieformer.lane_filter import (
     update,
 )
 
+NAMES = ("background", "yellow", "white", "duckiebot", "sign", "duckie", "obstacle")
+YELLOW, WHITE = 1, 2
+
 
 def test_steering_repels_from_the_heavier_side():
-    config = SteeringConfig.for_task("lane_following")
+    config = SteeringConfig.authors("lane_following", NAMES)
     mask = np.zeros((30, 40), np.int32)
     left = mask.copy()
     left[-8:, :5] = WHITE
@@ -41,27 +43,52 @@ def test_steering_repels_from_the_heavier_side():
     top_only = mask.copy()
     top_only[:5, :5] = WHITE  # above the band: ignored
     assert float(steer(0.3, jnp.asarray(top_only), config)) == 0.0  # memory 0: the node's law
-    integrating = SteeringConfig.for_task("lane_following", memory=1.0)
+    integrating = SteeringConfig.authors("lane_following", NAMES, memory=1.0)
     assert float(steer(0.3, jnp.asarray(top_only), integrating)) == pytest.approx(0.3)
     heavy = mask.copy()
     heavy[-12:, :20] = YELLOW
-    strong = SteeringConfig.for_task("lane_following", gamma=1000.0)
+    strong = SteeringConfig.authors("lane_following", NAMES, gamma=1000.0)
     assert float(steer(0.0, jnp.asarray(heavy), strong)) == -strong.omega_max  # clipped
 
 
-def test_task_weights_and_probabilities_match_ids():
-    avoid = task_weights("obstacle_avoidance")
-    assert avoid[YELLOW] == 0.0 and avoid[WHITE] == 1.5
+def test_class_weights_by_name_and_probabilities_match_ids():
+    avoid = class_weights("obstacle_avoidance", NAMES)
+    assert avoid[YELLOW] == 0.0 and avoid[WHITE] == 1.5 and avoid[NAMES.index("duckie")] == 2.0
+    assert class_weights("lane_following", ("white", "grass")) == (1.5, 0.0)
+    assert class_weights("lane_following", NAMES, {"yellow": 2.0})[YELLOW] == 2.0
     key = jax.random.key(0)
     ids = jax.random.randint(key, (6, 8), 0, 7)
     probs = jax.nn.one_hot(ids, 7)
-    w = task_weights("lane_following")
+    w = class_weights("lane_following", NAMES)
     np.testing.assert_allclose(navigation_mask(ids, w), navigation_mask(probs, w))
-    config = SteeringConfig.for_task("lane_following")
+    config = SteeringConfig.authors("lane_following", NAMES)
     np.testing.assert_allclose(command(0.0, ids, config), command(0.0, probs, config), atol=1e-6)
     assert float(command(0.0, ids, config)[0]) == config.speed
     with pytest.raises(ValueError, match="unknown task"):
-        task_weights("parking")
+        class_weights("parking", NAMES)
+    with pytest.raises(ValueError, match="unknown class 'hand'"):
+        class_weights("lane_following", NAMES, {"hand": 1.0})
+
+
+def test_steering_matrix_profiles_and_a_sweep_in_one_vmap():
+    flat = SteeringConfig.authors("lane_following", NAMES, band=0.5)
+    u = np.asarray(steering_matrix(8, 10, flat))
+    assert (u[:4] == 0).all() and (u[4:, :5] == 1).all() and (u[4:, 5:] == -1).all()
+    shaped = SteeringConfig.authors(
+        "lane_following", NAMES, band=0.5, column_power=1.0, row_power=1.0
+    )
+    v = np.asarray(steering_matrix(8, 10, shaped))
+    assert v[7, 4] > v[7, 0] > 0 > v[7, 9] > v[7, 5]  # heavier towards the centre column
+    assert v[7, 4] > v[4, 4] > 0  # and towards the bottom row
+    # a stack of configs is a pytree: one vmap evaluates every gain
+    mask = np.zeros((8, 10), np.int32)
+    mask[-2:, :2] = WHITE
+    gains = jnp.array([1.0, 2.0, 4.0])
+    stack = jax.tree.map(lambda a: jnp.broadcast_to(a, (3,) + jnp.shape(a)), flat).replace(
+        gamma=gains
+    )
+    out = jax.vmap(lambda c: steer(0.0, jnp.asarray(mask), c))(stack)
+    np.testing.assert_allclose(np.asarray(out) / np.asarray(out)[0], [1.0, 2.0, 4.0], rtol=1e-6)
 
 
 def test_patch_labels_nearest_neighbour():

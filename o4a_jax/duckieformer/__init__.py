@@ -1,43 +1,43 @@
 """Duckie-Former (thesis chapter 3) library code: the potential-field steering controller of
-Eq. 3.2.2 over class masks, and the classic Duckietown lane-following baseline (HSV line
-detection, a histogram lane filter over (d, phi), a PD controller) in pure JAX."""
+Eq. 3.2.2 over class masks, the classic Duckietown lane-following baseline (HSV line detection,
+a histogram lane filter over (d, phi), a PD controller) in pure JAX, and the driving agents
+built on them. No simulator is imported: class weights are given per class name and laid out
+in the caller's class order (``class_weights``)."""
 
+from o4a_jax.duckieformer.agents import (
+    DriveAgent,
+    Observation,
+    hsv_agent,
+    mask_agent,
+    segmentation_agent,
+)
 from o4a_jax.duckieformer.controller import (
-    BACKGROUND,
-    CLASS_NAMES,
-    DUCKIE,
-    DUCKIEBOT,
-    NUM_CLASSES,
-    OBSTACLE,
-    SIGN,
+    TASK_WEIGHTS,
     TASKS,
-    WHITE,
-    YELLOW,
     SteeringConfig,
+    class_weights,
     command,
     navigation_mask,
     patch_labels,
     steer,
+    steering_matrix,
     steering_signal,
-    task_weights,
 )
 
 __all__ = [
-    "BACKGROUND",
-    "CLASS_NAMES",
-    "DUCKIE",
-    "DUCKIEBOT",
-    "NUM_CLASSES",
-    "OBSTACLE",
-    "SIGN",
     "TASKS",
-    "WHITE",
-    "YELLOW",
+    "TASK_WEIGHTS",
+    "DriveAgent",
+    "Observation",
     "SteeringConfig",
+    "class_weights",
     "command",
+    "hsv_agent",
+    "mask_agent",
     "navigation_mask",
     "patch_labels",
+    "segmentation_agent",
     "steer",
+    "steering_matrix",
     "steering_signal",
-    "task_weights",
 ]

@@ -4,88 +4,117 @@
 
 ``m_t`` is the navigation mask: per cell of a (patch or pixel) grid, the task's weight of the
 class seen there (a hard mask, or the expectation of the weight under per-cell class
-probabilities). Only a lower band of rows counts. ``U`` is +1 on the left half of the image and
--1 on the right half, so line or obstacle mass on the left makes omega negative (a right turn:
-omega > 0 turns left, counter-clockwise). The sum is a mean over the band's cells, which makes
-``gamma`` independent of the mask's resolution.
+probabilities). ``U`` is the steering matrix: zero above a lower band of rows, positive on the
+left half of the image and negative on the right half, so line or obstacle mass on the left
+makes omega negative (a right turn: omega > 0 turns left, counter-clockwise). The printed U is
++-1 over the band (``column_power = row_power = 0``); ``column_power > 0`` weighs cells near the
+image's centre column more (a line drifting towards the robot's path pushes harder: the
+potential of a repulsive field grows as the obstacle nears), ``row_power > 0`` weighs the
+nearest rows more. The sum is normalised by sum |U|, which makes ``gamma`` independent of the
+mask's resolution.
 
 ``memory = 1`` is the printed equation (an integrator of the steering signal); the authors' ROS
-node instead sets omega from the current mask alone (``memory = 0``: the sum of +-0.01
-matrices over the bottom 3/8, clipped at 300, normalised and scaled by omega_max = 6 rad/s,
-which is ``gamma`` = 23 at 480p in our normalisation). Both are one config field apart.
+node instead sets omega from the current mask alone (``memory = 0``: the sum of +-0.01 matrices
+over the bottom 3/8, clipped at 300, normalised and scaled by omega_max = 6 rad/s, which is
+``gamma`` = 23 at 480p in our normalisation). ``SteeringConfig.authors`` gives those settings.
+
+Class weights are given per class *name* (``TASK_WEIGHTS``), and ``class_weights`` lays them out
+in the order of whatever class list a world or a segmentation model uses, so this module knows
+no simulator.
 """
 
 from __future__ import annotations
 
-import dataclasses
+from collections.abc import Mapping, Sequence
 
 import jax
 import jax.numpy as jnp
-
-# The classes of the Duckie-Former segmentation (the simulator's labels); the real dataset's
-# "hand" class has no simulated counterpart, and cones (which the dataset lacks) are "obstacle".
-CLASS_NAMES = ("background", "yellow", "white", "duckiebot", "sign", "duckie", "obstacle")
-BACKGROUND, YELLOW, WHITE, DUCKIEBOT, SIGN, DUCKIE, OBSTACLE = range(7)
-NUM_CLASSES = len(CLASS_NAMES)
+from flax import struct
 
 TASKS = ("lane_following", "obstacle_avoidance")
 
+# the authors' node (REFERENCE.md); "obstacle" (cones, barriers, which their dataset lacks) as
+# their "duck"
+TASK_WEIGHTS = {
+    "lane_following": {"white": 1.5, "yellow": 3.0},
+    "obstacle_avoidance": {
+        "white": 1.5,
+        "duckiebot": 1.5,
+        "duckie": 2.0,
+        "sign": 1.0,
+        "obstacle": 2.0,
+    },
+}
 
-def task_weights(task: str) -> tuple[float, ...]:
-    """Per-class mask weights of the authors' node (REFERENCE.md), cones weighted as duckies.
 
-    lane following: white 1.5, yellow 3.0; obstacle avoidance: white 1.5, duckiebot 1.5,
-    duckie 2.0, sign 1.0, obstacle 2.0, the yellow line ignored.
-    """
-    w = [0.0] * NUM_CLASSES
-    if task == "lane_following":
-        w[WHITE], w[YELLOW] = 1.5, 3.0
-    elif task == "obstacle_avoidance":
-        w[WHITE], w[DUCKIEBOT], w[DUCKIE], w[SIGN], w[OBSTACLE] = 1.5, 1.5, 2.0, 1.0, 2.0
-    else:
+def class_weights(
+    task: str, class_names: Sequence[str], overrides: Mapping[str, float] | None = None
+) -> tuple[float, ...]:
+    """Per-class mask weights of ``task`` in the order of ``class_names`` (0 for classes the
+    task ignores); ``overrides`` replaces weights by name."""
+    if task not in TASK_WEIGHTS:
         raise ValueError(f"unknown task {task!r} (one of {TASKS})")
-    return tuple(w)
+    weights = dict(TASK_WEIGHTS[task])
+    for name, value in (overrides or {}).items():
+        if name not in class_names:
+            raise ValueError(f"weight for unknown class {name!r} (classes: {tuple(class_names)})")
+        weights[name] = float(value)
+    return tuple(float(weights.get(name, 0.0)) for name in class_names)
 
 
-@dataclasses.dataclass(frozen=True)
+@struct.dataclass
 class SteeringConfig:
-    """Parameters of the potential-field controller (hashable; a static argument).
+    """Parameters of the potential-field controller: a pytree (``band`` static), so a stack of
+    configs vmaps (a parameter sweep is one program).
 
     Attributes:
-      class_weights: (K,) weight of each class in the navigation mask.
+      class_weights: (K,) weight of each class id in the navigation mask.
       band: fraction of the mask's rows, from the bottom, that count.
-      gamma: gain on the band-mean of U (.) m, rad/s.
+      gamma: gain on the normalised sum of U (.) m, rad/s.
       memory: weight of the previous omega (1: Eq. 3.2.2 as printed; 0: the authors' node).
       omega_max: |omega| clip, rad/s.
       speed: constant forward speed, m/s.
+      column_power: U's column profile (1 - |x|)^column_power, x in [-1, 1] from the image's
+        left to right edge (0: the printed +-1).
+      row_power: U's row profile ((i + 1) / rows)^row_power over the band's rows i from the top
+        of the band (0: flat).
     """
 
-    class_weights: tuple[float, ...] = task_weights("lane_following")
-    band: float = 3 / 8
+    class_weights: tuple[float, ...]
+    band: float = struct.field(pytree_node=False, default=3 / 8)
     gamma: float = 23.0
     memory: float = 0.0
     omega_max: float = 6.0
     speed: float = 0.25
+    column_power: float = 0.0
+    row_power: float = 0.0
 
     def __post_init__(self):
         if not 0.0 < self.band <= 1.0:
             raise ValueError(f"band must be in (0, 1], got {self.band}")
-        if self.omega_max <= 0:
-            raise ValueError(f"omega_max must be positive, got {self.omega_max}")
+        for name in ("omega_max", "column_power", "row_power"):
+            value = getattr(self, name)
+            if isinstance(value, (int, float)) and (
+                value < 0 or (name == "omega_max" and value == 0)
+            ):
+                raise ValueError(f"{name} must be {'positive' if name == 'omega_max' else '>= 0'}")
 
     @staticmethod
-    def for_task(task: str, **overrides) -> SteeringConfig:
-        return SteeringConfig(class_weights=task_weights(task), **overrides)
+    def authors(task: str, class_names: Sequence[str], **overrides) -> SteeringConfig:
+        """The authors' node: their class weights, bottom 3/8, memory 0, omega_max 6, v 0.25."""
+        return SteeringConfig(class_weights=class_weights(task, class_names), **overrides)
 
 
-def navigation_mask(mask: jax.Array, class_weights: tuple[float, ...]) -> jax.Array:
+def navigation_mask(mask: jax.Array, weights: Sequence[float]) -> jax.Array:
     """(h, w) float weights m_t of a class mask.
 
     Args:
-      mask: (h, w) int class ids, or (h, w, K) class probabilities.
-      class_weights: (K,) weight per class.
+      mask: (h, w) int class ids (negative: ignored), or (h, w, K) class probabilities.
+      weights: (K,) weight per class.
     """
-    w = jnp.asarray(class_weights, jnp.float32)
+    w = jnp.asarray(weights, jnp.float32)
+    if w.ndim != 1:
+        raise ValueError(f"weights must be (K,), got {w.shape}")
     if mask.ndim == 3:
         if mask.shape[-1] != w.shape[0]:
             raise ValueError(f"mask has {mask.shape[-1]} classes, weights {w.shape[0]}")
@@ -95,14 +124,21 @@ def navigation_mask(mask: jax.Array, class_weights: tuple[float, ...]) -> jax.Ar
     return w[jnp.clip(mask, 0, w.shape[0] - 1)] * (mask >= 0)
 
 
+def steering_matrix(height: int, width: int, config: SteeringConfig) -> jax.Array:
+    """(h, w) U: zero above the band, sign(left) x column profile x row profile inside it."""
+    rows = max(1, int(round(height * config.band)))
+    x = (jnp.arange(width) + 0.5) / width * 2 - 1  # -1 left edge .. +1 right edge
+    column = jnp.where(x < 0, 1.0, -1.0) * (1 - jnp.abs(x)) ** config.column_power
+    depth = ((jnp.arange(rows) + 1.0) / rows) ** config.row_power  # top of band .. bottom
+    band = depth[:, None] * column[None, :]
+    return jnp.concatenate([jnp.zeros((height - rows, width)), band], 0)
+
+
 def steering_signal(mask: jax.Array, config: SteeringConfig) -> jax.Array:
-    """() mean over the lower band of U (.) m_t (positive: more mass on the left)."""
+    """() sum of U (.) m over sum |U| (positive: more mass on the left)."""
     m = navigation_mask(mask, config.class_weights)
-    h, w = m.shape
-    rows = max(1, int(round(h * config.band)))
-    band = m[h - rows :]
-    sign = jnp.where(jnp.arange(w) < w / 2, 1.0, -1.0)  # U: +1 left half, -1 right half
-    return jnp.mean(band * sign[None, :])
+    u = steering_matrix(m.shape[0], m.shape[1], config)
+    return jnp.sum(u * m) / jnp.sum(jnp.abs(u))
 
 
 def steer(omega: jax.Array, mask: jax.Array, config: SteeringConfig) -> jax.Array:

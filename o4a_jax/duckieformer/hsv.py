@@ -28,8 +28,12 @@ class CameraModel:
       height: above the ground.
       forward: ahead of the robot's origin (the axle centre).
       pitch_deg: tilted down by this angle.
-      vfov_deg: vertical field of view.
+      vfov_deg: vertical field of view (pinhole cameras).
       aspect: width / height of the image.
+      lens: None for a pinhole camera, or the calibration of a distorted lens as (ref_height,
+        ref_width, fx, fy, cx, cy, k1, k2, p1, p2): OpenCV's plumb-bob model for images of
+        ref_height x ref_width (scaled to the image's size); pixel positions are undistorted
+        before the ground projection, as Duckietown's ground projection does.
     """
 
     height: float = 0.108
@@ -37,6 +41,7 @@ class CameraModel:
     pitch_deg: float = 19.15
     vfov_deg: float = 75.0
     aspect: float = 4 / 3
+    lens: tuple[float, ...] | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -155,13 +160,40 @@ def canny_edges(gray: jax.Array, low: float, high: float):
     return peak & near_strong, gx, gy
 
 
+def undistort_points(xd: jax.Array, yd: jax.Array, lens: tuple[float, ...], iterations: int = 10):
+    """Normalised distorted image coordinates -> undistorted (Newton's method on the
+    plumb-bob model with coefficients ``lens[6:10]`` = k1, k2, p1, p2)."""
+    k1, k2, p1, p2 = lens[6:10]
+    x, y = xd, yd
+    for _ in range(iterations):
+        r2 = x * x + y * y
+        radial = 1 + k1 * r2 + k2 * r2 * r2
+        d_radial = 2 * k1 + 4 * k2 * r2
+        fx = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x) - xd
+        fy = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y - yd
+        a = radial + x * x * d_radial + 2 * p1 * y + 6 * p2 * x
+        b = x * y * d_radial + 2 * p1 * x + 2 * p2 * y
+        d = radial + y * y * d_radial + 6 * p1 * y + 2 * p2 * x
+        det = a * d - b * b
+        x, y = x - (d * fx - b * fy) / det, y - (-b * fx + a * fy) / det
+    return x, y
+
+
 def pixel_rays(rows: jax.Array, cols: jax.Array, shape: tuple[int, int], camera: CameraModel):
     """(..., 3) robot-frame directions of pixels (rows, cols) of an image of ``shape``."""
     h, w = shape
-    tan_y = math.tan(math.radians(camera.vfov_deg) / 2)
-    tan_x = tan_y * camera.aspect
-    xc = (2 * (cols + 0.5) / w - 1) * tan_x
-    yc = (1 - 2 * (rows + 0.5) / h) * tan_y
+    if camera.lens is None:
+        tan_y = math.tan(math.radians(camera.vfov_deg) / 2)
+        tan_x = tan_y * camera.aspect
+        xc = (2 * (cols + 0.5) / w - 1) * tan_x
+        yc = (1 - 2 * (rows + 0.5) / h) * tan_y
+    else:
+        ref_h, ref_w, fx, fy, cx, cy = camera.lens[:6]
+        sx, sy = w / ref_w, h / ref_h
+        xd = (cols - ((cx + 0.5) * sx - 0.5)) / (fx * sx)
+        yd = (rows - ((cy + 0.5) * sy - 0.5)) / (fy * sy)
+        xc, y_down = undistort_points(xd, yd, camera.lens)
+        yc = -y_down
     p = math.radians(camera.pitch_deg)
     sp, cp = math.sin(p), math.cos(p)
     return jnp.stack([yc * sp + cp, -xc, yc * cp - sp], axis=-1)

@@ -1,75 +1,79 @@
-"""The Duckietown world: road scenes from Duckietown tile maps, a Duckiebot with its camera,
-exact per-pixel class labels, ground-truth lane geometry and closed-loop evaluation.
+"""The Duckietown world: road scenes from Duckietown tile maps (every map of the official
+collection), a Duckiebot with its camera, exact per-pixel class labels, lanes through
+intersections and closed-loop evaluation.
 
-``load_map`` parses Duckietown's YAML maps (the three of the thesis ship in ``maps/``);
-``build_scene`` paints the road and builds the objects; ``DuckietownEnv`` is the MJX world
-(an ``IndoorEnv``, so a ``brax.envs.Env``); ``lane_geometry`` / ``lane_status`` give the lateral
-offset, heading error and line sides; ``evaluate`` drives closed-loop laps and counts
-infractions.
+- ``maps``: the YAML maps (shipped ones in ``maps/``, others by path or ``O4A_DUCKIETOWN_MAPS``);
+- ``labels``: the classes every camera pixel is labelled with;
+- ``road``, ``scene``, ``town``: markings, objects and the arrays a map becomes (stackable);
+- ``camera``, ``appearance``: the ray-cast camera (pinhole or the Duckiebot's wide-angle lens),
+  flat or realistic looks;
+- ``routes``: the lane graph, closed routes, the lane frame;
+- ``evaluate``: lane following / obstacle avoidance tables as one vmapped rollout;
+- ``frames``: batches of labelled frames at random on-road poses (segmentation data);
+- ``env``: the MJX world (``DuckietownEnv``); imported on first use, so the pure-JAX camera and
+  evaluation work without MuJoCo.
 """
 
-from sims.duckietown.env import (
-    RESOLUTIONS,
-    CameraFrame,
-    DuckietownConfig,
-    DuckietownEnv,
-    duckiebot_camera,
-    image_size,
-)
-from sims.duckietown.lanes import (
-    LaneGeometry,
-    LaneStatus,
-    collides,
-    lane_geometry,
-    lane_length,
-    lane_pose,
-    lane_status,
-    road_point,
-    trace_loop,
-)
+from sims.duckietown.camera import RESOLUTIONS, CameraConfig, Shot, image_size, render_frame
+from sims.duckietown.labels import CLASS_NAMES, NUM_CLASSES, class_id, label_colours
 from sims.duckietown.maps import (
     MAPS_DIR,
+    MAPS_ENV,
     MapError,
     MapObject,
+    MapWarning,
     TileMap,
     load_map,
+    map_names,
     parse_map,
     shipped_maps,
 )
-from sims.duckietown.scene import (
-    DuckiebotSpec,
-    DuckietownScene,
-    RoadSpec,
-    build_scene,
-    paint_road,
-)
+from sims.duckietown.road import RoadSpec
+from sims.duckietown.routes import Route, closed_route, default_routes
+from sims.duckietown.scene import DuckiebotSpec
+from sims.duckietown.town import Town, build_town, stack_towns
+
+_ENV_NAMES = ("CameraFrame", "DuckietownConfig", "DuckietownEnv", "duckiebot_camera")
+
+
+def __getattr__(name):
+    if name in _ENV_NAMES:
+        from sims.duckietown import env
+
+        return getattr(env, name)
+    raise AttributeError(f"module 'sims.duckietown' has no attribute {name!r}")
+
 
 __all__ = [
+    "CLASS_NAMES",
     "MAPS_DIR",
+    "MAPS_ENV",
+    "NUM_CLASSES",
     "RESOLUTIONS",
+    "CameraConfig",
     "CameraFrame",
     "DuckiebotSpec",
     "DuckietownConfig",
     "DuckietownEnv",
-    "DuckietownScene",
-    "LaneGeometry",
-    "LaneStatus",
     "MapError",
     "MapObject",
+    "MapWarning",
     "RoadSpec",
+    "Route",
+    "Shot",
     "TileMap",
-    "build_scene",
-    "collides",
+    "Town",
+    "build_town",
+    "class_id",
+    "closed_route",
+    "default_routes",
     "duckiebot_camera",
     "image_size",
-    "lane_geometry",
-    "lane_length",
-    "lane_pose",
-    "lane_status",
+    "label_colours",
     "load_map",
-    "paint_road",
+    "map_names",
     "parse_map",
-    "road_point",
+    "render_frame",
     "shipped_maps",
-    "trace_loop",
+    "stack_towns",
 ]

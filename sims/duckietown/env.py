@@ -17,7 +17,8 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from o4a_jax.duckieformer.controller import BACKGROUND, patch_labels
+from o4a_jax.duckieformer.controller import patch_labels
+from sims.duckietown.labels import BACKGROUND
 from sims.duckietown.lanes import LaneGeometry, lane_geometry, lane_pose
 from sims.duckietown.maps import MapError, TileMap, load_map
 from sims.duckietown.scene import PAD, DuckiebotSpec, DuckietownScene, RoadSpec, build_scene

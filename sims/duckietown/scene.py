@@ -1,63 +1,42 @@
-"""From a Duckietown tile map to a scene: painted roads, objects as simple shapes, the Duckiebot.
+"""From a Duckietown tile map to geometry: objects as simple shapes, the Duckiebot, the painted
+road of the MJX world.
 
-The road is one textured floor plane: a world-aligned colour map (``WorldMaps``) painted tile by
-tile with asphalt, white edge lines, a dashed yellow centre line and red stop lines at the real
-widths, plus a label map (yellow line, white line, background) that the renderer reads for the
-per-pixel class. Objects (duckies, duckiebots, cones, barriers, signs, ...) are a few boxes and
-cylinders each, with their class label, built as an indoor ``Scene`` so that the MJX robot,
-physics and renderer of ``sims/indoor`` run them unchanged. No Duckietown texture or mesh is used.
+Every object family of the official collection is a few boxes, cylinders and spheres in its own
+frame (x forward, y left, z up), scaled to the object's height, with its class label
+(``object_parts``); no Duckietown texture or mesh is used. ``build_scene`` makes the indoor
+``Scene`` that the MJX world (``env.py``) runs, with the road painted into a texture by the same
+markings function the ray-cast camera evaluates per pixel (``road.paint_at``).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+from typing import NamedTuple
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
-from o4a_jax.duckieformer.controller import (
-    BACKGROUND,
-    DUCKIE,
-    DUCKIEBOT,
-    OBSTACLE,
-    SIGN,
-    WHITE,
-    YELLOW,
-)
-from sims.duckietown.maps import HEADINGS, TileMap
+from sims.duckietown.labels import DUCKIE, DUCKIEBOT, OBSTACLE, SIGN
+from sims.duckietown.maps import TileMap
+from sims.duckietown.road import ROAD, RoadSpec, floor_tags, paint_at, tile_grid
 from sims.indoor.floorplan import FREE, FloorPlan
 from sims.indoor.mjcf import RobotSpec
 from sims.indoor.scene import Scene, SceneConfig
+from sims.render.geoms import PATTERN_CHECKER, PATTERN_HBANDS, PATTERN_NONE, PATTERN_VSTRIPES
 
-
-@dataclasses.dataclass(frozen=True)
-class RoadSpec:
-    """Road markings and colours (metres; RGB in [0, 1]). Widths from gym-duckietown and
-    duckietown-world (``shared/data/README.md``).
-
-    Attributes:
-      white_width: white edge line width.
-      yellow_width: yellow centre line width.
-      dash_length: yellow dash length.
-      gap_length: gap between yellow dashes.
-      stop_width: red stop line width (intersections).
-      lane_offset: lane centre from the road centre, as a fraction of the tile size.
-      texels_per_tile: resolution of the painted road map.
-    """
-
-    white_width: float = 0.048
-    yellow_width: float = 0.023
-    dash_length: float = 0.042
-    gap_length: float = 0.015
-    stop_width: float = 0.048
-    lane_offset: float = 0.22
-    texels_per_tile: int = 128
-    asphalt_rgb: tuple[float, float, float] = (0.20, 0.20, 0.22)
-    white_rgb: tuple[float, float, float] = (0.95, 0.95, 0.95)
-    yellow_rgb: tuple[float, float, float] = (0.95, 0.78, 0.10)
-    red_rgb: tuple[float, float, float] = (0.80, 0.10, 0.10)
-    floor_rgb: tuple[float, float, float] = (0.48, 0.40, 0.32)
-    grass_rgb: tuple[float, float, float] = (0.25, 0.50, 0.20)
+__all__ = [
+    "DEFAULT_HEIGHT",
+    "DuckiebotSpec",
+    "DuckietownScene",
+    "Footprints",
+    "Part",
+    "RoadSpec",
+    "build_scene",
+    "object_parts",
+    "paint_road",
+]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -72,7 +51,7 @@ class DuckiebotSpec:
       camera_height: camera above the ground.
       camera_forward: camera ahead of the axle.
       camera_pitch_deg: camera tilted down by this angle.
-      vfov_deg: vertical field of view.
+      vfov_deg: vertical field of view of the (undistorted) pinhole camera.
       collision_radius: radius of the MJX collision sphere.
       mass: body mass, kg.
       timestep: physics step, seconds.
@@ -93,6 +72,20 @@ class DuckiebotSpec:
         half = math.atan(math.tan(math.radians(self.vfov_deg) / 2) * width / height)
         return math.degrees(2 * half)
 
+    def camera(self, pose: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """(pos (3,), mat (3, 3)) of the front camera at pose (x, y, yaw); MuJoCo's camera frame
+        (columns: x right, y up, z backwards)."""
+        yaw = pose[2]
+        pitch = math.radians(self.camera_pitch_deg)
+        c, s = jnp.cos(yaw), jnp.sin(yaw)
+        zero = jnp.zeros_like(c)
+        forward = jnp.stack([c * math.cos(pitch), s * math.cos(pitch), zero - math.sin(pitch)])
+        right = jnp.stack([s, -c, zero])
+        up = jnp.cross(-forward, right)
+        x, y = pose[0] + self.camera_forward * c, pose[1] + self.camera_forward * s
+        pos = jnp.stack([x, y, zero + self.camera_height])
+        return pos, jnp.stack([right, up, -forward], axis=1)
+
     def robot_spec(self) -> RobotSpec:
         """The indoor robot build for this Duckiebot."""
         length, width, _ = self.body
@@ -107,6 +100,219 @@ class DuckiebotSpec:
         )
 
 
+class Part(NamedTuple):
+    """One shape of an object, in the object's frame (x forward, y left, z up), metres.
+
+    Attributes:
+      shape: "box" (size = half extents), "cylinder" (size = (radius, half height, 0), axis z)
+        or "sphere" (size = (radius, 0, 0)).
+      pos: (x, y, z) centre.
+      size: see ``shape``.
+      rgb: main colour in [0, 1].
+      rgb2: second colour of the pattern.
+      pattern: a ``sims.render`` pattern code (stripes, bands, checker).
+      pattern_scale: the pattern's period, metres.
+    """
+
+    shape: str
+    pos: tuple[float, float, float]
+    size: tuple[float, float, float]
+    rgb: tuple[float, float, float]
+    rgb2: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    pattern: int = PATTERN_NONE
+    pattern_scale: float = 1.0
+
+
+# (family) -> default height, metres
+DEFAULT_HEIGHT = {
+    "duckie": 0.06,
+    "duckiebot": 0.12,
+    "cone": 0.08,
+    "barrier": 0.08,
+    "sign": 0.18,
+    "trafficlight": 0.3,
+    "tree": 0.3,
+    "house": 0.4,
+    "building": 0.6,
+    "bus": 0.2,
+    "truck": 0.2,
+    "checkerboard": 0.17,
+    "watchtower": 0.8,
+    "floor_tag": 0.001,
+    "generic": 0.1,
+}
+
+_YELLOW, _ORANGE, _DARK, _BLACK = (
+    (1.0, 0.85, 0.05),
+    (1.0, 0.45, 0.05),
+    (0.14, 0.14, 0.16),
+    (0.03,) * 3,
+)
+_WHITE, _GREY, _RED = (0.93, 0.93, 0.93), (0.55, 0.55, 0.57), (0.80, 0.12, 0.10)
+SIGN_COLOURS = {
+    "sign_stop": _RED,
+    "sign_do_not_enter": _RED,
+    "sign_yield": (0.95, 0.9, 0.9),
+    "sign_t_light_ahead": (0.95, 0.8, 0.1),
+    "sign_duck_crossing": (0.95, 0.8, 0.1),
+    "sign_pedestrian": (0.15, 0.35, 0.75),
+    "sign_parking": (0.15, 0.35, 0.75),
+    "sign_blank": _WHITE,
+}
+
+
+def _box(pos, half, rgb, **kw):
+    return Part("box", pos, half, rgb, **kw)
+
+
+def _cyl(pos, radius, half_height, rgb):
+    return Part("cylinder", pos, (radius, half_height, 0.0), rgb)
+
+
+def _sphere(pos, radius, rgb):
+    return Part("sphere", pos, (radius, 0.0, 0.0), rgb)
+
+
+def object_parts(family: str, height: float, kind: str = "") -> tuple[list[Part], int, tuple]:
+    """The shapes, class and footprint of an object of ``family``, scaled to ``height`` (m).
+
+    Returns:
+      (parts, label, footprint (half length, half width, rounding radius)).
+    """
+    k = height / DEFAULT_HEIGHT[family]
+    s = lambda *v: tuple(x * k for x in v)  # noqa: E731  (scale metres by the height ratio)
+    if family == "duckie":
+        parts = [
+            _sphere(s(0.0, 0.0, 0.022), 0.024 * k, _YELLOW),
+            _sphere(s(0.012, 0.0, 0.048), 0.015 * k, _YELLOW),
+            _box(s(0.028, 0.0, 0.046), s(0.007, 0.007, 0.003), _ORANGE),
+        ]
+        return parts, DUCKIE, (0.0, 0.0, 0.025 * k)
+    if family == "duckiebot":
+        parts = [
+            _box(s(0.0, 0.0, 0.045), s(0.09, 0.055, 0.025), _DARK),
+            _box(s(-0.01, 0.0, 0.085), s(0.07, 0.05, 0.015), (0.22, 0.22, 0.28)),
+            _box(s(-0.02, 0.0, 0.11), s(0.045, 0.045, 0.01), (0.1, 0.1, 0.12)),
+            _box(s(0.0, 0.066, 0.033), s(0.033, 0.01, 0.033), _BLACK),
+            _box(s(0.0, -0.066, 0.033), s(0.033, 0.01, 0.033), _BLACK),
+            _box(s(0.091, 0.04, 0.045), s(0.002, 0.008, 0.006), (1.0, 1.0, 0.95)),
+            _box(s(0.091, -0.04, 0.045), s(0.002, 0.008, 0.006), (1.0, 1.0, 0.95)),
+        ]
+        return parts, DUCKIEBOT, (0.09 * k, 0.076 * k, 0.0)
+    if family == "cone":
+        parts = [
+            _box(s(0.0, 0.0, 0.004), s(0.03, 0.03, 0.004), _ORANGE),
+            _cyl(s(0.0, 0.0, 0.026), 0.022 * k, 0.018 * k, _ORANGE),
+            _cyl(s(0.0, 0.0, 0.05), 0.0185 * k, 0.006 * k, _WHITE),
+            _cyl(s(0.0, 0.0, 0.068), 0.014 * k, 0.012 * k, _ORANGE),
+        ]
+        return parts, OBSTACLE, (0.0, 0.0, 0.03 * k)
+    if family == "barrier":
+        stripes = dict(rgb2=_WHITE, pattern=PATTERN_VSTRIPES, pattern_scale=0.03 * k)
+        parts = [
+            _box(s(0.0, 0.1, 0.03), s(0.012, 0.008, 0.03), _WHITE),
+            _box(s(0.0, -0.1, 0.03), s(0.012, 0.008, 0.03), _WHITE),
+            _box(s(0.0, 0.0, 0.062), s(0.008, 0.12, 0.016), _RED, **stripes),
+        ]
+        return parts, OBSTACLE, (0.012 * k, 0.12 * k, 0.0)
+    if family == "sign":
+        symbol = SIGN_COLOURS.get(kind, (0.2, 0.4, 0.8))
+        top = height
+        parts = [
+            _cyl((0.0, 0.0, (top - 0.035 * k) / 2), 0.005 * k, (top - 0.035 * k) / 2, _GREY),
+            _box((0.0, 0.0, top - 0.03 * k), s(0.003, 0.03, 0.03), symbol),
+            _box((0.0, 0.0, top - 0.095 * k), s(0.003, 0.034, 0.034), _WHITE),
+            _box((0.0035 * k, 0.0, top - 0.095 * k), s(0.0008, 0.024, 0.024), _BLACK),
+        ]
+        return parts, SIGN, (0.0, 0.0, 0.01 * k)
+    if family == "trafficlight":
+        parts = [
+            _cyl((0.0, 0.0, height / 2), 0.01 * k, height / 2, _GREY),
+            _box((0.0, 0.0, height - 0.05 * k), s(0.025, 0.025, 0.05), _DARK),
+        ]
+        for dz, rgb in (
+            (0.03, (0.9, 0.1, 0.1)),
+            (0.0, (0.95, 0.75, 0.1)),
+            (-0.03, (0.1, 0.8, 0.2)),
+        ):
+            parts.append(
+                _box((0.026 * k, 0.0, height - (0.05 - dz) * k), s(0.002, 0.01, 0.01), rgb)
+            )
+        return parts, SIGN, (0.025 * k, 0.025 * k, 0.0)
+    if family == "tree":
+        parts = [
+            _cyl(s(0.0, 0.0, 0.06), 0.02 * k, 0.06 * k, (0.4, 0.26, 0.12)),
+            _sphere(s(0.0, 0.0, 0.18), 0.09 * k, (0.16, 0.45, 0.16)),
+            _sphere(s(0.0, 0.0, 0.255), 0.06 * k, (0.2, 0.52, 0.2)),
+        ]
+        return parts, OBSTACLE, (0.0, 0.0, 0.07 * k)
+    if family == "house":
+        parts = [
+            _box(s(0.0, 0.0, 0.13), s(0.15, 0.15, 0.13), (0.82, 0.72, 0.56)),
+            _box(s(0.0, 0.0, 0.32), s(0.165, 0.165, 0.06), (0.55, 0.2, 0.15)),
+            _box(s(0.151, 0.0, 0.06), s(0.002, 0.03, 0.06), (0.3, 0.2, 0.12)),
+        ]
+        return parts, OBSTACLE, (0.165 * k, 0.165 * k, 0.0)
+    if family == "building":
+        windows = dict(rgb2=(0.25, 0.3, 0.38), pattern=PATTERN_HBANDS, pattern_scale=0.04 * k)
+        parts = [_box(s(0.0, 0.0, 0.3), s(0.2, 0.2, 0.3), (0.7, 0.7, 0.72), **windows)]
+        return parts, OBSTACLE, (0.2 * k, 0.2 * k, 0.0)
+    if family in ("bus", "truck"):
+        if family == "bus":
+            body = [
+                _box(s(0.0, 0.0, 0.09), s(0.16, 0.055, 0.07), (0.95, 0.75, 0.1)),
+                _box(s(0.0, 0.0, 0.125), s(0.15, 0.0555, 0.02), (0.2, 0.24, 0.3)),
+            ]
+        else:
+            body = [
+                _box(s(0.1, 0.0, 0.075), s(0.04, 0.055, 0.055), (0.2, 0.35, 0.7)),
+                _box(s(-0.04, 0.0, 0.1), s(0.1, 0.06, 0.08), (0.85, 0.85, 0.82)),
+            ]
+        wheels = [
+            _box(s(x, y, 0.022), s(0.022, 0.008, 0.022), _BLACK)
+            for x in (-0.1, 0.1)
+            for y in (-0.058, 0.058)
+        ]
+        return body + wheels, OBSTACLE, (0.16 * k, 0.06 * k, 0.0)
+    if family == "checkerboard":
+        board = dict(rgb2=_BLACK, pattern=PATTERN_CHECKER, pattern_scale=0.025 * k)
+        parts = [
+            _box((0.0, 0.0, height), s(0.004, 0.15, 0.1), _WHITE, **board),
+            _box((0.0, 0.0, (height - 0.1 * k) / 2), (0.01, 0.02, (height - 0.1 * k) / 2), _GREY),
+        ]
+        return parts, OBSTACLE, (0.01 * k, 0.15 * k, 0.0)
+    if family == "watchtower":
+        parts = [
+            _box((0.0, 0.0, 0.01), (0.08, 0.08, 0.01), _GREY),
+            _cyl((0.0, 0.0, height / 2), 0.015, height / 2, _GREY),
+            _box((0.0, 0.0, height), (0.04, 0.04, 0.04), _DARK),
+        ]
+        return parts, OBSTACLE, (0.08, 0.08, 0.0)
+    if family == "floor_tag":  # painted on the floor (road.paint_at), no geometry
+        return [], OBSTACLE, (0.0, 0.0, 0.0)
+    # generic: an unknown kind is a plain box
+    parts = [_box((0.0, 0.0, height / 2), (0.05, 0.05, height / 2), (0.55, 0.45, 0.6))]
+    return parts, OBSTACLE, (0.05, 0.05, 0.0)
+
+
+def object_height(obj) -> float:
+    """An object's height (its own or the family's default), metres."""
+    return obj.height or DEFAULT_HEIGHT[obj.family]
+
+
+def placed_parts(obj) -> tuple[list[Part], int, tuple]:
+    """``object_parts`` of a map object, moved to its world pose (yaw about its centre)."""
+    parts, label, footprint = object_parts(obj.family, object_height(obj), obj.kind)
+    c, s = math.cos(obj.yaw), math.sin(obj.yaw)
+    world = [
+        p._replace(
+            pos=(obj.x + c * p.pos[0] - s * p.pos[1], obj.y + s * p.pos[0] + c * p.pos[1], p.pos[2])
+        )
+        for p in parts
+    ]
+    return world, label, footprint
+
+
 @dataclasses.dataclass(frozen=True)
 class Footprints:
     """Object footprints on the ground as rounded rectangles (for collision checks).
@@ -117,6 +323,7 @@ class Footprints:
       yaw: (O,) rotation, radians.
       round: (O,) rounding radius (a disc: half = 0, round = radius), metres.
       label: (O,) class id.
+      height: (O,) object height, metres (for shadows).
     """
 
     centre: np.ndarray
@@ -124,11 +331,31 @@ class Footprints:
     yaw: np.ndarray
     round: np.ndarray
     label: np.ndarray
+    height: np.ndarray
+
+
+def footprints_of(tmap: TileMap) -> Footprints:
+    """The footprints of every object of ``tmap`` that stands on the floor (not floor tags)."""
+    rows = []
+    for obj in tmap.objects:
+        if obj.family == "floor_tag":
+            continue
+        _, label, (hx, hy, rr) = object_parts(obj.family, object_height(obj), obj.kind)
+        rows.append((obj.x, obj.y, hx, hy, obj.yaw, rr, label, object_height(obj)))
+    a = np.asarray(rows, np.float32).reshape(-1, 8)
+    return Footprints(
+        centre=a[:, 0:2],
+        half=a[:, 2:4],
+        yaw=a[:, 4],
+        round=a[:, 5],
+        label=a[:, 6].astype(np.int32),
+        height=a[:, 7],
+    )
 
 
 @dataclasses.dataclass(frozen=True)
 class DuckietownScene:
-    """A map made into geometry.
+    """A map made into geometry for the MJX world.
 
     Attributes:
       tmap: the map.
@@ -153,211 +380,52 @@ class DuckietownScene:
     road: RoadSpec
 
 
-def _cross(a, b):
-    return a[0] * b[..., 1] - a[1] * b[..., 0]
+PAD = 2  # texels of floor around the painted map (its origin is at -PAD texels)
 
 
-def _dot(a, b):
-    return a[0] * b[..., 0] + a[1] * b[..., 1]
-
-
-def paint_tile(kind: str, orient: str, local: np.ndarray, size: float, road: RoadSpec):
-    """Colour index and class of texels of one tile.
-
-    Args:
-      kind, orient: the tile.
-      local: (..., 2) texel centres relative to the tile centre (x east, y north), metres.
-      size: tile size, metres.
-      road: markings.
-
-    Returns:
-      (paint (...,) int: 0 asphalt, 1 white, 2 yellow, 3 red, 4 floor, 5 grass; label (...,)).
-    """
-    half = size / 2
-    shape = local.shape[:-1]
-    paint = np.zeros(shape, np.int32)
-    if kind in ("floor", "empty"):
-        return np.full(shape, 4), np.full(shape, BACKGROUND)
-    if kind == "grass":
-        return np.full(shape, 5), np.full(shape, BACKGROUND)
-    if kind == "asphalt":
-        return paint, np.full(shape, BACKGROUND)
-    period = road.dash_length + road.gap_length
-    if kind == "straight":
-        h = np.asarray(HEADINGS[orient], np.float64)
-        lat, along = _cross(h, local), _dot(h, local) + half
-        outside = np.zeros(shape, bool)
-    elif kind in ("curve_left", "curve_right"):
-        h = np.asarray(HEADINGS[orient], np.float64)
-        turn = np.array([-h[1], h[0]]) if kind == "curve_left" else np.array([h[1], -h[0]])
-        pivot = (-h + turn) * half  # the corner between the entry and exit sides
-        q = local - pivot
-        r = np.hypot(q[..., 0], q[..., 1])
-        lat = half - r  # from the centre line towards the pivot
-        along = half * np.arctan2(np.abs(_cross(-turn, q)), _dot(-turn, q))
-        outside = r > size
-    else:  # intersections: closed sides get a white line, entries a red stop line
-        from sims.duckietown.maps import tile_openings
-
-        opens = set(tile_openings(kind, orient))
-        label = np.full(shape, BACKGROUND)
-        for d in HEADINGS.values():
-            d = np.asarray(d, np.float64)
-            edge = _dot(d, local)  # distance towards side d
-            side = _cross(d, local)  # positive to the left looking out through side d
-            if tuple(int(v) for v in d) in opens:
-                # traffic enters through side d heading -d; its lane is to the left of d
-                stop = (edge > half - road.stop_width) & (side > road.yellow_width / 2)
-                stop &= side < half - road.white_width
-                paint[stop] = 3
-            else:
-                white = edge > half - road.white_width
-                paint[white], label[white] = 1, WHITE
-        # inner corners between two openings: a quarter disc of white line
-        for cx in (-half, half):
-            for cy in (-half, half):
-                corner = np.hypot(local[..., 0] - cx, local[..., 1] - cy) < road.white_width
-                paint[corner], label[corner] = 1, WHITE
-        return paint, label
-    label = np.full(shape, BACKGROUND)
-    white = np.abs(lat) > half - road.white_width
-    yellow = (np.abs(lat) < road.yellow_width / 2) & (np.mod(along, period) < road.dash_length)
-    paint[white], label[white] = 1, WHITE
-    paint[yellow], label[yellow] = 2, YELLOW
-    paint[outside], label[outside] = 4, BACKGROUND
-    return paint, label
-
-
-def paint_road(tmap: TileMap, road: RoadSpec = RoadSpec()) -> tuple[np.ndarray, np.ndarray, float]:
+def paint_road(tmap: TileMap, road: RoadSpec = ROAD) -> tuple[np.ndarray, np.ndarray, float]:
     """(rgbp (Hm, Wm, 4) uint8, label (Hm, Wm) int32, texel size) of the whole map, row 0 south,
-    with ``PAD`` texels of floor around it."""
+    with ``PAD`` texels around it: ``road.paint_at`` sampled at the texel centres."""
     n = road.texels_per_tile
     size = tmap.tile_size
     rows, cols = tmap.shape
     texel = size / n
-    offs = (np.arange(n) + 0.5) * texel - size / 2
-    xx, yy = np.meshgrid(offs, offs)  # row index = +y
-    local = np.stack([xx, yy], -1)
-    palette = np.array(
-        [road.asphalt_rgb, road.white_rgb, road.yellow_rgb, road.red_rgb, road.floor_rgb]
-        + [road.grass_rgb]
-    )
-    rgbp = np.zeros((rows * n, cols * n, 4), np.uint8)
-    label = np.zeros((rows * n, cols * n), np.int32)
-    for r in range(rows):
-        for c in range(cols):
-            paint, lab = paint_tile(tmap.kinds[r][c], tmap.orientations[r][c], local, size, road)
-            r0 = (rows - 1 - r) * n
-            rgbp[r0 : r0 + n, c * n : (c + 1) * n, :3] = np.round(palette[paint] * 255)
-            label[r0 : r0 + n, c * n : (c + 1) * n] = lab
-    # a border of floor: the renderer clamps lookups outside the map to the edge texels
-    floor = np.append(np.round(np.asarray(road.floor_rgb) * 255), 0).astype(np.uint8)
-    rgbp = np.pad(rgbp, ((PAD, PAD), (PAD, PAD), (0, 0)))
-    rgbp[:PAD], rgbp[-PAD:], rgbp[:, :PAD], rgbp[:, -PAD:] = floor, floor, floor, floor
-    label = np.pad(label, PAD, constant_values=BACKGROUND)
-    return rgbp, label, texel
-
-
-PAD = 2  # texels of floor around the painted map (its origin is at -PAD texels)
-
-
-# (kind family) -> default height, metres
-DEFAULT_HEIGHT = {
-    "duckie": 0.06,
-    "duckiebot": 0.12,
-    "cone": 0.08,
-    "barrier": 0.08,
-    "sign": 0.18,
-    "trafficlight": 0.3,
-    "tree": 0.3,
-    "house": 0.4,
-    "building": 0.6,
-    "bus": 0.2,
-    "truck": 0.2,
-}
-
-
-def object_parts(family: str, height: float):
-    """Simple shapes of an object in its own frame (x forward), scaled to ``height``.
-
-    Returns:
-      (parts, label, footprint): parts are ("box", x, y, z, hx, hy, hz, rgb) or
-      ("cyl", x, y, z, r, hh, rgb) with z the centre height; footprint (hx, hy, round).
-    """
-    k = height / DEFAULT_HEIGHT[family]
-    yellow, orange, dark = (1.0, 0.85, 0.05), (1.0, 0.45, 0.05), (0.12, 0.12, 0.14)
-    if family == "duckie":
-        parts = [
-            ("cyl", 0.0, 0.0, 0.02 * k, 0.025 * k, 0.02 * k, yellow),
-            ("cyl", 0.008 * k, 0.0, 0.05 * k, 0.015 * k, 0.01 * k, yellow),
-            ("box", 0.027 * k, 0.0, 0.048 * k, 0.006 * k, 0.007 * k, 0.003 * k, orange),
-        ]
-        return parts, DUCKIE, (0.0, 0.0, 0.025 * k)
-    if family == "duckiebot":
-        length, width, h = 0.18 * k, 0.15 * k, 0.12 * k
-        parts = [
-            ("box", 0.0, 0.0, h * 0.4, length / 2, width / 2, h * 0.35, dark),
-            ("box", 0.0, 0.0, h * 0.85, length * 0.3, width * 0.35, h * 0.1, (0.2, 0.2, 0.6)),
-        ]
-        return parts, DUCKIEBOT, (length / 2, width / 2, 0.0)
-    if family == "cone":
-        parts = [
-            ("cyl", 0.0, 0.0, 0.01 * k, 0.03 * k, 0.01 * k, orange),
-            ("cyl", 0.0, 0.0, 0.05 * k, 0.017 * k, 0.03 * k, orange),
-        ]
-        return parts, OBSTACLE, (0.0, 0.0, 0.03 * k)
-    if family == "barrier":
-        parts = [("box", 0.0, 0.0, 0.04 * k, 0.02 * k, 0.12 * k, 0.04 * k, (0.85, 0.25, 0.15))]
-        return parts, OBSTACLE, (0.02 * k, 0.12 * k, 0.0)
-    if family == "sign":
-        parts = [
-            ("cyl", 0.0, 0.0, 0.07 * k, 0.006 * k, 0.07 * k, (0.55, 0.55, 0.55)),
-            ("box", 0.008 * k, 0.0, 0.155 * k, 0.003 * k, 0.032 * k, 0.025 * k, (0.85, 0.2, 0.2)),
-        ]
-        return parts, SIGN, (0.0, 0.0, 0.01 * k)
-    if family == "tree":
-        parts = [
-            ("cyl", 0.0, 0.0, 0.05 * k, 0.02 * k, 0.05 * k, (0.4, 0.25, 0.1)),
-            ("cyl", 0.0, 0.0, 0.2 * k, 0.09 * k, 0.1 * k, (0.15, 0.45, 0.15)),
-        ]
-        return parts, OBSTACLE, (0.0, 0.0, 0.02 * k)
-    # houses, buildings, buses, trucks, traffic lights: one box
-    hx, hy = {"trafficlight": (0.02, 0.02), "bus": (0.15, 0.06), "truck": (0.13, 0.06)}.get(
-        family, (0.15, 0.15)
-    )
-    parts = [("box", 0.0, 0.0, height / 2, hx * k, hy * k, height / 2, (0.6, 0.55, 0.5))]
-    return parts, OBSTACLE, (hx * k, hy * k, 0.0)
+    height, width = rows * n + 2 * PAD, cols * n + 2 * PAD
+    xs = (np.arange(width) - PAD + 0.5) * texel
+    ys = (np.arange(height) - PAD + 0.5) * texel
+    xx, yy = np.meshgrid(xs, ys)  # row index = +y
+    grid = tile_grid(tmap)
+    tags = floor_tags(tmap, grid[0].shape)
+    points = jnp.asarray(np.stack([xx, yy], -1).reshape(-1, 2), jnp.float32)
+    paint, label, _ = jax.jit(paint_at, static_argnums=(3, 4))(grid, tags, points, size, road)
+    palette = np.round(road.palette() * 255).astype(np.uint8)
+    rgbp = np.zeros((height, width, 4), np.uint8)
+    rgbp[..., :3] = palette[np.asarray(paint).reshape(height, width)]
+    return rgbp, np.asarray(label).reshape(height, width).astype(np.int32), texel
 
 
 def build_scene(
-    tmap: TileMap, road: RoadSpec = RoadSpec(), bot: DuckiebotSpec = DuckiebotSpec()
+    tmap: TileMap, road: RoadSpec = ROAD, bot: DuckiebotSpec = DuckiebotSpec()
 ) -> DuckietownScene:
-    """Paints the road and builds the objects of ``tmap``."""
+    """Paints the road and builds the objects of ``tmap`` for the MJX world (spheres become
+    cylinders there, patterns plain colours)."""
     rgbp, label, texel = paint_road(tmap, road)
     boxes, box_yaw, box_rgb, box_label = [], [], [], []
     cyls, cyl_rgb, cyl_label = [], [], []
-    fp = {"centre": [], "half": [], "yaw": [], "round": [], "label": []}
     for obj in tmap.objects:
-        family = obj.family
-        height = obj.height or DEFAULT_HEIGHT[family]
-        parts, lab, (fhx, fhy, fr) = object_parts(family, height)
-        c, s = math.cos(obj.yaw), math.sin(obj.yaw)
+        parts, lab, _ = placed_parts(obj)
         for part in parts:
-            px, py = obj.x + c * part[1] - s * part[2], obj.y + s * part[1] + c * part[2]
-            if part[0] == "box":
-                boxes.append([px, py, part[3], part[4], part[5], part[6]])
+            (px, py, pz), size = part.pos, part.size
+            if part.shape == "box":
+                boxes.append([px, py, pz, *size])
                 box_yaw.append(obj.yaw)
-                box_rgb.append(part[7])
+                box_rgb.append(part.rgb)
                 box_label.append(lab)
             else:
-                cyls.append([px, py, part[3], part[4], part[5]])
-                cyl_rgb.append(part[6])
+                hh = size[1] if part.shape == "cylinder" else size[0]
+                cyls.append([px, py, pz, size[0], hh])
+                cyl_rgb.append(part.rgb)
                 cyl_label.append(lab)
-        fp["centre"].append((obj.x, obj.y))
-        fp["half"].append((fhx, fhy))
-        fp["yaw"].append(obj.yaw)
-        fp["round"].append(fr)
-        fp["label"].append(lab)
     width, height = tmap.extent
     cell = tmap.tile_size / 8
     grid = (max(3, int(round(height / cell))), max(3, int(round(width / cell))))
@@ -376,13 +444,6 @@ def build_scene(
         config=SceneConfig(ceiling=False),
         box_yaw=np.asarray(box_yaw, np.float32),
     )
-    footprints = Footprints(
-        centre=np.asarray(fp["centre"], np.float32).reshape(-1, 2),
-        half=np.asarray(fp["half"], np.float32).reshape(-1, 2),
-        yaw=np.asarray(fp["yaw"], np.float32),
-        round=np.asarray(fp["round"], np.float32),
-        label=np.asarray(fp["label"], np.int32),
-    )
     return DuckietownScene(
         tmap=tmap,
         scene=scene,
@@ -391,6 +452,6 @@ def build_scene(
         texel=texel,
         box_label=np.asarray(box_label, np.int32),
         cylinder_label=np.asarray(cyl_label, np.int32),
-        footprints=footprints,
+        footprints=footprints_of(tmap),
         road=road,
     )

@@ -1,0 +1,110 @@
+"""Closed-loop driving: kinematics, collisions, one rollout for many rows, the commands."""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from experiments.duckietown import driving_group, main
+from o4a_jax.duckieformer.agents import DriveAgent
+from sims.duckietown.camera import CameraConfig
+from sims.duckietown.evaluate import (
+    DriveConfig,
+    DriveGroup,
+    integrate,
+    make_table,
+    summarize,
+    touches,
+)
+from sims.duckietown.maps import load_map
+from sims.duckietown.routes import default_routes
+from sims.duckietown.town import build_town
+
+
+def test_kinematics_are_the_exact_arc():
+    pose = jnp.array([0.3, -0.2, 0.4])
+    x, y, yaw = 0.3, -0.2, 0.4
+    h = 0.05 / 4000
+    for _ in range(4000):  # Euler with tiny steps (float64) converges to the arc
+        x, y, yaw = x + h * 0.25 * np.cos(yaw), y + h * 0.25 * np.sin(yaw), yaw + h * 2.0
+    np.testing.assert_allclose(
+        integrate(pose, jnp.array([0.25, 2.0]), 0.05), [x, y, yaw], atol=1e-6
+    )
+    straight = integrate(pose, jnp.array([0.25, 0.0]), 0.05)
+    np.testing.assert_allclose(
+        straight[:2], pose[:2] + 0.0125 * jnp.array([jnp.cos(0.4), jnp.sin(0.4)]), atol=1e-7
+    )
+
+
+def test_touching_objects():
+    tmap = load_map("loop_obstacles")
+    town = build_town(tmap)
+    duck = next(o for o in tmap.objects if o.name == "duckie1")
+    assert bool(touches(town, jnp.array([duck.x + 0.05, duck.y, 0.0]), (0.18, 0.15)))
+    assert not bool(touches(town, jnp.array([duck.x + 0.3, duck.y, 0.0]), (0.18, 0.15)))
+
+
+def _circler():
+    """Circles at full speed, whatever it sees: leaves the road."""
+    return DriveAgent(
+        init=lambda params: jnp.float32(0.0), act=lambda p, s, obs: (jnp.array([0.25, 1.0]), s)
+    )
+
+
+def test_one_rollout_drives_every_group_and_variant():
+    tmap = load_map("small_loop")
+    routes = [default_routes(tmap)]
+    oracle = driving_group("oracle", "lane_following", "240p", cull=4)
+    gains = jnp.array([oracle.params.gamma, 0.0])  # the second variant never steers
+    sweep = jax.tree.map(lambda a: jnp.broadcast_to(a, (2,) + jnp.shape(a)), oracle.params)
+    sweep = sweep.replace(gamma=gains)
+    groups = [
+        DriveGroup("oracle", oracle.agent, oracle.camera, guide=True, params=sweep, variants=2),
+        DriveGroup("circle", _circler(), CameraConfig(24, 32, stride=8), task="obstacle_avoidance"),
+    ]
+    config = DriveConfig(loops=(1, 1), robots=1, step_margin=1.2)
+    drive, jobs, steps = make_table([tmap], routes, groups, config)
+    out = jax.jit(drive)(jax.random.key(0))
+    tuned = summarize(out[0], jobs[0], routes, ["small_loop"], variant=0)
+    blind = summarize(out[0], jobs[0], routes, ["small_loop"], variant=1)
+    assert [r["lane"] for r in tuned] == ["outer", "inner"]
+    assert all(r["major"] == 0 and r["completed"] == 1 for r in tuned), tuned
+    assert sum(r["major"] for r in blind) > 0  # driving straight leaves the loop
+    circle = summarize(out[1], jobs[1], routes, ["small_loop"])
+    assert sum(r["major"] for r in circle) > 0 and sum(r["minor"] for r in circle) > 0
+    assert len(jobs[0]) == 4 and len(jobs[1]) == 2 and steps > 0
+
+
+def test_the_commands_write_their_files(tmp_path, capsys):
+    png = tmp_path / "view.png"
+    assert (
+        main(["duckietown", "render", "--map", "small_loop", "--out", str(png), "--res", "24"]) == 0
+    )
+    assert png.stat().st_size > 0 and "lane outer" in capsys.readouterr().out
+    out = tmp_path / "drive"
+    argv = [
+        "duckietown",
+        "drive",
+        "--map",
+        "small_loop",
+        "--controller",
+        "oracle",
+        "--res",
+        "96",
+        "--robots",
+        "1",
+        "--steps",
+        "30",
+        "--out",
+        str(out),
+    ]
+    assert main(argv) == 0
+    result = json.loads((out / "results.json").read_text())
+    row = result["rows"][0]
+    assert {"controller", "task", "map", "loops", "minor", "major"} <= set(row)
+    assert row["map"] == "small_loop" and result["map"] == "small_loop" and result["steps"] == 30
+    assert [lane["lane"] for lane in row["lanes"]] == ["outer", "inner"]
+    with pytest.raises(SystemExit):
+        main(["duckietown", "drive", "--map", "small_loop", "--controller", "magic", "--out", "x"])
