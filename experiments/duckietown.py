@@ -37,6 +37,20 @@ STEERING = {
 }
 DEFAULT_STEERING = "authors"
 
+# maps the controller is tuned on: loops of the collection whose layouts are not those of the
+# evaluation maps (loop_empty / loop_obstacles share one layout, small_loop another; their
+# copies and near-copies -- loop_*, small_loop*, ETH_small_loop*, Caltech_loop01 -- are out too)
+TUNE_MAPS = (
+    "ETHZ_loop",
+    "ETHZ_autolab_technical_track",
+    "Montreal_loop",
+    "TTIC_loop",
+    "ETH_large_loop",
+    "experiment_loop",
+    "zigzag_dists",
+)
+EVAL_TWINS = ("loop_", "small_loop", "ETH_small_loop", "Caltech_loop01")
+
 MAIN_TABLE = {
     "lane_following": ("loop_empty", "small_loop"),
     "obstacle_avoidance": ("loop_obstacles",),
@@ -421,6 +435,143 @@ def _table_doc(preset, rows, skipped, meta, config) -> str:
     return "\n".join(lines) + "\n"
 
 
+# -- tune -----------------------------------------------------------------------------------
+
+
+def parse_grid(items) -> dict[str, list[float]]:
+    """``["gamma=4,8", "memory=0,0.5"]`` -> {"gamma": [4.0, 8.0], "memory": [0.0, 0.5]}."""
+    from o4a_jax.duckieformer.controller import SteeringConfig
+
+    fields = set(SteeringConfig.__dataclass_fields__) - {"class_weights", "speed"}
+    grid = {}
+    for item in items:
+        name, _, values = item.partition("=")
+        if name not in fields or not values:
+            raise ValueError(f"bad --grid entry {item!r}: NAME=v1,v2 with NAME in {sorted(fields)}")
+        grid[name] = [float(v) for v in values.split(",")]
+    return grid
+
+
+def tune_command(args) -> int:
+    """Every combination of ``--grid`` drives every lane of the tuning maps in one rollout;
+    the scores (minor + 10 major per loop) are written, best first."""
+    import itertools
+
+    import jax
+    import jax.numpy as jnp
+
+    from experiments.provenance import write_text_atomic
+    from sims.duckietown.evaluate import DriveConfig, DriveGroup
+    from sims.duckietown.routes import default_routes, place_obstacles
+
+    tmaps, routes = load_maps(args.maps or TUNE_MAPS, seed=args.seed)
+    banned = [t.name for t in tmaps if any(t.name.startswith(e) for e in EVAL_TWINS)]
+    if banned:  # by the maps' own names, so a path to a copy is refused too
+        raise ValueError(f"{banned}: evaluation maps (or copies of them) are not for tuning")
+    if args.task == "obstacle_avoidance":
+        tmaps = [
+            place_obstacles(t, r[next(iter(r))], args.seed)
+            for t, r in zip(tmaps, routes, strict=True)
+        ]
+        routes = [default_routes(t, None, args.seed) for t in tmaps]
+    grid = parse_grid(args.grid)
+    bands = grid.pop("band", [None])
+    keys = sorted(grid)
+    combos = list(itertools.product(*(grid[k] for k in keys)))
+    groups, candidates = [], []
+    for band in bands:
+        base = driving_group(
+            "oracle",
+            args.task,
+            args.res,
+            False,
+            "pinhole",
+            args.dt,
+            args.speed,
+            args.steering,
+            band=band,
+        )
+        stack = jax.tree.map(
+            lambda a: jnp.broadcast_to(a, (len(combos),) + jnp.shape(a)), base.params
+        )
+        stack = stack.replace(
+            **{k: jnp.asarray([c[i] for c in combos], jnp.float32) for i, k in enumerate(keys)}
+        )
+        groups.append(
+            DriveGroup("oracle", base.agent, base.camera, args.task, None, True, stack, len(combos))
+        )
+        candidates += [
+            {"band": base.params.band, **dict(zip(keys, c, strict=True))} for c in combos
+        ]
+    config = DriveConfig(
+        loops=(args.outer_loops, args.inner_loops),
+        robots=args.robots,
+        speed=args.speed,
+        dt=args.dt,
+        seed=args.seed,
+    )
+    print(f"tuning {args.task}: {len(candidates)} candidates x {len(tmaps)} maps", flush=True)
+    summaries, wall, cpu, steps, compile_s = run_table(tmaps, routes, groups, config, args.steps)
+    scored = []
+    for cand, (_, _, lanes) in zip(candidates, summaries, strict=True):
+        loops = sum(x["loops"] for x in lanes)
+        minor, major = sum(x["minor"] for x in lanes), sum(x["major"] for x in lanes)
+        worst = max(x["minor"] / max(x["loops"], 1e-9) for x in lanes)
+        scored.append(
+            {
+                **cand,
+                "score": round((minor + 10 * major) / max(loops, 1e-9), 4),
+                "minor": minor,
+                "major": major,
+                "loops": loops,
+                "worst_minor_per_loop": round(worst, 3),
+                "lanes": lanes,
+            }
+        )
+    scored.sort(key=lambda r: (r["score"], r["worst_minor_per_loop"]))
+    meta = _provenance(_argv_tail(), wall, cpu, steps, compile_s)
+    doc = {
+        "task": args.task,
+        "maps": [t.name for t in tmaps],
+        "grid": args.grid,
+        "candidates": scored,
+        **meta,
+    }
+    lines = [
+        f"# Tuning Eq. 3.2.2 for {args.task}",
+        "",
+        f"Maps: {', '.join(t.name for t in tmaps)} (no evaluation map, no copy of one);",
+        f"{config.robots} robot(s) a lane, laps {config.loops}; "
+        "score = (minor + 10 major) / loops.",
+        "",
+        "| "
+        + " | ".join(["band"] + keys)
+        + " | score | minor | major | loops | worst minor/loop |",
+        "|" + "---|" * (len(keys) + 6),
+    ]
+    for r in scored:
+        vals = [f"{r['band']:.3f}"] + [f"{r[k]:g}" for k in keys]
+        lines.append(
+            f"| {' | '.join(vals)} | {r['score']} | {r['minor']} | {r['major']} | "
+            f"{r['loops']:g} | {r['worst_minor_per_loop']} |"
+        )
+    lines += [
+        "",
+        f"One rollout: {meta['wall_s']} s wall, {meta['cpu_s']} s CPU on {meta['device']} "
+        f"({meta['cpu_model']}); command `{meta['command']}` at {meta['git_commit']}.",
+    ]
+    md = "\n".join(lines) + "\n"
+    out = Path(args.out)
+    write_text_atomic(out / "tune.json", json.dumps(doc, indent=2) + "\n")
+    write_text_atomic(out / "tune.md", md)
+    print(md)
+    if args.commit_results:
+        name = f"duckietown_tune_{args.task}"
+        write_text_atomic(RESULTS / f"{name}.json", json.dumps(doc, indent=2) + "\n")
+        write_text_atomic(RESULTS / f"{name}.md", md)
+    return 0
+
+
 # -- the parser -----------------------------------------------------------------------------
 
 
@@ -474,6 +625,14 @@ def add_parser(subparsers) -> None:
     t.add_argument("--maps", nargs="*", default=None, help="all_maps: these instead of all")
     t.add_argument("--commit-results", action="store_true", help="also write experiments/results")
     t.set_defaults(func=table_command)
+
+    u = sub.add_parser("tune", help="grid search of Eq. 3.2.2 on the tuning maps, one rollout")
+    u.add_argument("--task", default="lane_following", choices=TASKS)
+    driving(u)
+    u.add_argument("--grid", nargs="+", required=True, help="NAME=v1,v2 ... (SteeringConfig)")
+    u.add_argument("--maps", nargs="*", default=None, help="tuning maps (default: TUNE_MAPS)")
+    u.add_argument("--commit-results", action="store_true", help="also write experiments/results")
+    u.set_defaults(func=tune_command)
 
 
 def main(argv=None) -> int:

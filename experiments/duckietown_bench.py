@@ -1,30 +1,30 @@
-"""Rendering throughput of Duckiebot camera frames with per-pixel labels (480p by default).
+"""Throughput of labelled Duckiebot camera frames (RGB + per-pixel class), batched on the device.
 
 One command does everything (compile, warm-up, timing) and merges its rows into
 ``experiments/results/duckietown_render_bench.{json,md}`` (rows of other devices are kept):
 
-    python -m experiments.duckietown_bench --device-label auto --batch 1,4 --res 480p
-    python -m experiments.duckietown_bench --device-label auto --batch 1,16,64,256 --res 480p
+    python -m experiments.duckietown_bench --res 240p,480p --batch 1,8 --images flat,realistic
+    python -m experiments.duckietown_bench --res 240p,480p,960p --batch 64,256,1024 \\
+        --images flat,realistic --max-megapixels 150      # one GPU, under 9 minutes
 
-Each row renders ``vmap(env.camera)`` (RGB + class map) of ``batch`` robots at distinct lane
-poses of ``--map`` (loop_obstacles: road texture and on-road objects) inside one jitted
-``fori_loop`` that moves the robots along their lanes every frame; compile time is measured
-apart (ahead-of-time ``lower().compile()``), steady state is the best of ``--repeats`` runs.
-Expected: a 2-core CPU renders a few 480p frames/s; an H100 thousands. Rows stop being
-started after ``--budget-s`` seconds (default 240, under 5 minutes in all).
+Each row times ``sims.duckietown.frames.frame_sampler``: a jitted function that draws ``batch``
+random on-road poses of ``--maps`` (and, for realistic images, a look per frame: textures,
+lights, distractors, the Duckiebot lens, motion blur, sensor noise) and renders them, vmapped
+(``lax.map`` over chunks of ``--chunk`` frames bounds the memory). Compile time is measured
+apart (ahead-of-time ``lower().compile()``); steady state is the best of ``--repeats`` calls
+with fresh keys. Rows whose batch exceeds ``--max-megapixels`` are skipped, rows that run out
+of memory are recorded as such, and no row starts after ``--budget-s`` seconds.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 import time
 from pathlib import Path
 
 import jax
-import jax.numpy as jnp
 
 from experiments.provenance import device_name, git_commit
 from experiments.provenance import write_text_atomic as _write_atomic
@@ -32,51 +32,32 @@ from experiments.provenance import write_text_atomic as _write_atomic
 RESULTS = Path(__file__).resolve().parent / "results" / "duckietown_render_bench"
 
 
-def bench_row(env, batch: int, target_s: float, repeats: int) -> dict:
-    from sims.duckietown import lane_pose
+def bench_row(maps, resolution, batch: int, realistic: bool, repeats: int, chunk: int, cull: int):
+    from sims.duckietown.camera import image_size
+    from sims.duckietown.frames import frame_sampler
 
-    geo = env.lanes
-    params = env.default_params()
-    progress = (jnp.arange(batch) + 0.5) * geo.num_tiles / batch
-    direction = jnp.where(jnp.arange(batch) % 2 == 0, 1.0, -1.0)
-    state = env.reset_to(jax.random.key(0), params, lane_pose(geo, 0.5, 1.0), jnp.zeros(3))
-
-    def run(progress, num_frames):
-        def body(i, carry):
-            progress, checksum = carry
-            poses = jax.vmap(lambda p, d: lane_pose(geo, p, d))(progress, direction)
-            frames = jax.vmap(lambda pose: env.camera_at(state, pose))(poses)
-            checksum = checksum + jnp.sum(frames.label) + jnp.sum(frames.rgb[..., 0])
-            return progress + 0.01, checksum
-
-        return jax.lax.fori_loop(0, num_frames, body, (progress, jnp.int32(0)))
-
+    height, width = image_size(resolution)
+    sample = frame_sampler(maps, (height, width), realistic, batch=min(chunk, batch), cull=cull)
     t0 = time.perf_counter()
-    compiled = jax.jit(run, static_argnums=1).lower(progress, 1).compile()
+    compiled = sample.lower(jax.random.key(0), batch).compile()
     compile_s = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    jax.block_until_ready(compiled(progress))
-    per_call = max(time.perf_counter() - t0, 1e-6)
-    loops = int(min(200, max(1, math.ceil(target_s / per_call))))
-    timed = jax.jit(run, static_argnums=1).lower(progress, loops).compile()
-    jax.block_until_ready(timed(progress))
-    best = math.inf
-    for _ in range(repeats):
+    jax.block_until_ready(compiled(jax.random.key(1)))
+    best = float("inf")
+    for r in range(repeats):
         t0 = time.perf_counter()
-        jax.block_until_ready(timed(progress))
+        jax.block_until_ready(compiled(jax.random.key(2 + r)))
         best = min(best, time.perf_counter() - t0)
-    cfg = env.duck_config
     return {
+        "resolution": f"{height}p",
+        "height": height,
+        "width": width,
         "batch": batch,
-        "resolution": f"{cfg.height}p",
-        "height": cfg.height,
-        "width": cfg.width,
-        "frames_per_s": round(batch * loops / best, 2),
-        "ms_per_frame": round(1000 * best / (batch * loops), 3),
+        "images": "realistic" if realistic else "flat",
+        "lens": "duckiebot" if realistic else "pinhole",
+        "frames_per_s": round(batch / best, 2),
+        "ms_per_frame": round(1000 * best / batch, 3),
         "compile_s": round(compile_s, 2),
-        "frames_timed": batch * loops,
         "labels": True,
-        "scene_geoms": int(env.layout.num_scene_geoms),
     }
 
 
@@ -84,17 +65,21 @@ def markdown(rows: list[dict]) -> str:
     lines = [
         "# Duckietown rendering benchmark",
         "",
-        "Frames/s of `vmap(DuckietownEnv.camera_at)`: RGB + per-pixel class map of the Duckiebot",
-        "camera (4:3, VFOV 75 deg) on loop_obstacles (textured road + on-road objects), poses",
-        "moving along the lanes every frame. Compile time measured separately (AOT).",
+        "Labelled frames/s of `sims.duckietown.frames.frame_sampler`: random on-road poses,",
+        "RGB + exact per-pixel class map, batched on the device. Flat: pinhole camera, flat",
+        "colours. Realistic: a look drawn per frame (textured asphalt and tile seams, line wear,",
+        "lights and shadows, white / yellow distractors and paper scraps), the Duckiebot's",
+        "wide-angle lens, motion blur and sensor noise. Compile time measured separately (AOT).",
         "",
-        "| device | res | batch | frames/s | ms/frame | compile s | command |",
-        "|---|---|---:|---:|---:|---:|---|",
+        "| device | CPU model | images | res | batch | frames/s | ms/frame | compile s | command |",
+        "|---|---|---|---|---:|---:|---:|---:|---|",
     ]
     for r in rows:
+        fps = r.get("frames_per_s", r.get("error", ""))
         lines.append(
-            f"| {r['device']} | {r['height']}x{r['width']} | {r['batch']} | {r['frames_per_s']} "
-            f"| {r['ms_per_frame']} | {r['compile_s']} | `{r['command']}` |"
+            f"| {r['device']} | {r.get('cpu_model', '')} | {r['images']} | "
+            f"{r['height']}x{r['width']} | {r['batch']} | {fps} | {r.get('ms_per_frame', '')} | "
+            f"{r.get('compile_s', '')} | `{r['command']}` |"
         )
     return "\n".join(lines) + "\n"
 
@@ -102,16 +87,20 @@ def markdown(rows: list[dict]) -> str:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--device-label", default="auto", help="'auto' or a name for the rows")
-    p.add_argument("--batch", default="1,4", help="comma-separated numbers of cameras")
-    p.add_argument("--res", default="480p", help="comma-separated 240p / 480p / 960p / heights")
-    p.add_argument("--map", default="loop_obstacles")
-    p.add_argument("--target-s", type=float, default=3.0, help="seconds per timed run")
+    p.add_argument("--maps", default="loop_obstacles", help="comma-separated maps to sample")
+    p.add_argument("--res", default="240p,480p", help="comma-separated 240p / 480p / 960p")
+    p.add_argument("--batch", default="1,8", help="comma-separated frames per call")
+    p.add_argument("--images", default="flat,realistic", help="flat and / or realistic")
+    p.add_argument("--chunk", type=int, default=64, help="frames rendered at once")
+    p.add_argument("--cull", type=int, default=32, help="nearest geoms per type (0: all)")
     p.add_argument("--repeats", type=int, default=2)
-    p.add_argument("--budget-s", type=float, default=240.0)
+    p.add_argument("--max-megapixels", type=float, default=40.0, help="skip bigger batches")
+    p.add_argument("--budget-s", type=float, default=300.0)
     p.add_argument("--out", default=str(RESULTS), help="results path without suffix")
     args = p.parse_args(argv)
 
-    from sims.duckietown import DuckietownConfig, DuckietownEnv, image_size
+    from experiments.duckietown import _cpu_model
+    from sims.duckietown.camera import image_size
 
     device = device_name(args.device_label)
     command = "python -m experiments.duckietown_bench " + " ".join(
@@ -125,18 +114,51 @@ def main(argv=None) -> int:
         else []
     )
     rows = [r for r in old if r["device"] != device]
+    maps = args.maps.split(",")
     start = time.perf_counter()
-    for res in args.res.split(","):
-        height, width = image_size(res)
-        env = DuckietownEnv(args.map, DuckietownConfig(height=height, width=width))
-        for batch in (int(b) for b in args.batch.split(",")):
-            if time.perf_counter() - start > args.budget_s:
-                print(f"budget of {args.budget_s} s spent; skipping {res} batch {batch}")
-                continue
-            row = bench_row(env, batch, args.target_s, args.repeats)
-            row.update(device=device, command=command, git_commit=commit, map=args.map)
-            rows.append(row)
-            print(json.dumps(row), flush=True)
+    for images in args.images.split(","):
+        if images not in ("flat", "realistic"):
+            raise ValueError(f"--images takes flat and / or realistic, got {images!r}")
+        for res in args.res.split(","):
+            height, width = image_size(res)
+            for batch in (int(b) for b in args.batch.split(",")):
+                if batch * height * width / 1e6 > args.max_megapixels:
+                    print(f"skipping {images} {res} batch {batch}: over --max-megapixels")
+                    continue
+                if time.perf_counter() - start > args.budget_s:
+                    print(f"budget of {args.budget_s} s spent; skipping {images} {res} {batch}")
+                    continue
+                meta = {
+                    "device": device,
+                    "cpu_model": _cpu_model(),
+                    "command": command,
+                    "git_commit": commit,
+                    "maps": maps,
+                }
+                try:
+                    row = bench_row(
+                        maps,
+                        res,
+                        batch,
+                        images == "realistic",
+                        args.repeats,
+                        args.chunk,
+                        args.cull,
+                    )
+                except Exception as e:  # out of device memory: recorded, the next row runs
+                    if "RESOURCE_EXHAUSTED" not in str(e) and "out of memory" not in str(e):
+                        raise
+                    row = {
+                        "resolution": res,
+                        "height": height,
+                        "width": width,
+                        "batch": batch,
+                        "images": images,
+                        "error": "out of memory",
+                    }
+                row.update(meta)
+                rows.append(row)
+                print(json.dumps(row), flush=True)
     _write_atomic(out.with_suffix(".json"), json.dumps({"rows": rows}, indent=2) + "\n")
     _write_atomic(out.with_suffix(".md"), markdown(rows))
     print(f"wrote {out}.json / .md ({time.perf_counter() - start:.0f} s)")

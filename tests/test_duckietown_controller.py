@@ -7,15 +7,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from o4a_jax.duckieformer import (
-    SteeringConfig,
-    class_weights,
-    command,
-    navigation_mask,
-    patch_labels,
-    steer,
-    steering_matrix,
-)
+from o4a_jax.duckieformer import SteeringConfig, class_weights, patch_labels, steering_matrix
+from o4a_jax.duckieformer import command as command_eq
+from o4a_jax.duckieformer import navigation_mask as navigation_mask_eq
+from o4a_jax.duckieformer import steer as steer_eq
 from o4a_jax.duckieformer.hsv import CameraModel, ground_points, rgb_to_hsv
 from o4a_jax.duckieformer.lane_filter import (
     LaneFilterConfig,
@@ -30,6 +25,7 @@ YELLOW, WHITE = 1, 2
 
 
 def test_steering_repels_from_the_heavier_side():
+    steer = jax.jit(steer_eq)
     config = SteeringConfig.authors("lane_following", NAMES)
     mask = np.zeros((30, 40), np.int32)
     left = mask.copy()
@@ -52,6 +48,7 @@ def test_steering_repels_from_the_heavier_side():
 
 
 def test_class_weights_by_name_and_probabilities_match_ids():
+    command, navigation_mask = jax.jit(command_eq), jax.jit(navigation_mask_eq, static_argnums=1)
     avoid = class_weights("obstacle_avoidance", NAMES)
     assert avoid[YELLOW] == 0.0 and avoid[WHITE] == 1.5 and avoid[NAMES.index("duckie")] == 2.0
     assert class_weights("lane_following", ("white", "grass")) == (1.5, 0.0)
@@ -87,7 +84,7 @@ def test_steering_matrix_profiles_and_a_sweep_in_one_vmap():
     stack = jax.tree.map(lambda a: jnp.broadcast_to(a, (3,) + jnp.shape(a)), flat).replace(
         gamma=gains
     )
-    out = jax.vmap(lambda c: steer(0.0, jnp.asarray(mask), c))(stack)
+    out = jax.jit(jax.vmap(lambda c: steer_eq(0.0, jnp.asarray(mask), c)))(stack)
     np.testing.assert_allclose(np.asarray(out) / np.asarray(out)[0], [1.0, 2.0, 4.0], rtol=1e-6)
 
 
@@ -129,11 +126,12 @@ def test_lane_filter_follows_its_votes():
     nd, nphi = config.shape
     hist = jnp.zeros((nd, nphi)).at[22, 17].set(50.0)  # d = 0.15, phi = 0.25
     belief = state.belief
+    step = jax.jit(lambda b: update(predict(state.replace(belief=b), config), hist, config))
     for _ in range(4):
-        belief = update(predict(state.replace(belief=belief), config), hist, config)
+        belief = step(belief)
     d, phi = (float(x) for x in estimate(belief, config))
     assert d == pytest.approx(0.15, abs=0.021) and phi == pytest.approx(0.25, abs=0.11)
     # no votes: the belief is only predicted
     moved = state.replace(command=jnp.array([0.25, 2.0]))
-    out = update(predict(moved, config), jnp.zeros((nd, nphi)), config)
+    out = jax.jit(lambda s: update(predict(s, config), jnp.zeros((nd, nphi)), config))(moved)
     assert float(estimate(out, config)[1]) > 0.0  # turning left moves phi up

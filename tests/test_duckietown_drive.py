@@ -18,7 +18,7 @@ from sims.duckietown.evaluate import (
     summarize,
     touches,
 )
-from sims.duckietown.maps import load_map
+from sims.duckietown.maps import MAPS_DIR, load_map
 from sims.duckietown.routes import default_routes
 from sims.duckietown.town import build_town
 
@@ -108,3 +108,27 @@ def test_the_commands_write_their_files(tmp_path, capsys):
     assert [lane["lane"] for lane in row["lanes"]] == ["outer", "inner"]
     with pytest.raises(SystemExit):
         main(["duckietown", "drive", "--map", "small_loop", "--controller", "magic", "--out", "x"])
+
+
+def test_tune_scores_a_grid_and_refuses_evaluation_maps(tmp_path):
+    from experiments.duckietown import parse_grid
+
+    assert parse_grid(["gamma=1,2", "memory=0"]) == {"gamma": [1.0, 2.0], "memory": [0.0]}
+    with pytest.raises(ValueError, match="bad --grid entry"):
+        parse_grid(["speed=1"])
+    copy = tmp_path / "small_loop_copy.yaml"
+    copy.write_text((MAPS_DIR / "small_loop.yaml").read_text())
+    with pytest.raises(ValueError, match="not for tuning"):
+        main(["duckietown", "tune", "--maps", str(copy), "--grid", "gamma=1", "--out", "x"])
+    tiny = tmp_path / "tiny_ring.yaml"
+    tiny.write_text(
+        "tiles:\n- [curve_left/W, curve_left/N]\n- [curve_left/S, curve_left/E]\ntile_size: 0.585\n"
+    )
+    argv = ["duckietown", "tune", "--maps", str(tiny), "--res", "48", "--robots", "1"]
+    argv += ["--steps", "20", "--grid", "gamma=0,4", "--out", str(tmp_path / "t")]
+    assert main(argv) == 0
+    doc = json.loads((tmp_path / "t" / "tune.json").read_text())
+    assert doc["maps"] == ["tiny_ring"] and len(doc["candidates"]) == 2
+    assert sorted(c["gamma"] for c in doc["candidates"]) == [0.0, 4.0]
+    scores = [c["score"] for c in doc["candidates"]]
+    assert scores == sorted(scores)

@@ -16,6 +16,7 @@ from sims.duckietown.routes import (
     lane_moves,
     lane_status,
     move_length,
+    place_obstacles,
     route_length,
     route_pose,
     signed_area,
@@ -107,3 +108,16 @@ def test_wheels_reach_the_lines_and_the_step_advances():
     assert int(ahead.step) == k + 1 and float(ahead.progress) == pytest.approx(k + 1.3, abs=1e-3)
     lost = lane_status(route, jnp.int32(k), jnp.array([-5.0, -5.0, 0.0]), geo)
     assert not bool(lost.on_route) and not bool(lost.on_road)
+
+
+def test_obstacle_courses_stand_in_one_lane():
+    tmap = load_map("small_loop")
+    moves = default_routes(tmap)["outer"]
+    course = place_obstacles(tmap, moves, seed=3, every=2.0)
+    again = place_obstacles(tmap, moves, seed=3, every=2.0)
+    added = course.objects[len(tmap.objects) :]
+    assert course == again and 3 <= len(added) <= 5
+    for obj in added:
+        row, col = tmap.tile_of(obj.x, obj.y)
+        assert tmap.kinds[row][col] in ("straight", "curve_left")
+        assert obj.family in ("duckie", "cone", "duckiebot")

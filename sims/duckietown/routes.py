@@ -447,16 +447,13 @@ class LaneStatus(NamedTuple):
 
 
 def _locate(route: Route, k, xy, size):
-    """(step among k-1, k, k+1 whose tile holds xy (k if none), its frame, found)."""
-    frames = [step_frame(route, k + dk, xy, size) for dk in (1, 0, -1)]
-    step = jnp.where(frames[0].inside, k + 1, jnp.where(frames[1].inside, k, k - 1))
-    found = frames[0].inside | frames[1].inside | frames[2].inside
-    step = jnp.where(found, step, k)
-    pick = lambda a, b, c: jnp.where(  # noqa: E731
-        frames[0].inside, a, jnp.where(frames[1].inside | ~found, b, c)
-    )
-    frame = jax.tree.map(pick, *frames)
-    return step, frame, found
+    """(step among k+1, k, k-1 whose tile holds xy (k if none), its frame, found)."""
+    frames = jax.vmap(lambda dk: step_frame(route, k + dk, xy, size))(jnp.array([1, 0, -1]))
+    inside = frames.inside
+    found = jnp.any(inside)
+    pick = jnp.where(inside[0], 0, jnp.where(inside[1] | ~found, 1, 2))
+    frame = jax.tree.map(lambda a: a[pick], frames)
+    return k + 1 - pick, frame, found
 
 
 def lane_status(
@@ -475,8 +472,8 @@ def lane_status(
     on_road = found & (jnp.abs(frame.lat) <= size / 2)
     yaw = pose[2]
     left = jnp.stack([-jnp.sin(yaw), jnp.cos(yaw)])
-    wheels = [pose[:2] + left * wheel_base / 2, pose[:2] - left * wheel_base / 2]
-    wheel_lat = jnp.stack([_locate(route, k, p, size)[1].lat for p in wheels])
+    wheels = jnp.stack([pose[:2] + left * wheel_base / 2, pose[:2] - left * wheel_base / 2])
+    wheel_lat = jax.vmap(lambda p: _locate(route, k, p, size)[1].lat)(wheels)
     over_white = jnp.any(jnp.abs(wheel_lat) >= geo.white_inner)
     over_yellow = jnp.any(wheel_lat >= -geo.yellow_half)
     progress = k.astype(jnp.float32) + frame.frac
@@ -489,6 +486,38 @@ def route_window(route: Route, step: jax.Array, before: int = 1, after: int = 2)
     ks = step + jnp.arange(-before, after + 1)
     idx = jnp.mod(ks, route.num)
     return route.tile[idx], route.entry[idx], route.exit[idx], jnp.ones(ks.shape, bool)
+
+
+def place_obstacles(
+    tmap: TileMap,
+    moves: Sequence[Move],
+    seed: int = 0,
+    every: float = 3.0,
+    kinds: Sequence[str] = ("duckie", "cone", "duckiebot"),
+    road: RoadSpec = ROAD,
+) -> TileMap:
+    """``tmap`` with obstacles standing in its lanes: one every ``every`` steps of ``moves``
+    (jittered), in one lane or the other (the other left free), of a random kind, never in an
+    intersection. An obstacle course for tuning on maps other than the evaluation ones."""
+    import dataclasses
+
+    from sims.duckietown.maps import MapObject
+
+    rng = np.random.default_rng(seed)
+    route = build_route(tmap, moves, road=road)
+    geo = LaneWidths.of(tmap.tile_size, road)
+    objects = list(tmap.objects)
+    spots = np.arange(rng.uniform(0, every), len(moves), every)
+    for k, p in enumerate(spots + rng.uniform(-0.3, 0.3, len(spots))):
+        step = int(np.floor(p)) % len(moves)
+        if tmap.kinds[moves[step].row][moves[step].col] in INTERSECTION_KINDS:
+            continue
+        side = rng.choice([-1.0, 1.0])  # in one lane or the other, the other lane left free
+        lateral = geo.lane_offset + side * rng.uniform(0.3, 1.1) * geo.lane_offset
+        x, y, yaw = (float(v) for v in route_pose(route, p, geo, lateral))
+        kind = str(rng.choice(kinds))
+        objects.append(MapObject(f"course{k}", kind, x, y, yaw + rng.uniform(-1, 1), None))
+    return dataclasses.replace(tmap, name=f"{tmap.name}+course{seed}", objects=tuple(objects))
 
 
 def stack_routes(tmaps: Sequence[TileMap], routes: Sequence[Sequence[Move]], road: RoadSpec = ROAD):

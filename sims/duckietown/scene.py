@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -21,10 +21,11 @@ import numpy as np
 from sims.duckietown.labels import DUCKIE, DUCKIEBOT, OBSTACLE, SIGN
 from sims.duckietown.maps import TileMap
 from sims.duckietown.road import ROAD, RoadSpec, floor_tags, paint_at, tile_grid
-from sims.indoor.floorplan import FREE, FloorPlan
-from sims.indoor.mjcf import RobotSpec
-from sims.indoor.scene import Scene, SceneConfig
 from sims.render.geoms import PATTERN_CHECKER, PATTERN_HBANDS, PATTERN_NONE, PATTERN_VSTRIPES
+
+if TYPE_CHECKING:  # the MJX world's types; imported where used, so the camera needs no MuJoCo
+    from sims.indoor.mjcf import RobotSpec
+    from sims.indoor.scene import Scene
 
 __all__ = [
     "DEFAULT_HEIGHT",
@@ -88,6 +89,8 @@ class DuckiebotSpec:
 
     def robot_spec(self) -> RobotSpec:
         """The indoor robot build for this Duckiebot."""
+        from sims.indoor.mjcf import RobotSpec
+
         length, width, _ = self.body
         return RobotSpec(
             radius=self.collision_radius,
@@ -409,6 +412,9 @@ def build_scene(
 ) -> DuckietownScene:
     """Paints the road and builds the objects of ``tmap`` for the MJX world (spheres become
     cylinders there, patterns plain colours)."""
+    from sims.indoor.floorplan import FREE, FloorPlan
+    from sims.indoor.scene import Scene, SceneConfig
+
     rgbp, label, texel = paint_road(tmap, road)
     boxes, box_yaw, box_rgb, box_label = [], [], [], []
     cyls, cyl_rgb, cyl_label = [], [], []
