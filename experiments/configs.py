@@ -4,8 +4,14 @@ from __future__ import annotations
 
 import dataclasses
 
+from experiments.duckieformer_world import DriveSpec, PoseSampling
+from o4a_jax.augment import AugmentConfig
+from o4a_jax.dino import DinoConfig
+from o4a_jax.duckieformer.segmentation import SegmenterConfig, SegTrainConfig
 from o4a_jax.navigate import NavigationConfig
 from o4a_jax.nets import BackboneConfig, HeadsConfig
+from o4a_jax.nets.patch_cnn import PatchCNNConfig
+from o4a_jax.nets.vit import ViTConfig
 from o4a_jax.pipeline import O4AConfig
 from o4a_jax.train import FitConfig, GeodesicConfig, LocalConfig, OptimConfig
 from sims.maze.explore import ExploreConfig
@@ -55,6 +61,26 @@ def maze_paper() -> MazeExperiment:
         episodes=500,
         max_steps=250,
     )
+
+
+def maze_fast() -> MazeExperiment:
+    """The paper preset's networks on a short schedule (one GPU).
+
+    Each stage is one ``lax.scan`` (no host round trip inside a stage); h + f-dagger 4k steps at
+    batch 256 in bfloat16, f 4k, p+ 3k; ``experiments.maze_sweep`` showed 1k-2k local steps fail.
+
+    Command: ``o4a maze --preset fast --seeds 0 1 2`` (one GPU).
+    Measured on one H200 (``experiments/results/maze_fast.md``): SR 0.998 +- 0.003, SPL 0.980 +-
+    0.009 over 3 seeds (room 0.982 on seed 2); 243 s for 3 seeds, compilation included.
+    """
+    paper = maze_paper()
+    o4a = dataclasses.replace(
+        paper.o4a,
+        local_fit=FitConfig(4_000, 4_000, 4_000, 4_000),
+        dynamics_fit=FitConfig(4_000, 4_000, 4_000, 4_000),
+        geodesic_fit=FitConfig(3_000, 3_000, 0, 3_000),
+    )
+    return dataclasses.replace(paper, o4a=o4a)
 
 
 def maze_quick() -> MazeExperiment:
@@ -127,4 +153,311 @@ def maze_learning_test() -> MazeExperiment:
     )
 
 
-MAZE_PRESETS = {"quick": maze_quick, "paper": maze_paper, "tiny": maze_tiny}
+MAZE_PRESETS = {"quick": maze_quick, "paper": maze_paper, "fast": maze_fast, "tiny": maze_tiny}
+
+
+# ---------------------------------------------------------------------------------------------
+# Duckie-Former (thesis chapter 3): Tables 3.1-3.3, Fig. 3.4.
+
+
+@dataclasses.dataclass(frozen=True)
+class DuckieFormerModel:
+    """One segmenter of the tables.
+
+    Attributes:
+      segmenter: backbone + head (the ViT's truncation sets the row's ``vit{b}`` name).
+      pretraining: "dino" (the backbone from ``o4a duckieformer pretrain``) or "none".
+      finetune: after the head, fine-tune everything (thesis: the Table 3.1 models are).
+      seeds: training seeds of this model (None: the experiment's).
+    """
+
+    segmenter: SegmenterConfig
+    pretraining: str = "dino"
+    finetune: bool = True
+    seeds: tuple[int, ...] | None = None
+
+    def __post_init__(self):
+        if self.pretraining not in ("dino", "none"):
+            raise ValueError(f"pretraining must be 'dino' or 'none', got {self.pretraining!r}")
+        if self.pretraining == "dino" and self.segmenter.backbone != "vit":
+            raise ValueError(
+                "DINO pretraining is for the ViT backbone (the CNNs train from scratch)"
+            )
+
+    @property
+    def tag(self) -> str:
+        return f"{self.segmenter.name}_{self.pretraining}"
+
+
+@dataclasses.dataclass(frozen=True)
+class DuckieFormerExperiment:
+    """Chapter 3 end to end: DINO pretraining on rendered frames, patch segmentation, driving.
+
+    Attributes:
+      maps: Duckietown maps the frames come from (random poses on their roads).
+      train_hw: (height, width) of the training frames.
+      labelled: labelled frames (train, val, test) (thesis: 70 / 15 / 15).
+      unlabelled: frames for DINO.
+      poses: the pose distribution of the frames.
+      dino: DINO's settings (its ``vit`` is every ViT row's backbone, truncated per row).
+      dino_fit: DINO's training rhythm (``num_steps`` must equal ``dino.num_steps``).
+      pretrain_budget_s: stop DINO after this many seconds (keeping the last checkpoint);
+        None: run all steps.
+      models: the segmenters to train and evaluate.
+      augment: the training augmentations (None: none).
+      head: the head-only phase (Adam 1e-3).
+      head_fit: its rhythm (eval_every: validation for the best balanced accuracy).
+      finetune: the fine-tuning phase (AdamW 1e-4).
+      finetune_fit: its rhythm.
+      seeds: training seeds (each model is trained once per seed).
+      curve_sizes: training-set sizes of the mIoU curve (the first model, first seed); ().
+      depth_sweep: ViT depths b of Fig. 3.4 (head only, with and without augmentations,
+        DINO and random init, every seed); ().
+      sweep_finetune: depths of Fig. 3.4's fine-tuned series (augmentations, DINO); ().
+      eval_hws: (height, width) the test split is rendered and scored at.
+      bench_hws: (height, width) of the throughput benchmark.
+      bench_batch: images per call in the speed columns of ``eval``.
+      bench_batches: images per call at each of ``bench_hws`` in ``bench`` (() : bench_batch).
+      bench_dtype: compute dtype of the benchmark on GPU ("bfloat16" with cuDNN attention).
+      drives: closed-loop runs (map, task, laps).
+      drive_models: (model tag, (height, width)) pairs to drive.
+      drive_baselines: controllers driven beside them at the same resolutions ("oracle": the
+        exact patch labels; "hsv": the classic Duckietown stack, lane following only).
+      seed: seed of the data and of pretraining.
+    """
+
+    maps: tuple[str, ...] = ("loop_empty", "small_loop", "loop_obstacles")
+    train_hw: tuple[int, int] = (480, 640)
+    labelled: tuple[int, int, int] = (70, 15, 15)
+    unlabelled: int = 4096
+    poses: PoseSampling = PoseSampling()
+    dino: DinoConfig = DinoConfig()
+    dino_fit: FitConfig = FitConfig(10_000, 500, 0, 500)
+    pretrain_budget_s: float | None = None
+    models: tuple[DuckieFormerModel, ...] = ()
+    augment: AugmentConfig | None = AugmentConfig()
+    head: SegTrainConfig = SegTrainConfig.head_only()
+    head_fit: FitConfig = FitConfig(14_000, 700, 700, 0)
+    finetune: SegTrainConfig = SegTrainConfig.fine_tuning()
+    finetune_fit: FitConfig = FitConfig(14_000, 700, 700, 0)
+    seeds: tuple[int, ...] = (0, 1, 2)
+    curve_sizes: tuple[int, ...] = ()
+    depth_sweep: tuple[int, ...] = ()
+    sweep_finetune: tuple[int, ...] = ()
+    eval_hws: tuple[tuple[int, int], ...] = ((240, 320), (480, 640), (960, 1280))
+    bench_hws: tuple[tuple[int, int], ...] = ((240, 240), (480, 480), (960, 960))
+    bench_batch: int = 1
+    bench_batches: tuple[int, ...] = ()
+    bench_dtype: str = "float32"
+    drives: tuple[DriveSpec, ...] = ()
+    drive_models: tuple[tuple[str, tuple[int, int]], ...] = ()
+    drive_baselines: tuple[str, ...] = ("oracle", "hsv")
+    seed: int = 0
+
+    def __post_init__(self):
+        if self.dino_fit.num_steps != self.dino.num_steps:
+            raise ValueError("dino_fit.num_steps must equal dino.num_steps (the schedules)")
+        if self.bench_batches and len(self.bench_batches) != len(self.bench_hws):
+            raise ValueError("bench_batches needs one batch size per bench_hws entry")
+        if min(self.labelled) < 1:
+            raise ValueError(f"labelled (train, val, test) must all be >= 1, got {self.labelled}")
+        tags = [m.tag for m in self.models]
+        if len(set(tags)) != len(tags):
+            raise ValueError(f"two models share a tag: {tags}")
+        if set(self.drive_baselines) - {"oracle", "hsv"}:
+            raise ValueError(
+                f"drive_baselines must be 'oracle' / 'hsv', got {self.drive_baselines}"
+            )
+        for tag, _ in self.drive_models:
+            if tag not in tags:
+                raise ValueError(f"drive model {tag!r} is not among the models {tags}")
+
+    def model(self, tag: str) -> DuckieFormerModel:
+        for m in self.models:
+            if m.tag == tag:
+                return m
+        raise ValueError(f"no model {tag!r} (models: {[m.tag for m in self.models]})")
+
+
+def _df_vit(vit: ViTConfig, blocks: int) -> SegmenterConfig:
+    return SegmenterConfig(vit=dataclasses.replace(vit, blocks=blocks))
+
+
+def duckieformer_quick() -> DuckieFormerExperiment:
+    """The whole chapter on a 2-core CPU: a 3-block ViT (width 96) pretrained with DINO (300
+    steps of 16 frames) on 600 rendered 96x128 frames; the 1- and 3-block heads trained and
+    fine-tuned on 70 labelled frames (3 seeds), beside the 3-block ViT from random init (3
+    seeds) and both CNN baselines (width 16, 1 seed); the mIoU curve over 10-200 labelled
+    frames; scores at 48x64 / 96x128 / 192x256 (the 240p / 480p / 960p ladder at a fifth);
+    the 1-block ViT, the oracle mask and the HSV stack driving small_loop (1 outer + 1 inner
+    loop).
+
+    Command: ``o4a duckieformer all --preset quick --out runs/df_quick`` (or the stages
+    ``pretrain``, ``train``, ``eval``, ``drive`` in turn).
+    Runtime and expected metrics: README (measured on a shared 2-core CPU).
+    """
+    vit = ViTConfig(width=96, depth=3, num_heads=3, pos_grid=(8, 8), query_chunk=256)
+    dino = DinoConfig(
+        vit=vit,
+        out_dim=256,
+        hidden_dim=256,
+        bottleneck_dim=64,
+        global_size=64,
+        local_size=32,
+        num_local=2,
+        global_scale=(0.4, 1.0),
+        local_scale=(0.1, 0.4),
+        batch_size=16,
+        num_steps=300,
+        learning_rate=8e-3,  # peak 5e-4 at batch 16
+        warmup_steps=30,
+        weight_decay=0.04,
+        weight_decay_end=0.1,
+        warmup_teacher_temp=0.02,
+        teacher_temp=0.02,
+        momentum_teacher=0.996,
+        freeze_last_layer_steps=15,
+    )
+    cnn = PatchCNNConfig(width=16, groups=8)
+    models = (
+        DuckieFormerModel(_df_vit(vit, 1), "dino"),
+        DuckieFormerModel(_df_vit(vit, 3), "dino"),
+        DuckieFormerModel(_df_vit(vit, 3), "none"),
+        DuckieFormerModel(SegmenterConfig(backbone="cnn", cnn=cnn), "none", seeds=(0,)),
+        DuckieFormerModel(
+            SegmenterConfig(backbone="cnn", cnn=dataclasses.replace(cnn, name="cnn32t")),
+            "none",
+            seeds=(0,),
+        ),
+    )
+    return DuckieFormerExperiment(
+        train_hw=(96, 128),
+        unlabelled=600,
+        dino=dino,
+        dino_fit=FitConfig(300, 50, 0, 100),
+        models=models,
+        head=SegTrainConfig.head_only(batch_size=8),
+        head_fit=FitConfig(300, 100, 100, 0),
+        finetune=SegTrainConfig.fine_tuning(batch_size=8),
+        finetune_fit=FitConfig(200, 100, 100, 0),
+        seeds=(0, 1, 2),
+        curve_sizes=(10, 30, 70, 200),
+        eval_hws=((48, 64), (96, 128), (192, 256)),
+        bench_hws=((48, 64), (96, 128), (192, 256)),
+        bench_batch=8,
+        drives=(DriveSpec("small_loop", "lane_following", 1, 1, 1),),
+        drive_models=(("vit1_dino", (96, 128)),),
+    )
+
+
+def duckieformer_tiny() -> DuckieFormerExperiment:
+    """For tests: every stage in seconds (24x32 frames, a 1-block width-32 ViT)."""
+    vit = ViTConfig.named("vit_nano8", depth=1, pos_grid=(2, 2), query_chunk=1024)
+    dino = DinoConfig(
+        vit=vit,
+        out_dim=32,
+        hidden_dim=32,
+        bottleneck_dim=16,
+        global_size=16,
+        local_size=8,
+        num_local=1,
+        batch_size=4,
+        num_steps=4,
+        warmup_steps=1,
+    )
+    return DuckieFormerExperiment(
+        maps=("small_loop",),
+        train_hw=(24, 32),
+        labelled=(6, 3, 3),
+        unlabelled=16,
+        poses=PoseSampling(batch=8),
+        dino=dino,
+        dino_fit=FitConfig(4, 2, 0, 0),
+        models=(DuckieFormerModel(_df_vit(vit, 1), "dino"),),
+        head=SegTrainConfig.head_only(batch_size=2),
+        head_fit=FitConfig(4, 2, 2, 0),
+        finetune=SegTrainConfig.fine_tuning(batch_size=2),
+        finetune_fit=FitConfig(2, 2, 2, 0),
+        seeds=(0,),
+        curve_sizes=(3, 6),
+        depth_sweep=(1,),
+        sweep_finetune=(1,),
+        eval_hws=((24, 32),),
+        bench_hws=((24, 32),),
+        bench_batch=2,
+        drives=(DriveSpec("small_loop", "lane_following", 1, 0, 1, max_steps=6),),
+        drive_models=(("vit1_dino", (24, 32)),),
+        drive_baselines=(),
+    )
+
+
+def duckieformer_paper() -> DuckieFormerExperiment:
+    """The thesis's chapter at its scale, for one H100: ViT-S/8 pretrained with DINO on 4,096
+    rendered 480p frames (bfloat16, fused attention; stopped at 6 minutes), heads and
+    fine-tuning at 480p (batch 8 x 1,750 steps = the thesis's 200 epochs of 70 frames, each
+    phase), Table 3.1 rows at 240p / 480p / 960p (4:3) and speed at 240 / 480 / 960 px square,
+    Fig. 3.4's sweep b = 1..12, the labelled-frames curve 10..1,000, Tables 3.2 / 3.3 laps.
+
+    Commands: one stage (or ``--only`` a few models) per GPU call, each under 9 minutes;
+    README lists them. Expected (thesis): the 3-block ViT at 480p mIoU 0.86 / mAcc 0.90; the
+    1-block ViT at 240p batched >= 20,000 images/s on one H100.
+    """
+    vit = ViTConfig(dtype="bfloat16", attention="fused")
+    dino = DinoConfig(
+        vit=vit,
+        batch_size=64,
+        num_steps=1500,
+        warmup_steps=150,
+        warmup_teacher_temp=0.04,
+        teacher_temp=0.07,
+        warmup_teacher_temp_steps=300,
+        freeze_last_layer_steps=150,
+    )
+    seg_vit = dataclasses.replace(vit, dtype="float32", attention="chunked")
+    models = (
+        DuckieFormerModel(_df_vit(seg_vit, 1), "dino"),
+        DuckieFormerModel(_df_vit(seg_vit, 3), "dino"),
+        DuckieFormerModel(_df_vit(seg_vit, 3), "none"),
+        DuckieFormerModel(SegmenterConfig(backbone="cnn", cnn=PatchCNNConfig("cnn24")), "none"),
+        DuckieFormerModel(SegmenterConfig(backbone="cnn", cnn=PatchCNNConfig("cnn32t")), "none"),
+    )
+    lane = dict(outer_loops=2, inner_loops=3, robots=1)
+    return DuckieFormerExperiment(
+        train_hw=(480, 640),
+        unlabelled=4096,
+        dino=dino,
+        dino_fit=FitConfig(1500, 50, 0, 250),
+        pretrain_budget_s=360.0,
+        models=models,
+        head=SegTrainConfig.head_only(batch_size=8),
+        head_fit=FitConfig(1750, 175, 175, 0),
+        finetune=SegTrainConfig.fine_tuning(batch_size=8),
+        finetune_fit=FitConfig(1750, 175, 175, 0),
+        seeds=(0, 1, 2),
+        curve_sizes=(10, 30, 70, 100, 300, 1000),
+        depth_sweep=tuple(range(1, 13)),
+        sweep_finetune=(1, 2, 3, 4),
+        eval_hws=((240, 320), (480, 640), (960, 1280)),
+        bench_hws=((240, 240), (480, 480), (960, 960)),
+        bench_batch=64,
+        bench_batches=(1024, 256, 32),
+        bench_dtype="bfloat16",
+        drives=(
+            DriveSpec("loop_empty", "lane_following", **lane),
+            DriveSpec("small_loop", "lane_following", **lane),
+            DriveSpec("loop_obstacles", "obstacle_avoidance", **lane),
+        ),
+        drive_models=(
+            ("vit1_dino", (240, 320)),
+            ("vit1_dino", (480, 640)),
+            ("vit3_dino", (240, 320)),
+            ("vit3_dino", (480, 640)),
+        ),
+    )
+
+
+DUCKIEFORMER_PRESETS = {
+    "quick": duckieformer_quick,
+    "paper": duckieformer_paper,
+    "tiny": duckieformer_tiny,
+}

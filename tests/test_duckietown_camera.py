@@ -207,15 +207,22 @@ def test_realistic_looks_are_seeded_and_keep_labels(obstacles):
 
 
 def test_labelled_frames_at_random_poses():
-    sample = frame_sampler(["small_loop", "loop_obstacles"], (24, 32), realistic=True, cull=8)
-    rgb, label = sample(jax.random.key(0), 4)
+    maps = ("small_loop", "loop_obstacles")
+    sample = frame_sampler(maps, (24, 32), realistic=True, cull=8, poses=True)
+    rgb, label, pose, which = sample(jax.random.key(0), 4)
     assert rgb.shape == (4, 24, 32, 3) and rgb.dtype == jnp.uint8
     assert label.shape == (4, 24, 32) and label.dtype == jnp.int32
     assert int(jnp.max(label)) <= OBSTACLE and bool(jnp.any(label == WHITE))
-    again, _ = sample(jax.random.key(0), 4)
-    other, _ = sample(jax.random.key(1), 4)
+    again = sample(jax.random.key(0), 4)[0]
+    other = sample(jax.random.key(1), 4)[0]
     np.testing.assert_array_equal(np.asarray(rgb), np.asarray(again))
     assert not np.array_equal(np.asarray(rgb), np.asarray(other))
+    # each frame's pose lies on the road of its map
+    assert pose.shape == (4, 3) and which.dtype == jnp.int32
+    for (x, y, _), m in zip(np.asarray(pose), np.asarray(which), strict=True):
+        tmap = load_map(maps[m])
+        row, col = tmap.tile_of(float(x), float(y))
+        assert tmap.kinds[row][col] in ROAD_KINDS
 
 
 def test_the_official_collection_renders():

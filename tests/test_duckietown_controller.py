@@ -135,3 +135,10 @@ def test_lane_filter_follows_its_votes():
     moved = state.replace(command=jnp.array([0.25, 2.0]))
     out = jax.jit(lambda s: update(predict(s, config), jnp.zeros((nd, nphi)), config))(moved)
     assert float(estimate(out, config)[1]) > 0.0  # turning left moves phi up
+
+
+def test_the_segmenter_predicts_the_worlds_classes():
+    from o4a_jax.duckieformer.segmentation import SegmenterConfig
+    from sims.duckietown.labels import NUM_CLASSES
+
+    assert SegmenterConfig().num_classes == NUM_CLASSES

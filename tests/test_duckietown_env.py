@@ -18,12 +18,12 @@ def _mjx_allows_rank_promotion():
 
 def test_mjx_world_draws_the_lanes_it_is_put_on():
     env = DuckietownEnv("small_loop", DuckietownConfig(height=24, width=32))
-    params = env.default_params()
+    world, params = env.world, env.params
 
     @jax.jit
     def frame(progress):
-        state = env.lane_start(jax.random.key(0), params, progress, 1.0)
-        return env.camera(state), state.pipeline_state.data.qpos
+        state = env.lane_start(progress, 1.0)
+        return world.camera(state, params), world.pose(state, params)
 
     shot, qpos = frame(jnp.float32(1.5))
     label = np.asarray(shot.label)

@@ -1,6 +1,6 @@
 """Networks as pure ``(init, apply)`` pairs (see :class:`o4a_jax.nets.common.Network`)."""
 
-from o4a_jax.nets.backbone import BackboneConfig, ConvBackbone, make_backbone
+from o4a_jax.nets.backbone import BackboneConfig, ConvBackbone, make_backbone, resolve_conv_impl
 from o4a_jax.nets.common import MLP, Network
 from o4a_jax.nets.heads import (
     ForwardDynamics,
@@ -11,6 +11,7 @@ from o4a_jax.nets.heads import (
     make_geodesic_regressor,
     make_locomotion_head,
 )
+from o4a_jax.nets.resnet import ResNetBackbone, ResNetConfig, make_resnet_backbone
 
 __all__ = [
     "MLP",
@@ -21,8 +22,12 @@ __all__ = [
     "HeadsConfig",
     "LocomotionHead",
     "Network",
+    "ResNetBackbone",
+    "ResNetConfig",
     "make_backbone",
     "make_forward_dynamics",
     "make_geodesic_regressor",
     "make_locomotion_head",
+    "make_resnet_backbone",
+    "resolve_conv_impl",
 ]

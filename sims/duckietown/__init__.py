@@ -10,8 +10,10 @@ intersections and closed-loop evaluation.
 - ``routes``: the lane graph, closed routes, the lane frame;
 - ``evaluate``: lane following / obstacle avoidance tables as one vmapped rollout;
 - ``frames``: batches of labelled frames at random on-road poses (segmentation data);
-- ``env``: the MJX world (``DuckietownEnv``); imported on first use, so the pure-JAX camera and
-  evaluation work without MuJoCo.
+- ``env``: the MJX world (``DuckietownWorld``, the World contract of ``sims/world.py`` over the
+  indoor robot's physics; ``make_duckietown`` stacks maps, ``DuckietownEnv`` bundles one map's
+  world, params and lanes); imported on first use, so the pure-JAX camera and evaluation work
+  without MuJoCo.
 """
 
 from sims.duckietown.camera import RESOLUTIONS, CameraConfig, Shot, image_size, render_frame
@@ -33,7 +35,15 @@ from sims.duckietown.routes import Route, closed_route, default_routes
 from sims.duckietown.scene import DuckiebotSpec
 from sims.duckietown.town import Town, build_town, stack_towns
 
-_ENV_NAMES = ("CameraFrame", "DuckietownConfig", "DuckietownEnv", "duckiebot_camera")
+_ENV_NAMES = (
+    "CameraFrame",
+    "DuckietownConfig",
+    "DuckietownEnv",
+    "DuckietownWorld",
+    "DuckietownWorld",
+    "duckiebot_camera",
+    "make_duckietown",
+)
 
 
 def __getattr__(name):
@@ -55,6 +65,7 @@ __all__ = [
     "DuckiebotSpec",
     "DuckietownConfig",
     "DuckietownEnv",
+    "DuckietownWorld",
     "MapError",
     "MapObject",
     "MapWarning",
@@ -71,6 +82,7 @@ __all__ = [
     "image_size",
     "label_colours",
     "load_map",
+    "make_duckietown",
     "map_names",
     "parse_map",
     "render_frame",

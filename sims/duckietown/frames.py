@@ -57,8 +57,10 @@ def frame_sampler(
     batch: int = 64,
     dt: float = 0.05,
     cull: int = 32,
+    poses: bool = False,
 ):
-    """A jitted ``sample(key, num) -> (rgb (num, H, W, 3) uint8, label (num, H, W) int32)``.
+    """A jitted ``sample(key, num) -> (rgb (num, H, W, 3) uint8, label (num, H, W) int32)``,
+    with ``poses``: ``(rgb, label, pose (num, 3) float32 (x, y, yaw), map (num,) int32)``.
 
     Args:
       maps: map names, YAML paths or TileMaps (every one needs a road).
@@ -71,6 +73,7 @@ def frame_sampler(
       dt: the control period the motion blur spans, seconds.
       cull: rays meet only the ``cull`` nearest geoms of each type in front of the camera
         (``CameraConfig.cull``; 0: all, exact on any map but slow on the biggest).
+      poses: also return each frame's camera pose and the index of its map in ``maps``.
     """
     tmaps = [_as_map(m) for m in maps]
     moves = [lane_moves(t) for t in tmaps]
@@ -114,7 +117,9 @@ def frame_sampler(
         shot = render_frame(
             town, look_one, pose, k_frame, camera, road, prev if realistic else None
         )
-        return shot.rgb, shot.label
+        return (
+            (shot.rgb, shot.label, pose, m.astype(jnp.int32)) if poses else (shot.rgb, shot.label)
+        )
 
     def sample(key: jax.Array, num: int):
         keys = jax.random.split(key, num)
