@@ -30,12 +30,14 @@ CONTROLLERS = ("oracle", "oracle_pixels", "hsv")
 TASKS = ("lane_following", "obstacle_avoidance")
 
 # Eq. 3.2.2 settings. "authors": the authors' ROS node (REFERENCE.md). "tuned": chosen by
-# ``o4a duckietown tune`` on maps other than the evaluation ones (experiments/results/
-# duckietown_tune.{json,md} records the search, its maps and its scores).
+# ``o4a duckietown tune`` on TUNE_MAPS, none of them an evaluation map or a copy of one
+# (experiments/results/duckietown_tune_{task}.{json,md} record the search, its maps, scores and
+# command); a task without a tuning record keeps the authors' settings.
 STEERING = {
     "authors": {"lane_following": {}, "obstacle_avoidance": {}},
+    "tuned": {"lane_following": {"gamma": 10.0}, "obstacle_avoidance": {}},
 }
-DEFAULT_STEERING = "authors"
+DEFAULT_STEERING = "tuned"
 
 # maps the controller is tuned on: loops of the collection whose layouts are not those of the
 # evaluation maps (loop_empty / loop_obstacles share one layout, small_loop another; their
@@ -187,16 +189,18 @@ def result_rows(summaries, resolution: str, extra: dict) -> list[dict]:
 
 def table_md(rows: list[dict]) -> str:
     """The infraction table, Tables 3.2 / 3.3 layout (one line per lane)."""
+    runs = all("run" in r for r in rows) and rows
     lines = [
-        "| controller | task | map | images | input | lane | loops | minor | major |",
-        "|---|---|---|---|---|---|---:|---:|---:|",
+        "| controller | task | map | images | input | lane | loops | minor | major |"
+        + (" run |" if runs else ""),
+        "|---|---|---|---|---|---|---:|---:|---:|" + ("---:|" if runs else ""),
     ]
     for r in rows:
         for lane in r["lanes"]:
             lines.append(
                 f"| {r['controller']} | {r['task']} | {r['map']} | {r['images']} | "
                 f"{r['resolution']} {r['lens']} | {lane['lane']} | {lane['loops']:g} | "
-                f"{lane['minor']} | {lane['major']} |"
+                f"{lane['minor']} | {lane['major']} |" + (f" {r['run']} |" if runs else "")
             )
     return "\n".join(lines)
 
@@ -316,13 +320,26 @@ def drive_command(args) -> int:
 
 
 def main_table_groups(args, tmaps):
-    """Every row of the main table: oracle and hsv, flat and realistic images, both tasks."""
+    """The main table's rows: ``--controllers`` (oracle, hsv) x ``--images`` (flat, realistic)
+    x both tasks on their maps."""
     names = [t.name for t in tmaps]
+    controllers = args.controllers.split(",")
+    images = args.images.split(",")
+    for c in controllers:
+        if c not in ("oracle", "hsv"):
+            raise ValueError(f"--controllers takes oracle and / or hsv, got {c!r}")
+    for i in images:
+        if i not in ("flat", "realistic"):
+            raise ValueError(f"--images takes flat and / or realistic, got {i!r}")
     groups = []
     for task, maps in MAIN_TABLE.items():
         idx = tuple(names.index(m) for m in maps)
         for controller, res in (("oracle", args.res), ("hsv", args.hsv_res)):
+            if controller not in controllers:
+                continue
             for realistic in (False, True):
+                if ("realistic" if realistic else "flat") not in images:
+                    continue
                 lens = "duckiebot" if realistic else "pinhole"
                 groups.append(
                     driving_group(
@@ -389,22 +406,50 @@ def table_command(args) -> int:
         res = args.hsv_res if group.name == "hsv" else args.res
         rows += result_rows([(group, 0, lanes)], res, {})
     meta = _provenance(_argv_tail(), wall, cpu, steps, compile_s)
-    meta["robots"] = sum(len(lane["lanes"]) * config.robots for lane in rows)
-    doc = {"rows": rows, "skipped": skipped, **meta}
+    meta.update(robots_per_lane=config.robots, laps=list(config.loops), dt=config.dt)
+    meta["robots"] = sum(len(row["lanes"]) * config.robots for row in rows)
     out = Path(args.out)
     name = "duckietown_drive" if args.preset == "main" else "duckietown_all_maps"
-    md = _table_doc(args.preset, rows, skipped, meta, config)
+    doc = merge_runs(None, rows, skipped, meta)
+    md = _table_doc(args.preset, doc)
     write_text_atomic(out / "results.json", json.dumps(doc, indent=2) + "\n")
     write_text_atomic(out / "results.md", md)
     print(md)
     if args.commit_results:
-        write_text_atomic(RESULTS / f"{name}.json", json.dumps(doc, indent=2) + "\n")
-        write_text_atomic(RESULTS / f"{name}.md", md)
-        print(f"recorded in {RESULTS / name}.json / .md")
+        path = RESULTS / f"{name}.json"
+        old = json.loads(path.read_text()) if path.is_file() else None
+        doc = merge_runs(old, rows, skipped, meta)
+        write_text_atomic(path, json.dumps(doc, indent=2) + "\n")
+        write_text_atomic(RESULTS / f"{name}.md", _table_doc(args.preset, doc))
+        print(f"recorded in {RESULTS / name}.json / .md ({len(doc['runs'])} run(s))")
     return 0
 
 
-def _table_doc(preset, rows, skipped, meta, config) -> str:
+ROW_KEY = ("controller", "task", "map", "images", "resolution", "lens")
+
+
+def merge_runs(old: dict | None, rows: list[dict], skipped: list[dict], meta: dict) -> dict:
+    """A committed table with this run's rows in place of the same rows (by ``ROW_KEY``) of
+    earlier runs, so a table can be filled by several runs (CPU and GPU, groups of maps). Every
+    row names its run, an index into ``runs`` (command, commit, device, times); a table of the
+    older layout (no ``runs``) is replaced."""
+    kept, runs = [], []
+    if old and "runs" in old:
+        new = {tuple(r[k] for k in ROW_KEY) for r in rows}
+        kept = [r for r in old["rows"] if tuple(r[k] for k in ROW_KEY) not in new]
+        used = sorted({r["run"] for r in kept})
+        runs = [old["runs"][i] for i in used]
+        kept = [{**r, "run": used.index(r["run"])} for r in kept]
+    rows = kept + [{**r, "run": len(runs)} for r in rows]
+    runs.append(meta)
+    driven = {r["map"] for r in rows}
+    earlier = old.get("skipped", []) if old and "runs" in old else []
+    by_map = {s["map"]: s for s in [*earlier, *skipped]}
+    skipped = [by_map[m] for m in sorted(by_map) if m not in driven]
+    return {"rows": rows, "skipped": skipped, "runs": runs}
+
+
+def _table_doc(preset: str, doc: dict) -> str:
     title = (
         "Duckietown closed-loop driving"
         if preset == "main"
@@ -418,20 +463,25 @@ def _table_doc(preset, rows, skipped, meta, config) -> str:
         "the wrong way (the robot is then put back on its lane). Outer / inner: a loop's",
         "counter-clockwise / clockwise lane; route / reverse: a closed route through",
         "intersections (random turns, seed in the command) and the same route driven backwards.",
-        f"Each lane: {config.robots} robots, {config.loops[0]} laps on the first lane and",
-        f"{config.loops[1]} on the second each; loops = laps completed, summed over robots.",
+        "Loops = laps completed, summed over a lane's robots; the run column names the run below",
+        "(robots per lane, laps on the first / second lane, times, device, command, commit).",
         "",
-        table_md(rows),
+        table_md(doc["rows"]),
         "",
-        f"All rows in one vmapped rollout of {meta['steps']} control periods "
-        f"({config.dt} s): {meta['wall_s']} s wall clock, {meta['cpu_s']} s CPU time "
-        f"(compile {meta['compile_s']} s), on {meta['device']} ({meta['cpu_model']}).",
-        "",
-        f"Command: `{meta['command']}` at commit {meta['git_commit']}.",
     ]
-    if skipped:
+    for i, run in enumerate(doc["runs"]):
+        lines.append(
+            f"- run {i}: {run['robots_per_lane']} robot(s) a lane, laps {tuple(run['laps'])}, "
+            f"one vmapped rollout of {run['steps']} control periods ({run['dt']} s): "
+            f"{run['wall_s']} s wall clock, {run['cpu_s']} s CPU time (compile "
+            f"{run['compile_s']} s) on {run['device']} ({run['cpu_model']}); "
+            f"`{run['command']}` at commit {run['git_commit']}."
+        )
+    if doc["skipped"]:
         lines += ["", "Maps without a closed route (not driven):", ""]
-        lines += [f"- {s['map']}: {s['reason']}" for s in skipped]
+        for s in doc["skipped"]:  # a MapError's reason names its map
+            named = s["reason"].startswith(s["map"])
+            lines.append(f"- {s['reason'] if named else s['map'] + ': ' + s['reason']}")
     return "\n".join(lines) + "\n"
 
 
@@ -623,6 +673,8 @@ def add_parser(subparsers) -> None:
     driving(t)
     t.add_argument("--hsv-res", default="480p", help="the HSV baseline's input (thesis: 480p)")
     t.add_argument("--maps", nargs="*", default=None, help="all_maps: these instead of all")
+    t.add_argument("--controllers", default="oracle,hsv", help="main: oracle and / or hsv")
+    t.add_argument("--images", default="flat,realistic", help="main: flat and / or realistic")
     t.add_argument("--commit-results", action="store_true", help="also write experiments/results")
     t.set_defaults(func=table_command)
 

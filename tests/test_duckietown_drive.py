@@ -110,8 +110,17 @@ def test_the_commands_write_their_files(tmp_path, capsys):
         main(["duckietown", "drive", "--map", "small_loop", "--controller", "magic", "--out", "x"])
 
 
+STEERING_RECORD = "experiments/results/duckietown_tune_lane_following.json"
+
+
 def test_tune_scores_a_grid_and_refuses_evaluation_maps(tmp_path):
-    from experiments.duckietown import parse_grid
+    from experiments.duckietown import STEERING, parse_grid, steering
+
+    # the tuned preset is the tuning record's winner, the authors' settings elsewhere
+    record = json.loads((MAPS_DIR.parents[2] / STEERING_RECORD).read_text())["candidates"][0]
+    assert steering("lane_following", "tuned").gamma == record["gamma"]
+    assert steering("obstacle_avoidance", "tuned") == steering("obstacle_avoidance", "authors")
+    assert STEERING["authors"]["lane_following"] == {}
 
     assert parse_grid(["gamma=1,2", "memory=0"]) == {"gamma": [1.0, 2.0], "memory": [0.0]}
     with pytest.raises(ValueError, match="bad --grid entry"):
@@ -132,3 +141,40 @@ def test_tune_scores_a_grid_and_refuses_evaluation_maps(tmp_path):
     assert sorted(c["gamma"] for c in doc["candidates"]) == [0.0, 4.0]
     scores = [c["score"] for c in doc["candidates"]]
     assert scores == sorted(scores)
+
+
+def test_committed_tables_merge_runs_by_row(tmp_path, monkeypatch):
+    from experiments import duckietown as dt
+
+    def row(controller, m, minor):
+        lane = {"lane": "outer", "loops": 1.0, "minor": minor, "major": 0}
+        keys = dict(task="lane_following", images="flat", resolution="240p", lens="pinhole")
+        return {"controller": controller, "map": m, **keys, "lanes": [lane]}
+
+    def meta(cmd):
+        return dict(command=cmd, git_commit="c", device="cpu", cpu_model="x", steps=1,
+                    wall_s=1.0, cpu_s=1.0, compile_s=1.0, robots_per_lane=1, laps=[1, 1],
+                    dt=0.05)  # fmt: skip
+
+    first = dt.merge_runs(None, [row("oracle", "a", 1), row("hsv", "a", 5)], [], meta("one"))
+    skip = [{"map": "b", "reason": "b: no closed route"}]
+    second = dt.merge_runs(first, [row("hsv", "a", 2)], skip, meta("two"))
+    assert [(r["controller"], r["lanes"][0]["minor"], r["run"]) for r in second["rows"]] == [
+        ("oracle", 1, 0),
+        ("hsv", 2, 1),
+    ]
+    assert [r["command"] for r in second["runs"]] == ["one", "two"]
+    third = dt.merge_runs(second, [row("oracle", "a", 0)], [], meta("three"))
+    assert [r["command"] for r in third["runs"]] == ["two", "three"]  # "one" has no row left
+    assert third["skipped"] == skip and dt.table_md(third["rows"]).splitlines()[0].endswith("run |")
+    assert dt.merge_runs({"rows": [row("x", "a", 9)]}, [], [], meta("new"))["rows"] == []
+    # the main table's rows, chosen by controller and images, committed by merging
+    monkeypatch.setattr(dt, "RESULTS", tmp_path)
+    argv = ["duckietown", "table", "--preset", "main", "--controllers", "oracle", "--images"]
+    argv += ["flat", "--res", "48", "--robots", "1", "--steps", "3", "--commit-results"]
+    assert main([*argv, "--out", str(tmp_path / "t")]) == 0
+    doc = json.loads((tmp_path / "duckietown_drive.json").read_text())
+    assert {(r["controller"], r["images"]) for r in doc["rows"]} == {("oracle", "flat")}
+    assert {r["map"] for r in doc["rows"]} == {"loop_empty", "small_loop", "loop_obstacles"}
+    with pytest.raises(ValueError, match="--controllers"):
+        main([*argv[:5], "magic", "--out", str(tmp_path / "u")])
