@@ -32,10 +32,10 @@ TASKS = ("lane_following", "obstacle_avoidance")
 # Eq. 3.2.2 settings. "authors": the authors' ROS node (REFERENCE.md). "tuned": chosen by
 # ``o4a duckietown tune`` on TUNE_MAPS, none of them an evaluation map or a copy of one
 # (experiments/results/duckietown_tune_{task}.{json,md} record the search, its maps, scores and
-# command); a task without a tuning record keeps the authors' settings.
+# command; each task's setting here is its record's winner).
 STEERING = {
     "authors": {"lane_following": {}, "obstacle_avoidance": {}},
-    "tuned": {"lane_following": {"gamma": 10.0}, "obstacle_avoidance": {}},
+    "tuned": {"lane_following": {"gamma": 10.0}, "obstacle_avoidance": {"gamma": 10.0}},
 }
 DEFAULT_STEERING = "tuned"
 

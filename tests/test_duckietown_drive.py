@@ -110,16 +110,14 @@ def test_the_commands_write_their_files(tmp_path, capsys):
         main(["duckietown", "drive", "--map", "small_loop", "--controller", "magic", "--out", "x"])
 
 
-STEERING_RECORD = "experiments/results/duckietown_tune_lane_following.json"
-
-
 def test_tune_scores_a_grid_and_refuses_evaluation_maps(tmp_path):
     from experiments.duckietown import STEERING, parse_grid, steering
 
-    # the tuned preset is the tuning record's winner, the authors' settings elsewhere
-    record = json.loads((MAPS_DIR.parents[2] / STEERING_RECORD).read_text())["candidates"][0]
-    assert steering("lane_following", "tuned").gamma == record["gamma"]
-    assert steering("obstacle_avoidance", "tuned") == steering("obstacle_avoidance", "authors")
+    # the tuned preset is each task's tuning record's winner
+    for task in ("lane_following", "obstacle_avoidance"):
+        path = MAPS_DIR.parents[2] / f"experiments/results/duckietown_tune_{task}.json"
+        record = json.loads(path.read_text())["candidates"][0]
+        assert steering(task, "tuned").gamma == record["gamma"]
     assert STEERING["authors"]["lane_following"] == {}
 
     assert parse_grid(["gamma=1,2", "memory=0"]) == {"gamma": [1.0, 2.0], "memory": [0.0]}
