@@ -113,7 +113,8 @@ def main(argv=None) -> int:
         if out.with_suffix(".json").is_file()
         else []
     )
-    rows = [r for r in old if r["device"] != device]
+    # other devices' rows are kept; rows of the older layout (no images column) are dropped
+    rows = [r for r in old if r["device"] != device and "images" in r]
     maps = args.maps.split(",")
     start = time.perf_counter()
     for images in args.images.split(","):

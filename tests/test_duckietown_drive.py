@@ -176,3 +176,18 @@ def test_committed_tables_merge_runs_by_row(tmp_path, monkeypatch):
     assert {r["map"] for r in doc["rows"]} == {"loop_empty", "small_loop", "loop_obstacles"}
     with pytest.raises(ValueError, match="--controllers"):
         main([*argv[:5], "magic", "--out", str(tmp_path / "u")])
+
+
+def test_render_benchmark_rows_merge_by_device(tmp_path):
+    from experiments import duckietown_bench as bench
+
+    out = tmp_path / "bench"
+    gpu = dict(device="gpu x", images="flat", height=24, width=32, batch=9, command="c")
+    old = [{"device": "other", "batch": 4}, gpu]
+    (tmp_path / "bench.json").write_text(json.dumps({"rows": old}))
+    argv = ["--res", "24", "--batch", "2", "--images", "flat", "--repeats", "1", "--cull", "4"]
+    assert bench.main([*argv, "--device-label", "cpu test", "--out", str(out)]) == 0
+    rows = json.loads((tmp_path / "bench.json").read_text())["rows"]
+    assert [r["device"] for r in rows] == ["gpu x", "cpu test"]  # the older layout is dropped
+    assert rows[1]["frames_per_s"] > 0 and rows[1]["height"] == 24 and rows[1]["labels"]
+    assert "| cpu test |" in (tmp_path / "bench.md").read_text()
