@@ -14,10 +14,10 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 from collections.abc import Callable
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 
@@ -36,57 +36,21 @@ class PoseSampling:
     batch: int = 32
 
 
-def _env(map_name: str, hw: tuple[int, int]):
-    from sims.duckietown import DuckietownConfig, DuckietownEnv
-
-    return DuckietownEnv(map_name, DuckietownConfig(height=hw[0], width=hw[1]))
-
-
-def _mjx_allows_rank_promotion(fn):
-    """MJX and the scene code rely on implicit rank promotion: allow it while ``fn`` runs
-    (traces inside included), whatever the caller's setting."""
-
-    @functools.wraps(fn)
-    def wrapped(*args, **kwargs):
-        with jax.numpy_rank_promotion("allow"):
-            return fn(*args, **kwargs)
-
-    return wrapped
-
-
 @functools.lru_cache(maxsize=16)
 def _frame_renderer(map_name: str, hw: tuple[int, int], sampling: PoseSampling):
-    """A jitted ``key -> (rgb (b, H, W, 3), label (b, H, W), pose (b, 3))`` for one map
-    (built once per map, size and pose distribution, so every split reuses its compile)."""
-    from sims.duckietown import lane_pose
+    """A jitted ``(key, num) -> (rgb (num, H, W, 3), label (num, H, W), pose (num, 3), map)``
+    for one map (built once per map, size and pose distribution, so every split reuses its
+    compile): ``sims.duckietown.frames`` at random poses of the map's lanes, flat colours."""
+    from sims.duckietown.frames import PoseNoise, frame_sampler
 
-    env = _env(map_name, hw)
-    lanes = env.lanes
-    state = env.reset_to(jax.random.key(0), env.default_params(), jnp.zeros(3), jnp.zeros(3))
-
-    @jax.jit
-    def frames(k):
-        k_p, k_d, k_l, k_y = jax.random.split(k, 4)
-        b = sampling.batch
-        progress = jax.random.uniform(k_p, (b,), maxval=lanes.num_tiles)
-        direction = jnp.where(jax.random.bernoulli(k_d, 0.5, (b,)), 1.0, -1.0)
-        lateral = sampling.max_lateral * jax.random.uniform(k_l, (b,), minval=-1, maxval=1)
-        dyaw = jnp.radians(sampling.max_yaw_deg) * jax.random.uniform(
-            k_y, (b,), minval=-1, maxval=1
-        )
-
-        def one(p, d, lat, dy):
-            q = lane_pose(lanes, p, d, lat)
-            q = q.at[2].add(dy)
-            frame = env.camera_at(state, q)
-            return frame.rgb, frame.label, q
-
-        return jax.vmap(one)(progress, direction, lateral, dyaw)
-
-    return frames
+    noise = PoseNoise(
+        max_lateral=sampling.max_lateral, max_heading=math.radians(sampling.max_yaw_deg)
+    )
+    return frame_sampler(
+        [map_name], hw, realistic=False, noise=noise, batch=sampling.batch, poses=True
+    )
 
 
-@_mjx_allows_rank_promotion
 def render_road_frames(
     maps: tuple[str, ...],
     num_frames: int,
@@ -97,7 +61,7 @@ def render_road_frames(
     """Frames from random poses on the road, spread evenly over ``maps``.
 
     Args:
-      maps: map names or YAML paths (each must hold one road loop).
+      maps: map names or YAML paths (any map with a road, intersections included).
       num_frames: frames in all (map i gets every len(maps)-th frame).
       hw: (height, width) of the camera, pixels.
       key: a typed key.
@@ -105,7 +69,7 @@ def render_road_frames(
 
     Returns:
       {"rgb": (N, H, W, 3) uint8, "label": (N, H, W) int32 classes (see
-      ``o4a_jax.duckieformer.controller.CLASS_NAMES``), "pose": (N, 3) float32 (x, y, yaw),
+      ``sims.duckietown.labels.CLASS_NAMES``), "pose": (N, 3) float32 (x, y, yaw),
       "map": (N,) int32 index into ``maps``}, in a shuffled order of maps.
     """
     if not maps:
@@ -122,7 +86,7 @@ def render_road_frames(
         k_map = jax.random.fold_in(key, m)
         for start in range(0, len(rows), sampling.batch):
             sel = rows[start : start + sampling.batch]
-            r, lab, q = render(jax.random.fold_in(k_map, start))
+            r, lab, q, _ = render(jax.random.fold_in(k_map, start), sampling.batch)
             rgb[sel], label[sel], pose[sel] = (np.asarray(x)[: len(sel)] for x in (r, lab, q))
     order = np.random.default_rng(np.asarray(jax.random.key_data(key)).ravel()).permutation(
         num_frames
@@ -140,14 +104,14 @@ class DriveSpec:
     """One closed-loop evaluation.
 
     Attributes:
-      map: the map.
+      map: the map (a name or YAML path; maps with intersections drive a random closed route).
       task: "lane_following" or "obstacle_avoidance".
       outer_loops, inner_loops: laps per robot in each lane (thesis: 2 outer + 3 inner).
       robots: robots per lane.
-      gamma: the potential-field gain of Eq. 3.2.2.
+      gamma: the potential-field gain of Eq. 3.2.2 (None: the steering preset's).
       speed: forward speed, m/s.
       max_steps: cap on control periods (None: enough for the laps).
-      seed: start poses and physics.
+      seed: start poses and routes.
     """
 
     map: str = "small_loop"
@@ -155,19 +119,18 @@ class DriveSpec:
     outer_loops: int = 2
     inner_loops: int = 3
     robots: int = 1
-    gamma: float = 23.0
+    gamma: float | None = None
     speed: float = 0.25
     max_steps: int | None = None
     seed: int = 0
 
 
-@_mjx_allows_rank_promotion
 def drive(
     spec: DriveSpec,
     hw: tuple[int, int],
     segment: Callable[[jax.Array], jax.Array] | str,
 ) -> dict:
-    """Drives laps with a controller and counts infractions.
+    """Drives laps with a controller and counts infractions (``sims.duckietown.evaluate``).
 
     Args:
       spec: map, task, laps.
@@ -178,48 +141,38 @@ def drive(
     Returns:
       {"task", "map", "loops", "minor", "major", "lanes": per-lane rows, "steps"}.
     """
-    from o4a_jax.duckieformer.controller import SteeringConfig
-    from o4a_jax.duckieformer.lane_filter import LaneFilterConfig
-    from sims.duckietown.evaluate import (
-        DriveConfig,
-        hsv_controller,
-        make_drive,
-        num_steps,
-        oracle_controller,
-        potential_field_controller,
-        summarize,
-    )
+    from experiments.duckietown import driving_group, load_maps, run_table, steering
+    from o4a_jax.duckieformer.agents import segmentation_agent
+    from sims.duckietown.camera import CameraConfig
+    from sims.duckietown.evaluate import DriveConfig, DriveGroup, num_steps
 
-    env = _env(spec.map, hw)
+    tmaps, routes = load_maps([spec.map], seed=spec.seed)
     config = DriveConfig(
-        task=spec.task,
-        outer_loops=spec.outer_loops,
-        inner_loops=spec.inner_loops,
+        loops=(spec.outer_loops, spec.inner_loops),
         robots=spec.robots,
         speed=spec.speed,
         seed=spec.seed,
     )
-    steering = SteeringConfig.for_task(spec.task, gamma=spec.gamma, speed=spec.speed)
-    if segment == "oracle":
-        controller = oracle_controller(steering)
-    elif segment == "hsv":
-        if spec.task != "lane_following":
+    if segment in ("oracle", "hsv"):
+        if segment == "hsv" and spec.task != "lane_following":
             raise ValueError("the HSV baseline drives lane following only")
-        controller = hsv_controller(LaneFilterConfig(dt=env.duck_config.dt, speed=spec.speed))
+        group = driving_group(
+            segment, spec.task, hw, dt=config.dt, speed=spec.speed, gamma=spec.gamma
+        )
     elif callable(segment):
-        controller = potential_field_controller(segment, steering)
+        params = (None, steering(spec.task, speed=spec.speed, gamma=spec.gamma))
+        agent = segmentation_agent(lambda _, rgb: segment(rgb))
+        camera = CameraConfig(*hw, cull=16)
+        group = DriveGroup("segmenter", agent, camera, spec.task, params=params)
     else:
         raise ValueError(f"segment must be a function, 'oracle' or 'hsv', got {segment!r}")
-    steps = num_steps(env, config)
+    steps = num_steps(tmaps, routes, config)
     if spec.max_steps is not None:
         steps = min(steps, spec.max_steps)
-    counters, target, direction = jax.jit(make_drive(env, controller, config, steps))(
-        jax.random.key(spec.seed)
-    )
-    lanes = summarize(counters, target, direction, env.lanes.num_tiles)
+    ((_, _, lanes),), _, _, steps, _ = run_table(tmaps, routes, [group], config, steps)
     return {
         "task": spec.task,
-        "map": env.town.tmap.name,
+        "map": tmaps[0].name,
         "loops": round(sum(r["loops"] for r in lanes), 2),
         "minor": sum(r["minor"] for r in lanes),
         "major": sum(r["major"] for r in lanes),

@@ -7,16 +7,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from o4a_jax.duckieformer import (
-    WHITE,
-    YELLOW,
-    SteeringConfig,
-    command,
-    navigation_mask,
-    patch_labels,
-    steer,
-    task_weights,
-)
+from o4a_jax.duckieformer import SteeringConfig, class_weights, patch_labels, steering_matrix
+from o4a_jax.duckieformer import command as command_eq
+from o4a_jax.duckieformer import navigation_mask as navigation_mask_eq
+from o4a_jax.duckieformer import steer as steer_eq
 from o4a_jax.duckieformer.hsv import CameraModel, ground_points, rgb_to_hsv
 from o4a_jax.duckieformer.lane_filter import (
     LaneFilterConfig,
@@ -26,9 +20,13 @@ from o4a_jax.duckieformer.lane_filter import (
     update,
 )
 
+NAMES = ("background", "yellow", "white", "duckiebot", "sign", "duckie", "obstacle")
+YELLOW, WHITE = 1, 2
+
 
 def test_steering_repels_from_the_heavier_side():
-    config = SteeringConfig.for_task("lane_following")
+    steer = jax.jit(steer_eq)
+    config = SteeringConfig.authors("lane_following", NAMES)
     mask = np.zeros((30, 40), np.int32)
     left = mask.copy()
     left[-8:, :5] = WHITE
@@ -41,27 +39,53 @@ def test_steering_repels_from_the_heavier_side():
     top_only = mask.copy()
     top_only[:5, :5] = WHITE  # above the band: ignored
     assert float(steer(0.3, jnp.asarray(top_only), config)) == 0.0  # memory 0: the node's law
-    integrating = SteeringConfig.for_task("lane_following", memory=1.0)
+    integrating = SteeringConfig.authors("lane_following", NAMES, memory=1.0)
     assert float(steer(0.3, jnp.asarray(top_only), integrating)) == pytest.approx(0.3)
     heavy = mask.copy()
     heavy[-12:, :20] = YELLOW
-    strong = SteeringConfig.for_task("lane_following", gamma=1000.0)
+    strong = SteeringConfig.authors("lane_following", NAMES, gamma=1000.0)
     assert float(steer(0.0, jnp.asarray(heavy), strong)) == -strong.omega_max  # clipped
 
 
-def test_task_weights_and_probabilities_match_ids():
-    avoid = task_weights("obstacle_avoidance")
-    assert avoid[YELLOW] == 0.0 and avoid[WHITE] == 1.5
+def test_class_weights_by_name_and_probabilities_match_ids():
+    command, navigation_mask = jax.jit(command_eq), jax.jit(navigation_mask_eq, static_argnums=1)
+    avoid = class_weights("obstacle_avoidance", NAMES)
+    assert avoid[YELLOW] == 0.0 and avoid[WHITE] == 1.5 and avoid[NAMES.index("duckie")] == 2.0
+    assert class_weights("lane_following", ("white", "grass")) == (1.5, 0.0)
+    assert class_weights("lane_following", NAMES, {"yellow": 2.0})[YELLOW] == 2.0
     key = jax.random.key(0)
     ids = jax.random.randint(key, (6, 8), 0, 7)
     probs = jax.nn.one_hot(ids, 7)
-    w = task_weights("lane_following")
+    w = class_weights("lane_following", NAMES)
     np.testing.assert_allclose(navigation_mask(ids, w), navigation_mask(probs, w))
-    config = SteeringConfig.for_task("lane_following")
+    config = SteeringConfig.authors("lane_following", NAMES)
     np.testing.assert_allclose(command(0.0, ids, config), command(0.0, probs, config), atol=1e-6)
     assert float(command(0.0, ids, config)[0]) == config.speed
     with pytest.raises(ValueError, match="unknown task"):
-        task_weights("parking")
+        class_weights("parking", NAMES)
+    with pytest.raises(ValueError, match="unknown class 'hand'"):
+        class_weights("lane_following", NAMES, {"hand": 1.0})
+
+
+def test_steering_matrix_profiles_and_a_sweep_in_one_vmap():
+    flat = SteeringConfig.authors("lane_following", NAMES, band=0.5)
+    u = np.asarray(steering_matrix(8, 10, flat))
+    assert (u[:4] == 0).all() and (u[4:, :5] == 1).all() and (u[4:, 5:] == -1).all()
+    shaped = SteeringConfig.authors(
+        "lane_following", NAMES, band=0.5, column_power=1.0, row_power=1.0
+    )
+    v = np.asarray(steering_matrix(8, 10, shaped))
+    assert v[7, 4] > v[7, 0] > 0 > v[7, 9] > v[7, 5]  # heavier towards the centre column
+    assert v[7, 4] > v[4, 4] > 0  # and towards the bottom row
+    # a stack of configs is a pytree: one vmap evaluates every gain
+    mask = np.zeros((8, 10), np.int32)
+    mask[-2:, :2] = WHITE
+    gains = jnp.array([1.0, 2.0, 4.0])
+    stack = jax.tree.map(lambda a: jnp.broadcast_to(a, (3,) + jnp.shape(a)), flat).replace(
+        gamma=gains
+    )
+    out = jax.jit(jax.vmap(lambda c: steer_eq(0.0, jnp.asarray(mask), c)))(stack)
+    np.testing.assert_allclose(np.asarray(out) / np.asarray(out)[0], [1.0, 2.0, 4.0], rtol=1e-6)
 
 
 def test_patch_labels_nearest_neighbour():
@@ -102,11 +126,19 @@ def test_lane_filter_follows_its_votes():
     nd, nphi = config.shape
     hist = jnp.zeros((nd, nphi)).at[22, 17].set(50.0)  # d = 0.15, phi = 0.25
     belief = state.belief
+    step = jax.jit(lambda b: update(predict(state.replace(belief=b), config), hist, config))
     for _ in range(4):
-        belief = update(predict(state.replace(belief=belief), config), hist, config)
+        belief = step(belief)
     d, phi = (float(x) for x in estimate(belief, config))
     assert d == pytest.approx(0.15, abs=0.021) and phi == pytest.approx(0.25, abs=0.11)
     # no votes: the belief is only predicted
     moved = state.replace(command=jnp.array([0.25, 2.0]))
-    out = update(predict(moved, config), jnp.zeros((nd, nphi)), config)
+    out = jax.jit(lambda s: update(predict(s, config), jnp.zeros((nd, nphi)), config))(moved)
     assert float(estimate(out, config)[1]) > 0.0  # turning left moves phi up
+
+
+def test_the_segmenter_predicts_the_worlds_classes():
+    from o4a_jax.duckieformer.segmentation import SegmenterConfig
+    from sims.duckietown.labels import NUM_CLASSES
+
+    assert SegmenterConfig().num_classes == NUM_CLASSES

@@ -27,7 +27,7 @@ import optax
 from flax import struct
 
 from o4a_jax import augment as aug
-from o4a_jax.duckieformer.controller import NUM_CLASSES, patch_labels
+from o4a_jax.duckieformer.controller import patch_labels
 from o4a_jax.nets.common import MLP, Network
 from o4a_jax.nets.patch_cnn import PatchCNNConfig, make_patch_cnn
 from o4a_jax.nets.vit import ViTConfig, make_vit
@@ -46,14 +46,16 @@ class SegmenterConfig:
       vit: the ViT (default: ViT-S/8 truncated to 1 block).
       cnn: the CNN baseline ("cnn24" or "cnn32t").
       head_hidden: hidden widths of the patch head (thesis: 200, 100).
-      num_classes: K.
+      num_classes: K (default: the 7 classes of the Duckietown world,
+        ``sims.duckietown.labels.CLASS_NAMES``; the agents know no simulator, a test checks
+        the two agree).
     """
 
     backbone: str = "vit"
     vit: ViTConfig = ViTConfig(blocks=1)
     cnn: PatchCNNConfig = PatchCNNConfig()
     head_hidden: tuple[int, ...] = (200, 100)
-    num_classes: int = NUM_CLASSES
+    num_classes: int = 7
 
     def __post_init__(self):
         if self.backbone not in BACKBONES:
