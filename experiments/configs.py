@@ -90,8 +90,13 @@ def maze_fast() -> MazeExperiment:
 def maze_quick() -> MazeExperiment:
     """A CPU-sized run of the same pipeline: smaller networks, data and schedules.
 
-    Command: ``o4a maze --out runs/maze_quick`` (the README's default, 2 CPU cores).
-    Expected: under 10 minutes on 2 cores, SR >= 0.8 on the test trio (README has the table).
+    Command: ``o4a maze --out runs/maze_quick`` (the README's default, 2 CPU cores; 3 seeds by
+    default). Two departures from the thesis keep its short schedule robust on unseen mazes
+    (measured in ``experiments/results/maze_quick.md``): loop closures only within the siamese
+    positive margin (``closure_max_distance="margin"``: f-dagger's rare false closures between
+    distant cells, which bent p+, all had d_h > m+), and f also fitted on each test maze's own
+    exploration transitions (``dynamics_on_navigated``). 40 px images put exactly 2 pixels on
+    each of the 20 x 20 cells (64 px blurs the grid unevenly) and cost 2.5x less to convolve.
     """
     return MazeExperiment(
         o4a=O4AConfig(
@@ -101,15 +106,18 @@ def maze_quick() -> MazeExperiment:
             heads=HeadsConfig((128,) * 3, (128,) * 3, (128,) * 5),
             local=LocalConfig(batch_size=32, negatives_temporal=1),
             local_fit=FitConfig(4_500, 100, 500, 500),
-            dynamics_fit=FitConfig(2_000, 500, 1_000, 1_000),
+            dynamics_fit=FitConfig(6_000, 500, 1_000, 1_000),
             geodesic_fit=FitConfig(8_000, 1_000, 0, 2_000),
             dynamics_batch_size=256,
             dynamics_edges="chain",
+            dynamics_on_navigated=True,
+            closure_max_distance="margin",
             navigation=NavigationConfig(buffer_size=20, repulsor_radius=1.0, stop_threshold=0.5),
         ),
         explore=ExploreConfig(num_trajectories=4, steps_per_trajectory=500),
         episodes=500,
         max_steps=250,
+        image_size=40,
     )
 
 
