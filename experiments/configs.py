@@ -75,12 +75,14 @@ def maze_fast() -> MazeExperiment:
 
     Command: ``o4a maze --preset fast --seeds 0 1 2`` (one GPU).
     Measured on one H200 (``experiments/results/maze_fast.md``): SR 0.998 +- 0.003, SPL 0.980 +-
-    0.009 over 3 seeds (room 0.982 on seed 2); 243 s for 3 seeds, compilation included.
+    0.009 over 3 seeds (room 0.982 on seed 2, short of the 0.99 target); 243 s for 3 seeds,
+    compilation included (seed 0 123 s, later seeds 58-61 s). 6k local steps is the next
+    schedule to measure (``--preset fast`` after raising local_fit; no GPU run yet).
     """
     paper = maze_paper()
     o4a = dataclasses.replace(
         paper.o4a,
-        local_fit=FitConfig(6_000, 6_000, 6_000, 6_000),
+        local_fit=FitConfig(4_000, 4_000, 4_000, 4_000),
         dynamics_fit=FitConfig(4_000, 4_000, 4_000, 4_000),
         geodesic_fit=FitConfig(3_000, 3_000, 0, 3_000),
     )
@@ -95,8 +97,10 @@ def maze_quick() -> MazeExperiment:
     (measured in ``experiments/results/maze_quick.md``): loop closures only within the siamese
     positive margin (``closure_max_distance="margin"``: f-dagger's rare false closures between
     distant cells, which bent p+, all had d_h > m+), and f also fitted on each test maze's own
-    exploration transitions (``dynamics_on_navigated``). 40 px images put exactly 2 pixels on
-    each of the 20 x 20 cells (64 px blurs the grid unevenly) and cost 2.5x less to convolve.
+    exploration transitions (``dynamics_on_navigated``); and h, f-dagger continue the best of 3
+    initialisations after 500 steps, by val-maze loss (``local_restarts``). 40 px images put
+    exactly 2 pixels on each of the 20 x 20 cells (64 px blurs the grid unevenly) and cost 2.5x
+    less to convolve.
     """
     return MazeExperiment(
         o4a=O4AConfig(
@@ -112,6 +116,8 @@ def maze_quick() -> MazeExperiment:
             dynamics_edges="chain",
             dynamics_on_navigated=True,
             closure_max_distance="margin",
+            local_restarts=3,
+            local_restart_steps=500,
             navigation=NavigationConfig(buffer_size=20, repulsor_radius=1.0, stop_threshold=0.5),
         ),
         explore=ExploreConfig(num_trajectories=4, steps_per_trajectory=500),

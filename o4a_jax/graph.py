@@ -162,6 +162,7 @@ def build_graph(
     not_connected: int,
     block_rows: int = 256,
     closure_max_distance: float | None = None,
+    closures_per_action: int | None = None,
 ) -> Graph:
     """Builds G = (vertices, E_o u E_p) for one world.
 
@@ -179,7 +180,13 @@ def build_graph(
       closure_max_distance: keep a loop closure only if its codes are at most this far apart
         (d_h); None keeps every pair f-dagger calls traversable (the thesis). Recorded
         transitions are always kept.
+      closures_per_action: keep, for each vertex and each action f-dagger predicts from it,
+        only this many loop closures, those with the smallest d_h (an action taken in one
+        place leads to one place: in a deterministic world with one vertex per view, 1).
+        None keeps them all (the thesis).
     """
+    if closures_per_action is not None and closures_per_action < 1:
+        raise ValueError(f"closures_per_action must be >= 1 or None, got {closures_per_action}")
     if closure_max_distance is not None and not closure_max_distance > 0:
         raise ValueError(f"closure_max_distance must be > 0 or None, got {closure_max_distance}")
     codes = np.asarray(codes, np.float32)
@@ -200,10 +207,18 @@ def build_graph(
     pred_dst = np.concatenate(dsts).astype(np.int64)
     pred_act = np.concatenate(acts)
     keep = pred_src != pred_dst
+    d_h = np.linalg.norm(codes[pred_src] - codes[pred_dst], axis=-1)
     if closure_max_distance is not None:
-        d_h = np.linalg.norm(codes[pred_src] - codes[pred_dst], axis=-1)
         keep &= d_h <= closure_max_distance
-    pred_src, pred_dst, pred_act = pred_src[keep], pred_dst[keep], pred_act[keep]
+    pred_src, pred_dst, pred_act, d_h = pred_src[keep], pred_dst[keep], pred_act[keep], d_h[keep]
+    if closures_per_action is not None and pred_src.size:
+        # Rank each closure among those of its (source, action) group by d_h.
+        order = np.lexsort((d_h, pred_act, pred_src))
+        group = pred_src[order] * (not_connected + 1) + pred_act[order]
+        starts = np.flatnonzero(np.r_[True, group[1:] != group[:-1]])
+        rank = np.arange(order.size) - np.repeat(starts, np.diff(np.r_[starts, order.size]))
+        kept = np.sort(order[rank < closures_per_action])
+        pred_src, pred_dst, pred_act = pred_src[kept], pred_dst[kept], pred_act[kept]
     # Label chain edges with f-dagger's action where it predicts one (co-training labels).
     predicted = dict(zip((pred_src * n_nodes + pred_dst).tolist(), pred_act.tolist(), strict=True))
     chain_key = chain_src.astype(np.int64) * n_nodes + chain_dst

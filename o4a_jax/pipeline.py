@@ -54,6 +54,14 @@ class O4AConfig:
         thesis's co-training) or ``"chain"`` (the recorded transitions E_o with their recorded
         actions only, for when f-dagger's loop closures are still imprecise).
       dynamics_shift_noise: std of the shift added to both ends of f's training edges.
+      closures_per_action: at most this many loop closures per vertex and predicted action,
+        the nearest in d_h (``graph.build_graph``); None: all (the thesis). When h's metric
+        collapses on an unseen world, the radius test alone lets many far pairs through.
+      local_restarts, local_restart_steps: train this many initialisations of h and f-dagger
+        for ``local_restart_steps`` each and continue the one with the lowest loss on the val
+        worlds (needs val worlds; 1: a single initialisation, the thesis). Short schedules
+        split by initialisation: some seeds reach val locomotion accuracy 0.95 within 1,000
+        steps, others stay below 0.4 after 4,500, and the val loss tells them apart early.
       dynamics_on_navigated: f also fits the edges of every world that gets a p+ (from that
         world's own exploration data, the data its graph and p+ are built from; no ground
         truth). False: f sees the train worlds only (the thesis). For short schedules whose h
@@ -81,6 +89,9 @@ class O4AConfig:
     dynamics_edges: str = "all"
     dynamics_shift_noise: float = 0.0
     closure_max_distance: float | str | None = None
+    closures_per_action: int | None = None
+    local_restarts: int = 1
+    local_restart_steps: int = 500
     dynamics_on_navigated: bool = False
     graph_max_sources: int = 4096
     encode_batch: int = 1024
@@ -93,6 +104,19 @@ class O4AConfig:
         d = self.closure_max_distance
         if not (d is None or d == "margin" or (isinstance(d, (int, float)) and d > 0)):
             raise ValueError(f"closure_max_distance must be None, 'margin' or > 0, got {d!r}")
+        if self.local_restarts < 1 or self.local_restart_steps < 1:
+            raise ValueError(
+                "local_restarts and local_restart_steps must be >= 1, got "
+                f"{self.local_restarts} and {self.local_restart_steps}"
+            )
+        if self.local_restart_steps % self.local_fit.chunk_size:
+            raise ValueError(
+                f"local_restart_steps={self.local_restart_steps} must be a multiple of "
+                f"local_fit.chunk_size={self.local_fit.chunk_size}"
+            )
+        k = self.closures_per_action
+        if k is not None and not (isinstance(k, int) and k >= 1):
+            raise ValueError(f"closures_per_action must be None or an int >= 1, got {k!r}")
 
     @property
     def closure_radius(self) -> float | None:
@@ -175,6 +199,7 @@ def world_graph(
     num_actions: int,
     encode_batch: int,
     closure_max_distance: float | None = None,
+    closures_per_action: int | None = None,
 ) -> graph_lib.Graph:
     """The graph of one world's dataset (all of its samples, both splits)."""
     first, inverse = graph_lib.unique_observations(ds.obs)
@@ -189,7 +214,28 @@ def world_graph(
         observed_action=ds.action,
         not_connected=num_actions,
         closure_max_distance=closure_max_distance,
+        closures_per_action=closures_per_action,
     )
+
+
+def best_local_start(
+    cfg: O4AConfig, backbone, head, opt, local_step, local_data, key, eval_fn, report, mesh=None
+):
+    """The local state, after ``cfg.local_restart_steps``, of the initialisation (of
+    ``cfg.local_restarts``) with the lowest val loss; restart 0 is the single-start run's."""
+    steps = cfg.local_restart_steps
+    fit_cfg = train.FitConfig(steps, cfg.local_fit.chunk_size, steps, 0, cfg.local_fit.scan)
+    best, best_val = None, float("inf")
+    for r in range(cfg.local_restarts):
+        k_init = key if r == 0 else jax.random.fold_in(key, 1_000_003 + r)
+        start = train.init_local_state(backbone, head, opt, k_init)
+        result = train.fit(
+            "local", start, local_step, local_data, key, fit_cfg, eval_fn=eval_fn, mesh=mesh
+        )
+        report(steps, {"local/restart": r, "local/restart_val_loss": result.best_val})
+        if result.best_val < best_val:
+            best, best_val = result.state, result.best_val
+    return best
 
 
 def dynamics_training_worlds(
@@ -337,6 +383,11 @@ def run(
         )
         eval_fn = train.make_local_eval(backbone, head, cfg.local, num_actions, val_data, k_val)
     state = train.init_local_state(backbone, head, opt, k_local)
+    resuming = workdir is not None and any((workdir / "local").glob("*"))
+    if cfg.local_restarts > 1 and eval_fn is not None and not resuming:
+        state = best_local_start(
+            cfg, backbone, head, opt, local_step, local_data, k_local, eval_fn, report, mesh
+        )
     result = train.fit(
         "local",
         state,
@@ -389,6 +440,7 @@ def run(
             num_actions,
             cfg.encode_batch,
             cfg.closure_radius,
+            cfg.closures_per_action,
         )
         report(
             0, {f"graph/{w}/nodes": graphs[w].num_nodes, f"graph/{w}/edges": graphs[w].num_edges}

@@ -82,6 +82,24 @@ def test_closure_max_distance_drops_far_closures_only(pair_fn):
         graph.build_graph(*args, closure_max_distance=0.0)
 
 
+def test_closures_per_action_keeps_the_nearest_per_source_and_action(pair_fn):
+    fn, params = pair_fn
+    codes = np.asarray(0.3 * jax.random.normal(jax.random.key(3), (16, 4)))
+    nodes = np.arange(16, dtype=np.int32)
+    transitions = np.zeros(16, bool)  # no chain: every edge is a closure
+    args = (fn, params, codes, nodes, nodes, transitions, np.zeros(16, np.int32), NOT_CONNECTED)
+    full = graph.build_graph(*args, block_rows=4)
+    kept = graph.build_graph(*args, block_rows=4, closures_per_action=1)
+    groups = {}
+    for s, t, a, w in zip(full.src, full.dst, full.action, full.weight, strict=True):
+        groups.setdefault((int(s), int(a)), []).append((float(w), int(t)))
+    assert max(len(v) for v in groups.values()) > 1  # the cap has something to remove
+    want = {(s, min(v)[1]) for (s, _), v in groups.items()}
+    assert set(zip(kept.src.tolist(), kept.dst.tolist(), strict=True)) == want
+    with pytest.raises(ValueError, match="closures_per_action"):
+        graph.build_graph(*args, closures_per_action=0)
+
+
 def test_unique_observations_merges_identical_images():
     obs = np.zeros((5, 1, 2, 2, 3), np.uint8)
     obs[1] = 1

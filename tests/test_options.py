@@ -215,3 +215,73 @@ def test_dynamics_on_navigated_adds_the_navigated_worlds_to_fs_data():
     assert pipeline.dynamics_training_worlds(cfg, ["a", "b"], ["t", "a"]) == ["a", "b"]
     on = dataclasses.replace(cfg, dynamics_on_navigated=True)
     assert pipeline.dynamics_training_worlds(on, ["a", "b"], ["t", "a"]) == ["a", "b", "t"]
+
+
+def test_closures_per_action_reaches_the_graph(monkeypatch):
+    cfg = pipeline.O4AConfig(closures_per_action=1)
+    seen = {}
+
+    def spy(*args, **kwargs):
+        seen["k"] = kwargs.get("closures_per_action")
+        raise RuntimeError("stop")
+
+    monkeypatch.setattr(graph_lib, "build_graph", spy)
+    ds = types.SimpleNamespace(
+        obs=np.zeros((3, *OBS_SHAPE), np.uint8),
+        transitions=lambda: np.array([True, True, False]),
+        action=np.zeros(3, np.int32),
+    )
+    backbone = make_backbone(
+        BackboneConfig(channels=(4,), strides=(2,), hidden=(8,), code_dim=4), OBS_SHAPE
+    )
+    variables = backbone.init(jax.random.key(0))
+    try:
+        pipeline.world_graph(ds, backbone, variables, None, None, 9, 4, None, 1)
+    except RuntimeError:
+        pass
+    assert seen["k"] == 1
+    for bad in (0, 1.5):
+        try:
+            dataclasses.replace(cfg, closures_per_action=bad)
+        except ValueError as e:
+            assert "closures_per_action" in str(e)
+        else:
+            raise AssertionError(f"closures_per_action={bad!r} must be refused")
+
+
+def test_local_restarts_continue_the_start_with_the_lowest_val_loss():
+    backbone, head, local_cfg, _, data = _local_setup()
+    opt = optax.sgd(0.01)
+    step = train.make_local_step(backbone, head, local_cfg, 9, opt)
+    cfg = pipeline.O4AConfig(
+        local=local_cfg,
+        local_fit=train.FitConfig(8, 2, 2, 0),
+        local_restarts=3,
+        local_restart_steps=2,
+    )
+
+    def eval_fn(state):  # any function of the parameters: restarts differ by their init
+        leaves = jax.tree.leaves(state.params["head"])
+        return {"val_loss": float(sum(jnp.sum(jnp.abs(x)) for x in leaves))}
+
+    reported = []
+    best = pipeline.best_local_start(
+        cfg,
+        backbone,
+        head,
+        opt,
+        step,
+        data,
+        jax.random.key(0),
+        eval_fn,
+        lambda s, m: reported.append(m["local/restart_val_loss"]),
+    )
+    assert len(reported) == 3 and len(set(reported)) == 3  # three different starts
+    assert int(best.step) == 2
+    assert eval_fn(best)["val_loss"] == min(reported)
+    try:
+        dataclasses.replace(cfg, local_restart_steps=3)
+    except ValueError as e:
+        assert "local_restart_steps" in str(e)
+    else:
+        raise AssertionError("restart steps that are not a multiple of the chunk must be refused")
