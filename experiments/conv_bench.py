@@ -24,7 +24,6 @@ import dataclasses
 import functools
 import json
 import os
-import platform
 import subprocess
 import sys
 import time
@@ -35,7 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from experiments.configs import maze_paper, maze_quick
-from experiments.provenance import git_commit, write_text_atomic
+from experiments.provenance import cpu_model, git_commit, write_text_atomic
 from o4a_jax.checkpoint import write_json_atomic
 from o4a_jax.nets import BackboneConfig, make_backbone
 from o4a_jax.nets.backbone import resolve_conv_impl
@@ -49,17 +48,6 @@ VARIANTS = (
     ("im2col", "im2col", "xla"),
     ("im2col_col2im", "im2col", "col2im"),
 )
-
-
-def cpu_model() -> str:
-    try:
-        out = subprocess.run(["lscpu"], capture_output=True, text=True, check=True).stdout
-    except (OSError, subprocess.CalledProcessError):
-        return platform.processor() or platform.machine()
-    for line in out.splitlines():
-        if line.startswith("Model name:"):
-            return line.split(":", 1)[1].strip()
-    return platform.processor() or platform.machine()
 
 
 def commit() -> str | None:

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import sys
 import time
 import warnings
@@ -57,16 +56,6 @@ MAIN_TABLE = {
     "lane_following": ("loop_empty", "small_loop"),
     "obstacle_avoidance": ("loop_obstacles",),
 }
-
-
-def _cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def steering(task: str, preset: str = DEFAULT_STEERING, **overrides):
@@ -206,13 +195,13 @@ def table_md(rows: list[dict]) -> str:
 
 
 def _provenance(argv_tail: str, wall: float, cpu: float, steps: int, compile_s: float) -> dict:
-    from experiments.provenance import device_name, git_commit
+    from experiments.provenance import cpu_model, device_name, git_commit
 
     return {
         "command": "o4a duckietown " + argv_tail,
         "git_commit": git_commit(Path(__file__).resolve().parents[1]),
         "device": device_name("auto"),
-        "cpu_model": _cpu_model(),
+        "cpu_model": cpu_model(),
         "steps": steps,
         "wall_s": round(wall, 1),
         "cpu_s": round(cpu, 1),

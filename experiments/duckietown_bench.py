@@ -99,7 +99,7 @@ def main(argv=None) -> int:
     p.add_argument("--out", default=str(RESULTS), help="results path without suffix")
     args = p.parse_args(argv)
 
-    from experiments.duckietown import _cpu_model
+    from experiments.provenance import cpu_model
     from sims.duckietown.camera import image_size
 
     device = device_name(args.device_label)
@@ -131,7 +131,7 @@ def main(argv=None) -> int:
                     continue
                 meta = {
                     "device": device,
-                    "cpu_model": _cpu_model(),
+                    "cpu_model": cpu_model(),
                     "command": command,
                     "git_commit": commit,
                     "maps": maps,

@@ -32,7 +32,6 @@ import argparse
 import json
 import math
 import os
-import platform
 import sys
 import time
 from pathlib import Path
@@ -40,7 +39,7 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 
-from experiments.provenance import device_name, git_commit
+from experiments.provenance import cpu_model, device_name, git_commit
 from experiments.provenance import write_text_atomic as _write_atomic
 
 RESULTS = Path(__file__).resolve().parent / "results" / "indoor_sim_bench"
@@ -48,16 +47,6 @@ PARTS = ("full", "physics", "render")
 # the H100's limits the floor is computed against
 H100_FP32_FLOPS = 60e12  # non-tensor-core fp32, FLOP/s (SXM: 67 TFLOP/s peak)
 H100_BANDWIDTH = 3.0e12  # HBM3, bytes/s (SXM: 3.35 TB/s peak)
-
-
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def make_world(scene_name: str, res: int):

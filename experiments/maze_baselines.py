@@ -14,7 +14,6 @@ import argparse
 import dataclasses
 import json
 import os
-import platform
 import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -25,7 +24,7 @@ import jax
 import numpy as np
 
 from experiments import configs
-from experiments.provenance import device_name, git_commit
+from experiments.provenance import cpu_model, device_name, git_commit
 from o4a_jax import baselines, metrics, navigate, pipeline
 from o4a_jax import data as data_lib
 from o4a_jax.baselines import topological as topo
@@ -286,17 +285,6 @@ def evaluate_methods(
 
 
 # --- several seeds, one table ------------------------------------------------------------------
-
-
-def cpu_model() -> str:
-    """The CPU's model name (``lscpu``'s "Model name"), from /proc/cpuinfo."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.lower().startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def table_md(rows: Sequence[dict], header: str) -> str:

@@ -37,8 +37,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from experiments import configs
-from experiments.maze_baselines import cpu_model
-from experiments.provenance import device_name, git_commit
+from experiments.provenance import cpu_model, device_name, git_commit
 from o4a_jax import baselines, pipeline
 from o4a_jax import data as data_lib
 from o4a_jax import graph as graph_lib

@@ -55,3 +55,14 @@ def device_name(label: str = "auto") -> str:
     if dev.platform == "cpu":
         return f"cpu ({os.cpu_count()} cores, {platform.processor() or platform.machine()})"
     return dev.device_kind
+
+
+def cpu_model() -> str:
+    """The CPU's model name (``lscpu``'s "Model name"), read from /proc/cpuinfo."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.lower().startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
