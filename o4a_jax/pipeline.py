@@ -410,7 +410,7 @@ def run(
 
     pair_fn = _pair_fn(head)
 
-    def partial_model(dynamics_params, graphs):
+    def partial_model(dynamics_params, graphs, geodesic=None):
         return O4AModel(
             config=cfg,
             num_actions=num_actions,
@@ -418,7 +418,7 @@ def run(
             backbone=backbone_vars,
             locomotion=head_params,
             dynamics=dynamics_params,
-            geodesic={},
+            geodesic=geodesic or {},
             graphs=graphs,
             timings=timings,
             history=history,
@@ -508,15 +508,4 @@ def run(
     timings["geodesic_s"] = time.perf_counter() - t0
     if workdir is not None:
         (workdir / "timings.json").write_text(json.dumps(timings, indent=1))
-    return O4AModel(
-        config=cfg,
-        num_actions=num_actions,
-        obs_shape=obs_shape,
-        backbone=backbone_vars,
-        locomotion=head_params,
-        dynamics=dynamics_params,
-        geodesic=geodesic,
-        graphs=graphs,
-        timings=timings,
-        history=history,
-    )
+    return partial_model(dynamics_params, graphs, geodesic)

@@ -174,16 +174,12 @@ def test_o4a_config_rejects_unknown_edges():
         raise AssertionError("an unknown dynamics_edges value must be refused")
 
 
-def test_closure_max_distance_resolves_margin_and_reaches_the_graph(monkeypatch):
-    cfg = pipeline.O4AConfig(
-        local=train.LocalConfig(margin_pos=0.7, margin_neg=2.0), closure_max_distance="margin"
-    )
-    assert cfg.closure_radius == 0.7
-    assert dataclasses.replace(cfg, closure_max_distance=None).closure_radius is None
+def _graph_kwargs_of_world_graph(monkeypatch, *filters) -> dict:
+    """The keyword arguments pipeline.world_graph hands build_graph for these filters."""
     seen = {}
 
     def spy(*args, **kwargs):
-        seen["radius"] = kwargs.get("closure_max_distance")
+        seen.update(kwargs)
         raise RuntimeError("stop")
 
     monkeypatch.setattr(graph_lib, "build_graph", spy)
@@ -197,10 +193,20 @@ def test_closure_max_distance_resolves_margin_and_reaches_the_graph(monkeypatch)
     )
     variables = backbone.init(jax.random.key(0))
     try:
-        pipeline.world_graph(ds, backbone, variables, None, None, 9, 4, cfg.closure_radius)
+        pipeline.world_graph(ds, backbone, variables, None, None, 9, 4, *filters)
     except RuntimeError:
         pass
-    assert seen["radius"] == 0.7
+    return seen
+
+
+def test_closure_max_distance_resolves_margin_and_reaches_the_graph(monkeypatch):
+    cfg = pipeline.O4AConfig(
+        local=train.LocalConfig(margin_pos=0.7, margin_neg=2.0), closure_max_distance="margin"
+    )
+    assert cfg.closure_radius == 0.7
+    assert dataclasses.replace(cfg, closure_max_distance=None).closure_radius is None
+    seen = _graph_kwargs_of_world_graph(monkeypatch, cfg.closure_radius)
+    assert seen["closure_max_distance"] == 0.7
     for bad in (0.0, -1.0, "wide"):
         try:
             dataclasses.replace(cfg, closure_max_distance=bad)
@@ -219,27 +225,8 @@ def test_dynamics_on_navigated_adds_the_navigated_worlds_to_fs_data():
 
 def test_closures_per_action_reaches_the_graph(monkeypatch):
     cfg = pipeline.O4AConfig(closures_per_action=1)
-    seen = {}
-
-    def spy(*args, **kwargs):
-        seen["k"] = kwargs.get("closures_per_action")
-        raise RuntimeError("stop")
-
-    monkeypatch.setattr(graph_lib, "build_graph", spy)
-    ds = types.SimpleNamespace(
-        obs=np.zeros((3, *OBS_SHAPE), np.uint8),
-        transitions=lambda: np.array([True, True, False]),
-        action=np.zeros(3, np.int32),
-    )
-    backbone = make_backbone(
-        BackboneConfig(channels=(4,), strides=(2,), hidden=(8,), code_dim=4), OBS_SHAPE
-    )
-    variables = backbone.init(jax.random.key(0))
-    try:
-        pipeline.world_graph(ds, backbone, variables, None, None, 9, 4, None, 1)
-    except RuntimeError:
-        pass
-    assert seen["k"] == 1
+    seen = _graph_kwargs_of_world_graph(monkeypatch, None, cfg.closures_per_action)
+    assert seen["closures_per_action"] == 1
     for bad in (0, 1.5):
         try:
             dataclasses.replace(cfg, closures_per_action=bad)
