@@ -111,6 +111,12 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser = subparsers.add_parser(
         "indoor", help="the MJX indoor world", description=__doc__.split("\n")[0]
     )
+    _add_commands(parser)
+    return parser
+
+
+def _add_commands(parser: argparse.ArgumentParser) -> None:
+    """The ``render`` and ``explore`` sub-commands, under ``o4a indoor`` or this module's main."""
     sub = parser.add_subparsers(dest="indoor_command", required=True)
 
     render = sub.add_parser("render", help="PNG of a scene: map, robot, camera views")
@@ -137,12 +143,12 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     exp.add_argument("--batch", type=int, default=16, help="trajectories per device call")
     exp.add_argument("--val-fraction", type=float, default=0.1)
     exp.set_defaults(func=explore_command)
-    return parser
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="o4a")
-    add_parser(parser.add_subparsers(dest="command", required=True))
+    """``python -m experiments.indoor render|explore ...`` (the same as ``o4a indoor ...``)."""
+    parser = argparse.ArgumentParser(prog="o4a indoor", description=__doc__.split("\n")[0])
+    _add_commands(parser)
     args = parser.parse_args(argv)
     return args.func(args)
 
