@@ -601,6 +601,12 @@ INDOOR_SCENES = (
     "office_5",  # 108.3
     "apartment_4",  # 118.8
 )
+# Two real buildings (crops of the Willow Garage map, sims/indoor/plans/CREDITS.md), shipped with
+# the package so a fresh clone has them; the paper preset trains and navigates in them too.
+INDOOR_REAL_SCENES = (
+    "willow_offices",  # 82.2 m^2
+    "willow_core",  # 93.1
+)
 INDOOR_METHODS = ("o4a", "o4a_no_repulsors", "o4a_no_attractor", "random")
 
 # Fig. 4.6's augmentations for navigation images: small crops and shifts, colour jitter, blur;
@@ -703,7 +709,8 @@ def _indoor_o4a(
 def indoor_paper() -> IndoorNavExperiment:
     """The thesis's protocol (4.3.2) scaled to one H100, in stages of under 9 minutes each.
 
-    Eight scenes, 60 trajectories x 500 steps each (30,000 observations per scene, 70/30
+    The eight procedural scenes and the two real ones (``INDOOR_REAL_SCENES``), 60 trajectories x
+    500 steps each (30,000 observations per scene, 70/30
     split), two 96x96 cameras, ResNet-18 + 1-D fusion in bfloat16, batch 512 with Fig. 4.6's
     augmentations; h + f-dagger 10k steps (thesis 410k; sized by FLOPs, about 40 ms a step,
     not measured), f and p+ 30k each (thesis 330k), p+ targets from 256 Dijkstra sources per
@@ -721,10 +728,12 @@ def indoor_paper() -> IndoorNavExperiment:
         FitConfig(30_000, 5_000, 0, 5_000),
     )
     o4a = _indoor_o4a(resnet, HeadsConfig(), 512, fits, 1024, 1024, INDOOR_AUGMENT, 2048)
+    scenes = INDOOR_SCENES + INDOOR_REAL_SCENES
     return IndoorNavExperiment(
+        scenes=scenes,
         world=IndoorConfig(),
         explore=IndoorExploreConfig(
-            num_trajectories=8 * 60, steps=500, val_fraction=0.3, batch=120
+            num_trajectories=len(scenes) * 60, steps=500, val_fraction=0.3, batch=120
         ),
         o4a=dataclasses.replace(o4a, graph_max_sources=256),
         episodes=1000,

@@ -268,6 +268,66 @@ def results_table(rows: list[dict], title: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+def merge_runs(run_dirs: list[Path], out: Path) -> dict:
+    """One table from runs of the same preset made one seed at a time (one device call each).
+
+    Reads each ``run_dir/results.json``, keeps its per-seed rows, recomputes the means and
+    deviations over all seeds and writes ``out.json`` / ``out.md`` (``out`` without suffix).
+    Raises ValueError when a file is missing, the presets or configs differ, or a seed repeats.
+    """
+    records = []
+    for d in run_dirs:
+        path = Path(d) / "results.json"
+        if not path.is_file():
+            raise FileNotFoundError(f"{path}: no results.json (did the run finish?)")
+        records.append((path, json.loads(path.read_text())))
+    if not records:
+        raise ValueError("no run to merge")
+    first_path, first = records[0]
+    for path, rec in records[1:]:
+        for key in ("preset", "config", "split"):
+            if rec.get(key) != first.get(key):
+                raise ValueError(f"{path} and {first_path} differ in {key!r}: not one experiment")
+    seeds = [s for _, rec in records for s in rec["seeds"]]
+    if len(set(seeds)) != len(seeds):
+        raise ValueError(f"a seed appears in more than one run: {seeds}")
+    rows = [
+        r
+        for _, rec in records
+        for r in rec["rows"]
+        if isinstance(r["seed"], int) and r["maze"] != "mean"
+    ]
+    rows = aggregate(rows)
+    devices = sorted({rec["device"] for _, rec in records})
+    record = {
+        "experiment": first["experiment"],
+        "preset": first["preset"],
+        "command": "; ".join(rec["command"] for _, rec in records),
+        "merged_from": [
+            {k: rec.get(k) for k in ("command", "device", "git_commit", "seeds", "wall_clock_s")}
+            for _, rec in records
+        ],
+        "device": ", ".join(devices),
+        "git_commit": ", ".join(dict.fromkeys(rec["git_commit"] for _, rec in records)),
+        "seeds": seeds,
+        "wall_clock_s": sum(rec["wall_clock_s"] for _, rec in records),
+        "timings_s": {k: v for _, rec in records for k, v in rec["timings_s"].items()},
+        "config": first["config"],
+        "split": first["split"],
+        "rows": rows,
+    }
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(out.with_suffix(".json"), record)
+    md = results_table(rows, f"O4A on the mazes ({record['preset']} preset, {record['device']})")
+    md += "\nMerged from one run per call: " + "; ".join(
+        f"seeds {m['seeds']} at {m['git_commit'][:7]} on {m['device']}, {m['wall_clock_s']:.0f} s"
+        for m in record["merged_from"]
+    )
+    write_text_atomic(out.with_suffix(".md"), md + ".\n")
+    return record
+
+
 def use_compile_cache(directory: Path) -> None:
     """XLA's persistent compilation cache in ``directory``: every seed builds new jitted
     closures, so without it later seeds (and reruns) compile every stage again; with it they
@@ -390,6 +450,22 @@ def add_parser(subparsers) -> None:
         help="call jax.distributed.initialize first (multi-host; settings from the cluster)",
     )
     p.set_defaults(func=main)
+    m = subparsers.add_parser(
+        "maze-merge",
+        help="one table from maze runs made one seed per call",
+        description="Merges the results.json of runs of one preset (distinct seeds) into one "
+        "table: OUT.json and OUT.md with means and deviations over all their seeds.",
+    )
+    m.add_argument("runs", nargs="+", type=Path, help="run folders (each with results.json)")
+    m.add_argument("--out", type=Path, required=True, help="output path without suffix")
+    m.set_defaults(func=merge_main)
+
+
+def merge_main(args: argparse.Namespace) -> int:
+    record = merge_runs(args.runs, args.out)
+    print(results_table(record["rows"], f"O4A on the mazes ({record['preset']}, merged)"))
+    print(f"wrote {args.out.with_suffix('.json')} and {args.out.with_suffix('.md')}")
+    return 0
 
 
 def main(args: argparse.Namespace) -> int:

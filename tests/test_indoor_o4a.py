@@ -110,7 +110,9 @@ def test_real_floor_plan_crop_is_a_scene(shared_data):
 
 def test_config_scenes_span_the_thesis_areas():
     exp = configs.indoor_paper()
-    assert len(exp.scenes) == 8 and len(set(exp.scenes)) == 8
+    assert exp.scenes == configs.INDOOR_SCENES + configs.INDOOR_REAL_SCENES
+    assert len(set(configs.INDOOR_SCENES)) == 8 and len(set(exp.scenes)) == 10
+    assert exp.explore.num_trajectories == 60 * len(exp.scenes)  # 30,000 observations a scene
     areas = [load_scene(s).plan.free_area() for s in exp.scenes]
     assert all(67 <= a <= 121 for a in areas) and max(areas) - min(areas) > 40
     nav_cfg = exp.o4a.navigation  # Table 4.2

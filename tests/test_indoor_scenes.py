@@ -131,6 +131,25 @@ def test_procedural_scenes(style):
     assert not np.array_equal(generate(0, config)[0].cells, generate(1, config)[0].cells)
 
 
+def test_packaged_real_plans():
+    """The real buildings shipped in the package load by name, free floor in the thesis's range,
+    one region the robot's centre can reach, and the paper preset trains in them."""
+    from scipy import ndimage
+
+    from experiments import configs
+    from sims.indoor.catalog import PACKAGED_PLANS
+
+    assert set(configs.INDOOR_REAL_SCENES) <= set(PACKAGED_PLANS)
+    assert set(configs.INDOOR_REAL_SCENES) <= set(configs.indoor_paper().scenes)
+    for name in PACKAGED_PLANS:
+        scene = load_scene(name)
+        assert scene.name == name and scene.plan.resolution == PACKAGED_PLANS[name]
+        free = scene.plan.free & ~scene.occupied
+        assert 67.0 <= free.sum() * scene.plan.resolution**2 <= 121.0
+        reach = robot_free_space(free, scene.plan.resolution, 0.2)
+        assert ndimage.label(reach)[1] == 1  # no room the robot cannot drive into
+
+
 def test_merge_boxes_covers_exactly():
     rng = np.random.default_rng(0)
     solid = rng.random((17, 23)) < 0.4

@@ -123,6 +123,39 @@ def test_seed_aggregates_are_mean_and_std_over_seeds():
     assert "0.900 ± 0.100" in maze_exp.results_table(out, "t")
 
 
+def _run_record(seed, srs, config=None):
+    rows = [{"maze": m, "method": "o4a", "seed": seed, "sr": sr, "ssr": sr, "spl": sr / 2,
+             "mean_steps": 3.0, "episodes": 10}
+            for m, sr in zip("xy", srs, strict=True)]  # fmt: skip
+    return {"experiment": "maze", "preset": "paper", "command": f"o4a maze --seeds {seed}",
+            "device": "gpu", "git_commit": "abc1234", "seeds": [seed], "wall_clock_s": 5.0,
+            "timings_s": {f"seed_{seed}": {"local_s": 1.0}}, "config": config or {"a": 1},
+            "split": {"test": ["x", "y"]}, "rows": maze_exp.aggregate(rows)}  # fmt: skip
+
+
+def test_runs_of_one_seed_each_merge_into_one_table(tmp_path):
+    for seed, srs in ((0, (1.0, 0.5)), (1, (0.8, 0.7))):
+        (tmp_path / f"s{seed}").mkdir()
+        (tmp_path / f"s{seed}" / "results.json").write_text(json.dumps(_run_record(seed, srs)))
+    out = tmp_path / "merged" / "maze"
+    argv = ["maze-merge", str(tmp_path / "s0"), str(tmp_path / "s1"), "--out", str(out)]
+    assert cli.main(argv) == 0
+    merged = json.loads(out.with_suffix(".json").read_text())
+    get = {(r["maze"], r["seed"]): r for r in merged["rows"]}
+    assert get[("x", "mean")]["sr"] == pytest.approx(0.9)
+    assert get[("x", "std")]["sr"] == pytest.approx(0.1)
+    assert get[("mean", 1)]["sr"] == pytest.approx(0.75) and get[("y", "mean")]["seeds"] == 2
+    assert merged["seeds"] == [0, 1] and set(merged["timings_s"]) == {"seed_0", "seed_1"}
+    assert "0.900 ± 0.100" in out.with_suffix(".md").read_text()
+    with pytest.raises(ValueError, match="seed appears"):
+        maze_exp.merge_runs([tmp_path / "s0", tmp_path / "s0"], out)
+    (tmp_path / "s2").mkdir()
+    (tmp_path / "s2" / "results.json").write_text(json.dumps(_run_record(2, (1, 1), {"a": 2})))
+    with pytest.raises(ValueError, match="differ in 'config'"):
+        maze_exp.merge_runs([tmp_path / "s0", tmp_path / "s2"], out)
+    assert cli.main(["maze-merge", str(tmp_path / "nowhere"), "--out", str(out)]) == 2
+
+
 @pytest.mark.slow
 def test_o4a_learns_to_navigate_a_small_maze(tmp_path, mazes):
     """Trains on two small mazes and navigates an unseen copy: well above a random walk's SR."""
