@@ -17,14 +17,24 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def git_commit(repo: Path = REPO) -> str | None:
-    """The checked-out commit, read from .git without running git (the GPU machine has none).
+    """The commit this process's code came from: for this checkout, the one checked out when
+    this module was imported, at the start of every experiment command (a results file written
+    at the end of a long run must not name a commit made while it ran); for another ``repo``,
+    the one checked out now.
 
     ``O4A_GIT_COMMIT`` in the environment wins: a working tree copied to another machine may
     carry a stale .git, so a remote run is told its commit by whoever sends it.
     """
     if os.environ.get("O4A_GIT_COMMIT"):
         return os.environ["O4A_GIT_COMMIT"]
-    git = repo / ".git"
+    if Path(repo).resolve() == REPO:
+        return _COMMIT_AT_IMPORT
+    return read_head(repo)
+
+
+def read_head(repo: Path) -> str | None:
+    """The commit checked out in ``repo`` now, read from .git (None if unreadable)."""
+    git = Path(repo) / ".git"
     try:
         if git.is_file():  # a linked worktree: .git names its own git dir, refs live in common
             git = Path(git.read_text().split("gitdir:", 1)[1].strip())
@@ -45,6 +55,9 @@ def git_commit(repo: Path = REPO) -> str | None:
     except OSError:
         return None
     return None
+
+
+_COMMIT_AT_IMPORT = read_head(REPO)
 
 
 def device_name(label: str = "auto") -> str:

@@ -1,0 +1,26 @@
+"""Provenance: a results file names the commit its process started from."""
+
+from experiments import provenance
+
+
+def _fake_repo(root, commit):
+    (root / ".git" / "refs" / "heads").mkdir(parents=True, exist_ok=True)
+    (root / ".git" / "HEAD").write_text("ref: refs/heads/main\n")
+    (root / ".git" / "refs" / "heads" / "main").write_text(commit + "\n")
+
+
+def test_commit_is_read_at_start_not_at_the_end_of_a_run(tmp_path, monkeypatch):
+    monkeypatch.delenv("O4A_GIT_COMMIT", raising=False)
+    started = provenance.git_commit()
+    assert started == provenance._COMMIT_AT_IMPORT
+    # a commit made while a long run goes on does not change what the run reports
+    monkeypatch.setattr(provenance, "read_head", lambda repo: "made-while-running")
+    assert provenance.git_commit() == started
+    monkeypatch.undo()
+    # another repository is read as it is now; the environment wins over both
+    _fake_repo(tmp_path, "a" * 40)
+    assert provenance.git_commit(tmp_path) == "a" * 40
+    _fake_repo(tmp_path, "b" * 40)
+    assert provenance.git_commit(tmp_path) == "b" * 40
+    monkeypatch.setenv("O4A_GIT_COMMIT", "c" * 40)
+    assert provenance.git_commit() == "c" * 40 == provenance.git_commit(tmp_path)
