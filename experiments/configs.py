@@ -174,23 +174,26 @@ def maze_learning_test() -> MazeExperiment:
 MAZE_PRESETS = {"quick": maze_quick, "paper": maze_paper, "fast": maze_fast, "tiny": maze_tiny}
 
 
-# --- Baselines on the mazes (thesis Table 4.3's methods, in the maze evaluator) ----------------
+# --- Baselines (thesis Table 4.3's methods, in the maze and indoor evaluators) ----------------
 
 
 @dataclasses.dataclass(frozen=True)
-class MazeBaselines:
-    """The baselines of ``o4a maze --methods ...`` (thesis 4.3.2.3, Table 4.2).
+class BaselinesConfig:
+    """The baselines of ``o4a maze --methods ...`` and ``o4a indoor-nav --methods ...`` (thesis
+    4.3.2.3, Table 4.2).
 
     The learned baselines get the run's O4A backbone and head sizes (same capacity), whatever
-    their configs here say. Tuned values are chosen on the validation mazes only (best mean SR,
-    then SPL), each validation maze getting its own graph from its own data.
+    their configs here say. Tuned values are chosen on validation episodes only (best mean SR,
+    then SPL): on the mazes those of the validation mazes, each getting its own graph from its
+    own data; indoors episodes drawn apart from the test episodes in the same scenes.
 
     Attributes:
       gcbc, sptm, ving: the methods' settings.
       gcbc_greedy: the GC-BC sweep: greedy (True) or sampled (False) actions.
       sptm_stop_thresholds: the SPTM sweep of STOP thresholds on R(current, goal).
       ving_stop_thresholds: the ViNG sweep of STOP thresholds on T(current, goal), in steps.
-      sweep_episodes: episodes per validation maze and swept value.
+      sweep_episodes: episodes per validation maze (indoors: per scene and difficulty bin) and
+        swept value.
     """
 
     gcbc: GCBCConfig = GCBCConfig()
@@ -204,14 +207,14 @@ class MazeBaselines:
     def __post_init__(self):
         for name in ("gcbc_greedy", "sptm_stop_thresholds", "ving_stop_thresholds"):
             if not getattr(self, name):
-                raise ValueError(f"MazeBaselines.{name} must name at least one value to try")
+                raise ValueError(f"BaselinesConfig.{name} must name at least one value to try")
         if self.sweep_episodes < 1:
             raise ValueError(
-                f"MazeBaselines.sweep_episodes must be >= 1, got {self.sweep_episodes}"
+                f"BaselinesConfig.sweep_episodes must be >= 1, got {self.sweep_episodes}"
             )
 
 
-def baselines_quick() -> MazeBaselines:
+def baselines_quick() -> BaselinesConfig:
     """CPU-sized baselines beside ``maze_quick``: 3,000 steps each at batch 32.
 
     Command: ``o4a maze --methods o4a,random,gcbc,sptm,ving,o4a_no_repulsors,o4a_no_attractor``;
@@ -220,14 +223,14 @@ def baselines_quick() -> MazeBaselines:
     """
     o4a = maze_quick().o4a
     fit = FitConfig(3_000, 100, 500, 500)
-    return MazeBaselines(
+    return BaselinesConfig(
         gcbc=GCBCConfig(o4a.backbone, o4a.heads, batch_size=32, fit=fit),
         sptm=SPTMConfig(o4a.backbone, o4a.heads, batch_size=32, fit=fit),
         ving=ViNGConfig(o4a.backbone, o4a.heads, batch_size=32, fit=fit),
     )
 
 
-def baselines_paper() -> MazeBaselines:
+def baselines_paper() -> BaselinesConfig:
     """The baselines at the paper preset's scale: O4A's local schedule (100k steps at batch 256).
 
     The thesis trains its (Habitat) baselines 415k steps; the maze paper preset's local stage is
@@ -235,7 +238,7 @@ def baselines_paper() -> MazeBaselines:
     """
     o4a = maze_paper().o4a
     fit = FitConfig(100_000, 1_000, 5_000, 5_000)
-    return MazeBaselines(
+    return BaselinesConfig(
         gcbc=GCBCConfig(o4a.backbone, o4a.heads, batch_size=256, fit=fit),
         sptm=SPTMConfig(o4a.backbone, o4a.heads, batch_size=256, fit=fit),
         ving=ViNGConfig(o4a.backbone, o4a.heads, batch_size=256, fit=fit),
@@ -243,13 +246,13 @@ def baselines_paper() -> MazeBaselines:
     )
 
 
-def baselines_fast() -> MazeBaselines:
+def baselines_fast() -> BaselinesConfig:
     """The baselines beside ``maze_fast``: its networks, batch and local schedule (one scan),
     whatever that preset's local stage is. Command: ``o4a maze --preset fast --methods ...``
     (GPU)."""
     o4a = maze_fast().o4a
     fit, batch = o4a.local_fit, o4a.local.batch_size
-    return MazeBaselines(
+    return BaselinesConfig(
         gcbc=GCBCConfig(o4a.backbone, o4a.heads, batch_size=batch, fit=fit),
         sptm=SPTMConfig(o4a.backbone, o4a.heads, batch_size=batch, fit=fit),
         ving=ViNGConfig(o4a.backbone, o4a.heads, batch_size=batch, fit=fit),
@@ -257,11 +260,11 @@ def baselines_fast() -> MazeBaselines:
     )
 
 
-def baselines_tiny() -> MazeBaselines:
+def baselines_tiny() -> BaselinesConfig:
     """For tests: a few steps of every baseline."""
     o4a = maze_tiny().o4a
     fit = FitConfig(4, 2, 2, 2)
-    return MazeBaselines(
+    return BaselinesConfig(
         gcbc=GCBCConfig(o4a.backbone, o4a.heads, batch_size=8, fit=fit),
         sptm=SPTMConfig(o4a.backbone, o4a.heads, batch_size=8, fit=fit),
         ving=ViNGConfig(o4a.backbone, o4a.heads, batch_size=8, fit=fit),

@@ -16,18 +16,18 @@ import json
 import os
 import sys
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import jax
 import numpy as np
 
-from experiments import configs
+from experiments import baseline_methods, configs
+from experiments.baseline_methods import PreparedMethod
 from experiments.provenance import cpu_model, device_name, git_commit
 from o4a_jax import baselines, metrics, navigate, pipeline
 from o4a_jax import data as data_lib
-from o4a_jax.baselines import topological as topo
 from o4a_jax.checkpoint import write_json_atomic, write_text_atomic
 
 METHODS = ("o4a", "random", "gcbc", "sptm", "ving", "o4a_no_repulsors", "o4a_no_attractor")
@@ -54,46 +54,9 @@ def methods_argument(text: str) -> tuple[str, ...]:
         raise argparse.ArgumentTypeError(str(e)) from None
 
 
-@dataclasses.dataclass
-class _Method:
-    """One method ready to evaluate.
-
-    Attributes:
-      agent_for: tuned values -> the agent.
-      params_for: (maze, tuned values) -> the agent's params in that maze.
-      oracle_stop: evaluate with the world's oracle STOP.
-      sweep: the values tried on the validation mazes (none: nothing to tune).
-      graphs: maze -> graph sizes (graph methods).
-      timings: seconds spent preparing (training, graphs).
-    """
-
-    agent_for: Callable[[dict], Any]
-    params_for: Callable[[str, dict], Any]
-    oracle_stop: bool
-    sweep: Sequence[dict] = ()
-    graphs: Mapping[str, dict] = dataclasses.field(default_factory=dict)
-    timings: dict[str, float] = dataclasses.field(default_factory=dict)
-
-
-def _jsonl_log(path: Path):
-    """A ``progress_fn(step, metrics)`` appending one JSON line per report (flushed)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-
-    def log(step, metrics):
-        with path.open("a") as f:
-            f.write(json.dumps({"step": step, **metrics}) + "\n")
-
-    return log
-
-
-def _with_capacity(config, o4a_config):
-    """A baseline config with the run's O4A backbone and head sizes (same capacity)."""
-    return dataclasses.replace(config, backbone=o4a_config.backbone, heads=o4a_config.heads)
-
-
-def _prepare(method, model, dataset, datasets, roles, mazes, exp, config, out, key) -> _Method:
-    """Trains what ``method`` needs and returns how to build its agents and params."""
-    t0 = time.perf_counter()
+def _prepare(method, model, dataset, datasets, roles, mazes, config, out, key):
+    """Trains what ``method`` needs and returns how to build its agents and params
+    (a ``baseline_methods.PreparedMethod``)."""
     stop = datasets[mazes["test"][0]].action_names.index("STOP")
     if method in ("o4a", "o4a_no_repulsors", "o4a_no_attractor"):
         nav = model.config.navigation
@@ -102,71 +65,16 @@ def _prepare(method, model, dataset, datasets, roles, mazes, exp, config, out, k
         elif method == "o4a_no_attractor":
             nav = dataclasses.replace(nav, use_attractor=False)
         agent = model.agent(navigation=nav, stop_action=stop)
-        return _Method(lambda v: agent, lambda m, v: model.agent_params(m), oracle_stop=False)
+        return PreparedMethod(
+            lambda v: agent, lambda m, v: model.agent_params(m), oracle_stop=False
+        )
     if method == "random":
         agent = baselines.RandomAgent(stop)
-        return _Method(lambda v: agent, lambda m, v: None, oracle_stop=True)
-    workdir = out / "checkpoints"
-    log = _jsonl_log(out / "baseline_metrics.jsonl")
-    if method == "gcbc":
-        trained = baselines.train_gcbc(
-            dataset, roles, _with_capacity(config.gcbc, exp.o4a), key, workdir, log
-        )
-        agents = {g: trained.agent(g, stop) for g in config.gcbc_greedy}
-        return _Method(
-            agent_for=lambda v: agents[v["greedy"]],
-            params_for=lambda m, v: trained.params,
-            oracle_stop=True,
-            sweep=[{"greedy": g} for g in config.gcbc_greedy],
-            timings={"train_s": time.perf_counter() - t0},
-        )
-    if method == "sptm":
-        trained = baselines.train_sptm(
-            dataset, roles, _with_capacity(config.sptm, exp.o4a), key, workdir, log
-        )
-        thresholds = config.sptm_stop_thresholds
-    else:
-        trained = baselines.train_ving(
-            dataset, roles, _with_capacity(config.ving, exp.o4a), key, workdir, log
-        )
-        thresholds = config.ving_stop_thresholds
-    t1 = time.perf_counter()
-    backbone, locomotion, _, _ = model.networks()
-    steer = baselines.PairModel(backbone, locomotion)
-    steer_params = {"backbone": model.backbone, "head": model.locomotion}
-    graphs = {
-        m: trained.world_graph(datasets[m], steer, steer_params, exp.o4a.encode_batch)
-        for m in mazes["val"] + mazes["test"]
-    }
-    padding = {  # one shape for every maze: one compile
-        "num_nodes": topo.padded_size(max(g.graph.num_nodes for g in graphs.values())),
-        "num_images": topo.padded_size(
-            max(g.graph.num_images for g in graphs.values()), topo.IMAGE_BUCKET
-        ),
-    }
-    agent = trained.agent(steer, stop_action=stop)
-    return _Method(
-        agent_for=lambda v: agent,
-        params_for=lambda m, v: trained.agent_params(
-            graphs[m], steer_params, v["stop_threshold"], **padding
-        ),
-        oracle_stop=False,
-        sweep=[{"stop_threshold": t} for t in thresholds],
-        graphs={
-            m: {
-                "nodes": g.graph.num_nodes,
-                "edges": g.graph.num_edges,
-                "images": g.graph.num_images,
-            }
-            for m, g in graphs.items()
-        },
-        timings={"train_s": t1 - t0, "graph_s": time.perf_counter() - t1},
+        return PreparedMethod(lambda v: agent, lambda m, v: None, oracle_stop=True)
+    navigated = {m: datasets[m] for m in mazes["val"] + mazes["test"]}
+    return baseline_methods.prepare_learned(
+        method, model, dataset, roles, navigated, config, stop, out, key
     )
-
-
-def _better(a: dict, b: dict | None) -> bool:
-    """Whether validation summary ``a`` beats ``b``: higher mean SR, then higher mean SPL."""
-    return b is None or (a["sr"], a["spl"]) > (b["sr"], b["spl"])
 
 
 def evaluate_methods(
@@ -178,7 +86,7 @@ def evaluate_methods(
     exp: configs.MazeExperiment,
     out: Path,
     key: jax.Array,
-    config: configs.MazeBaselines | None = None,
+    config: configs.BaselinesConfig | None = None,
     preset: str = "quick",
 ) -> list[dict]:
     """Evaluates ``methods`` on the test mazes, beside a trained O4A model.
@@ -246,22 +154,21 @@ def evaluate_methods(
     rows, sweeps = [], []
     for method in methods:
         k_train, k_eval = jax.random.split(jax.random.fold_in(key, 10_000 + METHODS.index(method)))
-        prep = _prepare(method, model, dataset, datasets, roles, mazes, exp, config, out, k_train)
+        prep = _prepare(method, model, dataset, datasets, roles, mazes, config, out, k_train)
         t0 = time.perf_counter()
-        tuned, best = {}, None
-        for values in prep.sweep:
+
+        def validate(values, prep=prep, k_eval=k_eval):
             agent = prep.agent_for(values)
-            per_maze = [
+            return [
                 {
                     "maze": m,
                     **evaluate(agent, m, prep.params_for(m, values), prep.oracle_stop, k_eval),
                 }
                 for m in mazes["val"]
             ]
-            mean = {k: float(np.mean([s[k] for s in per_maze])) for k in ("sr", "spl")}
-            sweeps.append({"method": method, **values, "mean": mean, "mazes": per_maze})
-            if _better(mean, best):
-                best, tuned = mean, values
+
+        tuned, records = baseline_methods.tune(prep.sweep, validate, per="mazes")
+        sweeps += [{"method": method, **r} for r in records]
         sweep_s = time.perf_counter() - t0
         t0 = time.perf_counter()
         agent = prep.agent_for(tuned)

@@ -513,13 +513,13 @@ def test_ablations_switch_off_one_term_of_the_potential(tmp_path):
         ("o4a_no_repulsors", True, False),
         ("o4a_no_attractor", False, True),
     ):
-        prep = maze_baselines._prepare(method, model, None, datasets, roles, mazes, None, None,
-                                       tmp_path, None)  # fmt: skip
+        prep = maze_baselines._prepare(method, model, None, datasets, roles, mazes, None, tmp_path,
+                                       None)  # fmt: skip
         nav = prep.agent_for({}).config
         assert (nav.use_attractor, nav.use_repulsors) == (attractor, repulsors)
         assert not prep.oracle_stop and not prep.sweep
-    prep = maze_baselines._prepare("random", model, None, datasets, roles, mazes, None, None,
-                                   tmp_path, None)  # fmt: skip
+    prep = maze_baselines._prepare("random", model, None, datasets, roles, mazes, None, tmp_path,
+                                   None)  # fmt: skip
     assert prep.oracle_stop and prep.params_for("te", {}) is None
 
 
