@@ -610,7 +610,15 @@ INDOOR_REAL_SCENES = (
     "willow_offices",  # 82.2 m^2
     "willow_core",  # 93.1
 )
-INDOOR_METHODS = ("o4a", "o4a_no_repulsors", "o4a_no_attractor", "random")
+INDOOR_METHODS = (
+    "o4a",
+    "o4a_no_repulsors",
+    "o4a_no_attractor",
+    "random",
+    "gcbc",
+    "sptm",
+    "ving",
+)
 
 # Fig. 4.6's augmentations for navigation images: small crops and shifts, colour jitter, blur;
 # no mirror (it would swap the rotations) and no rotation (the cameras stay level).
@@ -805,3 +813,72 @@ def indoor_tiny() -> IndoorNavExperiment:
 
 
 INDOOR_PRESETS = {"tiny": indoor_tiny, "quick": indoor_quick, "paper": indoor_paper}
+
+
+# --- Baselines indoors (``o4a indoor-nav --methods gcbc sptm ving``) --------------------------
+
+
+def _indoor_baselines(
+    o4a: O4AConfig, batch: int, fit: FitConfig, **sweeps: tuple | int
+) -> BaselinesConfig:
+    """GC-BC, SPTM and ViNG (Table 4.2's settings) with an indoor preset's O4A sizes, batch and
+    schedule; ``sweeps`` overrides BaselinesConfig's sweeps."""
+    sizes = {"backbone": o4a.backbone, "heads": o4a.heads, "batch_size": batch, "fit": fit}
+    return BaselinesConfig(
+        gcbc=GCBCConfig(**sizes), sptm=SPTMConfig(**sizes), ving=ViNGConfig(**sizes), **sweeps
+    )
+
+
+def indoor_baselines_paper() -> BaselinesConfig:
+    """The baselines beside ``indoor_paper``: its networks, batch (512) and local schedule (10k
+    steps) for each; 200 validation episodes per scene, bin and swept value.
+
+    Command: ``o4a indoor-nav --preset paper --stage eval --methods gcbc`` (likewise sptm,
+    ving), one device call each after ``--stage heads``, resuming if cut short. Not run yet:
+    SPTM's graph holds each of a scene's 30,000 images, so its next-hop table alone is 1.8 GB
+    a scene (int16) and takes 30,000 host Dijkstras to fill.
+    """
+    o4a = indoor_paper().o4a
+    return _indoor_baselines(o4a, o4a.local.batch_size, o4a.local_fit, sweep_episodes=200)
+
+
+def indoor_baselines_quick() -> BaselinesConfig:
+    """CPU-sized baselines beside ``indoor_quick``: its networks and batch (32), 1,000 steps
+    each (half its local stage), two values per sweep on 4 validation episodes per scene and bin.
+
+    Command: ``o4a indoor-nav --preset quick --methods gcbc sptm ving`` (2 CPU cores). Not run
+    yet. Measured on synthetic data of the preset's shapes on 2 cores under a load average of
+    6: a training step takes 0.12 s (GC-BC, ViNG) to 0.36 s (SPTM), 2-6 minutes for the
+    1,000. SPTM is also the slowest to evaluate: it scores every one of a scene's 3,000
+    exploration images at every step, 0.4 s a step of 24 episodes there (0.07 s with 300
+    images), about 13 minutes for the test episodes under that load.
+    """
+    return _indoor_baselines(
+        indoor_quick().o4a,
+        32,
+        FitConfig(1_000, 100, 0, 500),
+        sptm_stop_thresholds=(0.7, 0.9),
+        ving_stop_thresholds=(1.0, 3.0),
+        sweep_episodes=4,
+    )
+
+
+def indoor_baselines_tiny() -> BaselinesConfig:
+    """For tests: two steps of every baseline, two values per sweep; as many validation
+    episodes per scene and bin as test episodes (2), so one compile serves both."""
+    tiny = indoor_tiny()
+    return _indoor_baselines(
+        tiny.o4a,
+        4,
+        FitConfig(2, 2, 0, 2),
+        sptm_stop_thresholds=(0.5, 0.9),
+        ving_stop_thresholds=(1.0, 3.0),
+        sweep_episodes=tiny.episodes,
+    )
+
+
+INDOOR_BASELINE_PRESETS = {
+    "tiny": indoor_baselines_tiny,
+    "quick": indoor_baselines_quick,
+    "paper": indoor_baselines_paper,
+}

@@ -12,8 +12,16 @@ and every scene's p+; ``eval`` navigates (``--methods``) and writes the table; `
 everything. Each resumes from what the ones before left in ``--out``.
 
 ``heads`` (and ``all``) export what navigation needs to ``seed_S/model/`` (safetensors files of
-at most 16 MiB); an ``eval`` call that finds it navigates without data or training, so it can run
-on a fresh machine given only that folder.
+at most 16 MiB); an ``eval`` call that finds it navigates O4A, its ablations and Random without
+data or training, so it can run on a fresh machine given only that folder.
+
+The baselines GC-BC, SPTM and ViNG (``experiments.baseline_methods``; settings in
+``configs.INDOOR_BASELINE_PRESETS``) train in ``eval`` / ``all`` on O4A's training data,
+regenerated from the seed, with O4A's backbone and head sizes (checkpoints under
+``seed_S/checkpoints/<method>``, resumed by the next call); SPTM and ViNG build each scene's
+graph from its own data and steer with O4A's h and f-dagger. Their free values (GC-BC greedy
+or sampled, SPTM / ViNG STOP thresholds) are tuned on validation episodes drawn apart from the
+test episodes; the test episodes are O4A's. ``seed_S/eval_<method>.json`` keeps the sweep.
 
 Outputs in ``--out DIR``: ``results.json`` / ``results.md`` (rows per method, scene,
 difficulty and seed; ``scene: "mean"`` over scenes, ``difficulty: "mean"`` over bins,
@@ -28,12 +36,14 @@ import argparse
 import dataclasses
 import json
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import jax
 import numpy as np
 
-from experiments import configs, progress
+from experiments import baseline_methods, configs, progress
 from experiments.duckieformer import load_params, save_params
 from experiments.maze import use_compile_cache
 from experiments.provenance import device_name, git_commit
@@ -46,6 +56,7 @@ from sims.indoor import STOP, FloorPlanError, Scene, explore, load_scene, make_i
 METRIC_KEYS = ("sr", "ssr", "spl", "soft_spl", "cft", "dtg", "mean_steps", "stop_rate")
 STAGES = ("local", "heads", "eval", "all")
 _UNTIL = {"local": "local", "heads": "geodesic", "eval": "geodesic", "all": "geodesic"}
+VALIDATION_FOLD = 7_000  # fold_in(eval key, this): the baselines' validation episodes
 
 
 def parse_scene_spec(spec: str) -> tuple[str, tuple[float, float, float, float] | None]:
@@ -113,14 +124,17 @@ def agent_for(method: str, model: pipeline.O4AModel | None):
     return model.agent(navigation=nav, stop_action=STOP), False
 
 
-def episodes_by_bin(world, params, exp: configs.IndoorNavExperiment, scene: int, key):
-    """bin name -> (starts, goals) of ``exp.episodes`` episodes in ``scene``; bins the scene has
-    no start/goal pair for are left out."""
+def episodes_by_bin(
+    world, params, exp: configs.IndoorNavExperiment, scene: int, key, count: int | None = None
+):
+    """bin name -> (starts, goals) of ``count`` (default ``exp.episodes``) episodes in
+    ``scene``; bins the scene has no start/goal pair for are left out."""
+    count = exp.episodes if count is None else count
     out = {}
     for i, (name, lo, hi) in enumerate(exp.bins):
         try:
             out[name] = world.sample_episodes(
-                jax.random.fold_in(key, i), exp.episodes, params, lo, hi, scenes=[scene]
+                jax.random.fold_in(key, i), count, params, lo, hi, scenes=[scene]
             )
         except ValueError:
             continue
@@ -136,19 +150,43 @@ def evaluate_method(
     exp: configs.IndoorNavExperiment,
     key: jax.Array,
 ) -> list[dict]:
-    """Rows (scene, difficulty) of one method, every episode of a bin in one vmapped rollout.
-
-    Every method sees the same episodes (they depend on ``key`` and the scene only); one
-    compile serves every scene and bin (a bin is always ``exp.episodes`` episodes).
-    """
+    """Rows (scene, difficulty) of O4A, an ablation or Random (see :func:`bin_rows`)."""
     agent, oracle_stop = agent_for(method, model)
     evaluate = navigate.make_evaluate(world, agent, exp.max_steps, oracle_stop=oracle_stop)
+    params_for = (lambda name: None) if method == "random" else model.agent_params
+    return bin_rows(method, evaluate, params_for, world, params, names, exp, key)
+
+
+def bin_rows(
+    method: str,
+    evaluate: Callable,
+    params_for: Callable[[str], Any],
+    world,
+    params,
+    names: list[str],
+    exp: configs.IndoorNavExperiment,
+    key: jax.Array,
+    count: int | None = None,
+) -> list[dict]:
+    """Rows (scene, difficulty) of one agent, every episode of a bin in one vmapped rollout.
+
+    Every method given the same ``key`` sees the same episodes (they depend on ``key`` and the
+    scene only) and the same rollout keys; one compile serves every scene and bin (a bin is
+    always ``count`` episodes).
+
+    Args:
+      method: the rows' name.
+      evaluate: ``navigate.make_evaluate``'s function of the agent.
+      params_for: scene name -> the agent's params there.
+      key: the evaluation key.
+      count: episodes per bin (default ``exp.episodes``).
+    """
     k_episodes, k_run = jax.random.split(key)
     rows = []
     for s, name in enumerate(names):
-        agent_params = None if method == "random" else model.agent_params(name)
+        agent_params = params_for(name)
         for b, (difficulty, (starts, goals)) in enumerate(
-            episodes_by_bin(world, params, exp, s, jax.random.fold_in(k_episodes, s)).items()
+            episodes_by_bin(world, params, exp, s, jax.random.fold_in(k_episodes, s), count).items()
         ):
             t0 = time.perf_counter()
             k = jax.random.fold_in(jax.random.fold_in(k_run, s), b)
@@ -164,6 +202,81 @@ def evaluate_method(
                 }  # fmt: skip
             )
     return rows
+
+
+def evaluate_baseline(
+    method: str,
+    model: pipeline.O4AModel,
+    dataset: data_lib.Dataset,
+    roles: dict[str, str],
+    world,
+    params,
+    exp: configs.IndoorNavExperiment,
+    config: configs.BaselinesConfig,
+    out: Path,
+    key: jax.Array,
+) -> dict:
+    """GC-BC, SPTM or ViNG beside a trained O4A: trained on O4A's training data (resuming from
+    ``out/checkpoints/<method>``), every scene's graph from its own exploration data, the free
+    value tuned on validation episodes, then the rows of the test episodes.
+
+    The test episodes and rollout keys are O4A's (:func:`bin_rows` with ``key``); the
+    validation episodes are drawn with ``fold_in(key, VALIDATION_FOLD)``, ``config.
+    sweep_episodes`` per scene and bin, so they are other draws from the same bins. The
+    method trains with ``fold_in(key, 10_000 + its index in configs.INDOOR_METHODS)``.
+
+    Args:
+      dataset: every scene's exploration data (``run_seed``'s, in ``dataset.world_names``
+        order, the order of the world's scenes).
+
+    Returns:
+      ``rows`` (as :func:`evaluate_method`'s), ``tuned`` (the values chosen), ``sweep`` (one
+      record per value tried: its mean SR and SPL and its validation rows), ``graphs`` (scene
+      -> nodes, edges, images: SPTM and ViNG) and ``timings_s``.
+    """
+    if method not in baseline_methods.LEARNED:
+        raise ValueError(f"not a learned baseline: {method!r}")
+    names = list(dataset.world_names)
+    k_train = jax.random.fold_in(key, 10_000 + configs.INDOOR_METHODS.index(method))
+    navigated = {n: dataset.select(dataset.world == i) for i, n in enumerate(names)}
+    prep = baseline_methods.prepare_learned(
+        method, model, dataset, roles, navigated, config, STOP, out, k_train
+    )
+    evaluators: dict = {}
+
+    def rows_for(values, eval_key, count=None):
+        agent = prep.agent_for(values)
+        if agent not in evaluators:  # one compile per agent (and episode count)
+            evaluators[agent] = navigate.make_evaluate(
+                world, agent, exp.max_steps, oracle_stop=prep.oracle_stop
+            )
+        return bin_rows(
+            method,
+            evaluators[agent],
+            lambda n: prep.params_for(n, values),
+            world,
+            params,
+            names,
+            exp,
+            eval_key,
+            count,
+        )
+
+    t0 = time.perf_counter()
+    k_val = jax.random.fold_in(key, VALIDATION_FOLD)
+    tuned, sweep = baseline_methods.tune(
+        prep.sweep, lambda v: rows_for(v, k_val, config.sweep_episodes), per="validation"
+    )
+    t1 = time.perf_counter()
+    rows = rows_for(tuned, key)
+    timings = dict(prep.timings, sweep_s=t1 - t0, eval_s=time.perf_counter() - t1)
+    return {
+        "rows": rows,
+        "tuned": tuned,
+        "sweep": sweep,
+        "graphs": dict(prep.graphs),
+        "timings_s": timings,
+    }
 
 
 def export_model(model: pipeline.O4AModel, folder: Path) -> None:
@@ -215,13 +328,23 @@ def run_seed(
     stage: str = "all",
     methods: tuple[str, ...] | None = None,
     show_progress: bool = True,
+    baselines: configs.BaselinesConfig | None = None,
 ) -> dict:
     """One seed's stage in ``out``: explore, train (resuming), evaluate ``methods``.
+
+    The exploration data are regenerated from the seed whenever something trains or builds
+    graphs: O4A without an export, and the learned baselines (``baselines`` their settings)
+    in ``eval`` and ``all``.
 
     Returns:
       ``timings_s`` and, after ``eval``/``all``, ``rows`` per method.
     """
     t_start = time.perf_counter()
+    methods = tuple(methods or exp.methods)
+    evaluating = stage in ("eval", "all")
+    learned_baselines = [m for m in methods if m in baseline_methods.LEARNED] if evaluating else []
+    if learned_baselines and baselines is None:
+        raise ValueError(f"{learned_baselines} need their settings: pass baselines=")
     out.mkdir(parents=True, exist_ok=True)
     scenes, roles = load_scenes(train_scenes, test_scenes, exp.map_resolution, exp.seed)
     names = [s.name for s in scenes]
@@ -230,16 +353,18 @@ def run_seed(
     k_data, k_train, k_eval = jax.random.split(key, 3)
     timings = {}
 
-    methods = tuple(methods or exp.methods)
     exported = out / "model"
     learned = any(m != "random" for m in methods) or stage in ("local", "heads")
-    model = None
-    if learned and stage == "eval" and (exported / "model.json").is_file():
-        model = load_model(exported, exp.o4a, names)
-    elif learned:
+    from_export = learned and stage == "eval" and (exported / "model.json").is_file()
+    dataset = None
+    if (learned and not from_export) or learned_baselines:
         t0 = time.perf_counter()
         dataset = group_by_world(explore(k_data, world, params, exp.explore, tuple(names)))
         timings["data_s"] = time.perf_counter() - t0
+    model = None
+    if from_export:
+        model = load_model(exported, exp.o4a, names)
+    elif learned:
         bar = progress.StageProgress(exp.o4a, out / "metrics.jsonl", enabled=show_progress)
         model = pipeline.run(
             dataset,
@@ -252,22 +377,31 @@ def run_seed(
             until=_UNTIL[stage],
         )
         bar.close()
-        del dataset
+        if not learned_baselines:
+            dataset = None  # the paper preset's is gigabytes
         timings.update(model.timings)
         graphs = {n: [g.num_nodes, g.num_edges] for n, g in model.graphs.items()}
         write_json_atomic(out / f"train_{stage}.json", {"timings_s": timings, "graphs": graphs})
         if stage != "local":
             export_model(model, exported)
     result = {"timings_s": timings, "rows": {}}
-    if stage in ("eval", "all"):
+    if evaluating:
         for method in methods:
             t0 = time.perf_counter()
-            rows = evaluate_method(method, model, world, params, names, exp, k_eval)
+            extra = {}
+            if method in learned_baselines:
+                extra = evaluate_baseline(
+                    method, model, dataset, roles, world, params, exp, baselines, out, k_eval
+                )
+                rows = extra.pop("rows")
+                extra["config"] = dataclasses.asdict(baselines)
+            else:
+                rows = evaluate_method(method, model, world, params, names, exp, k_eval)
             timings[f"eval_{method}_s"] = time.perf_counter() - t0
             result["rows"][method] = rows
             write_json_atomic(
                 out / f"eval_{method}.json",
-                {"rows": rows, "roles": roles, "eval_s": timings[f"eval_{method}_s"]},
+                {"rows": rows, "roles": roles, "eval_s": timings[f"eval_{method}_s"], **extra},
             )
     timings["total_s"] = time.perf_counter() - t_start
     return result
@@ -353,6 +487,17 @@ def collect_rows(out: Path, seeds: list[int]) -> list[dict]:
     return rows
 
 
+def collect_tuned(out: Path, seeds: list[int]) -> dict[str, dict[str, dict]]:
+    """method -> seed -> the values the baselines chose on validation episodes."""
+    tuned = {}
+    for seed in seeds:
+        for path in sorted((out / f"seed_{seed}").glob("eval_*.json")):
+            record = json.loads(path.read_text())
+            if "tuned" in record:
+                tuned.setdefault(path.stem.removeprefix("eval_"), {})[str(seed)] = record["tuned"]
+    return tuned
+
+
 def run(
     exp: configs.IndoorNavExperiment,
     train_scenes: list[str],
@@ -363,8 +508,12 @@ def run(
     methods: tuple[str, ...] | None = None,
     seeds: list[int] | None = None,
     show_progress: bool = True,
+    baselines: configs.BaselinesConfig | None = None,
 ) -> list[dict]:
     """Runs ``stage`` for each seed, then rewrites the table from every evaluated row in ``out``.
+
+    ``baselines`` sets GC-BC, SPTM and ViNG (default: ``configs.INDOOR_BASELINE_PRESETS[
+    preset]()``).
 
     Returns:
       The aggregated rows (empty when nothing has been evaluated yet).
@@ -375,6 +524,14 @@ def run(
     bad = set(methods) - set(configs.INDOOR_METHODS)
     if bad:
         raise ValueError(f"unknown methods {sorted(bad)}; choose among {configs.INDOOR_METHODS}")
+    evaluating = stage in ("eval", "all")
+    if baselines is None and evaluating and set(methods) & set(baseline_methods.LEARNED):
+        if preset not in configs.INDOOR_BASELINE_PRESETS:
+            raise ValueError(
+                f"no indoor baseline preset named {preset!r} (have "
+                f"{sorted(configs.INDOOR_BASELINE_PRESETS)}): pass baselines="
+            )
+        baselines = configs.INDOOR_BASELINE_PRESETS[preset]()
     seeds = list(seeds) if seeds else [exp.seed]
     if len(set(seeds)) != len(seeds):
         raise ValueError(f"seeds must be distinct, got {seeds}")
@@ -391,6 +548,7 @@ def run(
             stage,
             methods,
             show_progress,
+            baselines,
         )
         timings[f"seed_{seed}"] = result["timings_s"]
         # rewritten after every seed: a run cut short keeps the table of the seeds it finished
@@ -424,12 +582,21 @@ def write_results(
         "timings": timings,
         "config": dataclasses.asdict(exp),
         "scenes": {"train": list(train_scenes), "test": list(test_scenes)},
+        "tuned": collect_tuned(out, seeds),
         "rows": rows,
     }
     out.mkdir(parents=True, exist_ok=True)
     write_json_atomic(out / "results.json", record)
     bins = [b for b, _, _ in exp.bins]
     md = results_table(rows, bins, f"O4A indoors ({preset} preset, {device_name()})")
+    if record["tuned"]:
+        md += "\nChosen on validation episodes (never the test episodes):\n\n"
+        md += "".join(
+            f"- {method}: "
+            + "; ".join(f"seed {s}: {json.dumps(v)}" for s, v in per_seed.items())
+            + "\n"
+            for method, per_seed in record["tuned"].items()
+        )
     md += f"\nThis call: {stage}, {wall:.0f} s so far; per seed: "
     md += "; ".join(
         f"{s}: " + ", ".join(f"{k} {v:.0f}" for k, v in t.items()) for s, t in timings.items()

@@ -1,5 +1,6 @@
 """``o4a indoor-nav`` (Table 4.3 indoors): the tiny preset end to end through its stages, the
-table's aggregation against numpy, the scene list, map errors, the augmentation hook."""
+baselines GC-BC, SPTM and ViNG from an export with their validation sweeps, the table's
+aggregation against numpy, the scene list, map errors, the augmentation hook."""
 
 import dataclasses
 import functools
@@ -12,12 +13,12 @@ import numpy as np
 import optax
 import pytest
 
-from experiments import cli, configs
+from experiments import baseline_methods, cli, configs
 from experiments import indoor_o4a as nav
 from o4a_jax import pipeline, train
 from o4a_jax.augment import AugmentConfig
 from o4a_jax.nets import HeadsConfig, ResNetConfig, make_backbone, make_locomotion_head
-from sims.indoor import load_scene
+from sims.indoor import ACTION_NAMES, load_scene, make_indoor
 from sims.maze import env as maze_env
 from sims.maze import explore as maze_explore
 from sims.maze import layout
@@ -65,6 +66,100 @@ def test_tiny_preset_end_to_end_and_eval_from_the_export(tmp_path):
     ]
     rows = json.loads((out / "results.json").read_text())["rows"]
     assert {r["method"] for r in rows} == {"o4a", "random"}  # random's rows were kept
+
+
+def untrained_export(folder, exp: configs.IndoorNavExperiment) -> None:
+    """An untrained O4A's export: the baselines' glue needs its interfaces, not its skill."""
+    image = exp.world.image
+    obs_shape = (len(exp.world.cameras), image.height, image.width, 3)
+    model = pipeline.O4AModel(exp.o4a, len(ACTION_NAMES), obs_shape, *[None] * 3, {}, {}, {}, [])
+    backbone, locomotion, dynamics, geodesic = model.networks()
+    ks = jax.random.split(jax.random.key(5), 4)
+    model.backbone = backbone.init(ks[0])
+    model.locomotion = locomotion.init(ks[1])["params"]
+    model.dynamics = dynamics.init(ks[2])["params"]
+    model.geodesic = dict.fromkeys(exp.scenes, geodesic.init(ks[3])["params"])
+    nav.export_model(model, folder)
+
+
+def test_tiny_baselines_end_to_end_tuned_on_validation_episodes(tmp_path):
+    # from an export, as on a fresh device: the data are regenerated, the baselines trained
+    out, seed_dir = tmp_path / "run", tmp_path / "run" / "seed_0"
+    untrained_export(seed_dir / "model", configs.indoor_tiny())
+    base = ["indoor-nav", "--preset", "tiny", "--out", str(out), "--seeds", "0", "--no-progress"]
+    methods = ("gcbc", "sptm", "ving")
+    assert cli.main(base + ["--stage", "eval", "--methods", *methods]) == 0
+    assert not (seed_dir / "train_eval.json").exists()  # O4A came from the export
+    exp, cfg = configs.indoor_tiny(), configs.indoor_baselines_tiny()
+    bins = ("easy", "medium", "hard", "very_hard")
+    rows = json.loads((out / "results.json").read_text())["rows"]
+    keys = {"method", "scene", "difficulty", "seed", "sr", "ssr", "spl", "cft", "dtg", "episodes"}
+    assert all(keys <= set(r) for r in rows)
+    per = [r for r in rows if isinstance(r["seed"], int) and r["scene"] != "mean"]
+    per = [r for r in per if r["difficulty"] != "mean"]
+    assert sorted((r["method"], r["scene"], r["difficulty"]) for r in per) == sorted(
+        (m, s, d) for m in methods for s in exp.scenes for d in bins
+    )
+    assert len({frozenset(r) for r in per}) == 1  # one row layout, O4A's (bin_rows)
+    assert all(r["episodes"] == exp.episodes for r in per)
+    assert all(0 <= r[k] <= 1 for r in per for k in ("sr", "ssr", "spl", "cft"))
+    assert all(r["sr"] <= r["ssr"] + 1e-9 and np.isfinite(r["dtg"]) for r in per)
+    swept = {
+        "gcbc": ("greedy", cfg.gcbc_greedy),
+        "sptm": ("stop_threshold", cfg.sptm_stop_thresholds),
+        "ving": ("stop_threshold", cfg.ving_stop_thresholds),
+    }
+    records = {m: json.loads((seed_dir / f"eval_{m}.json").read_text()) for m in methods}
+    for method, (name, values) in swept.items():
+        sweep = records[method]["sweep"]
+        assert [s[name] for s in sweep] == list(values)
+        validation = [r for s in sweep for r in s["validation"]]
+        assert validation and all(r["episodes"] == cfg.sweep_episodes for r in validation)
+        best = max(sweep, key=lambda s: (s["mean"]["sr"], s["mean"]["spl"]))  # first of ties
+        assert records[method]["tuned"] == {name: best[name]}
+        assert (seed_dir / "checkpoints" / method).is_dir()
+    samples = exp.explore.num_trajectories // 2 * exp.explore.steps  # one scene's own data
+    assert {s: g["nodes"] for s, g in records["sptm"]["graphs"].items()} == dict.fromkeys(
+        exp.scenes, samples
+    )
+    assert set(records["ving"]["graphs"]) == set(exp.scenes)
+    assert all(1 <= g["nodes"] <= samples for g in records["ving"]["graphs"].values())
+    # the validation episodes are other draws than the test episodes (O4A's)
+    scenes, _ = nav.load_scenes(list(exp.scenes), [], exp.map_resolution)
+    world, params = make_indoor(scenes, exp.world)
+    k_eval = jax.random.split(jax.random.key(0), 3)[2]
+
+    def starts(key, count):
+        by_bin = nav.episodes_by_bin(
+            world, params, exp, 0, jax.random.fold_in(jax.random.split(key)[0], 0), count
+        )
+        return {tuple(np.asarray(p).round(4)) for s, _ in by_bin.values() for p in s.pose}
+
+    val = starts(jax.random.fold_in(k_eval, nav.VALIDATION_FOLD), cfg.sweep_episodes)
+    assert val and not val & starts(k_eval, exp.episodes)
+    log = [json.loads(line) for line in (seed_dir / "baseline_metrics.jsonl").open()]
+    assert {k.split("/")[0] for r in log for k in r if k != "step"} == set(methods)
+    assert set(json.loads((out / "results.json").read_text())["tuned"]) == set(methods)
+    assert "Chosen on validation episodes" in (out / "results.md").read_text()
+    with pytest.raises(ValueError, match="no indoor baseline preset"):
+        nav.run(exp, list(exp.scenes), [], tmp_path / "x", preset="custom", methods=("sptm",))
+
+
+def test_tune_picks_the_best_validation_sr_then_spl_first_of_ties():
+    scores = {0.5: (0.2, 0.1), 0.7: (0.6, 0.2), 0.9: (0.6, 0.3), 0.97: (0.6, 0.3)}
+    seen = []
+
+    def validate(values):
+        seen.append(values)
+        sr, spl = scores[values["stop_threshold"]]
+        return [{"sr": sr + d, "spl": spl} for d in (-0.1, 0.1)]  # mean: (sr, spl)
+
+    sweep = [{"stop_threshold": t} for t in scores]
+    tuned, records = baseline_methods.tune(sweep, validate, per="validation")
+    assert tuned == {"stop_threshold": 0.9} and seen == sweep
+    assert [r["mean"]["sr"] for r in records] == pytest.approx([0.2, 0.6, 0.6, 0.6])
+    assert all(len(r["validation"]) == 2 for r in records)
+    assert baseline_methods.tune([], validate, per="validation") == ({}, [])
 
 
 def test_pipeline_stops_after_the_requested_stage_and_resumes(tmp_path):
@@ -119,7 +214,7 @@ def test_config_scenes_span_the_thesis_areas():
     assert (nav_cfg.buffer_size, nav_cfg.repulsor_radius, nav_cfg.stop_threshold) == (500, 2.5, 3.5)
     assert (exp.o4a.local.margin_pos, exp.o4a.local.margin_neg) == (1.0, 10.0)
     with pytest.raises(ValueError, match="methods"):
-        dataclasses.replace(exp, methods=("gcbc",))
+        dataclasses.replace(exp, methods=("bogus",))
 
 
 def test_aggregate_against_numpy():
