@@ -200,8 +200,13 @@ class BaselinesConfig:
     sptm: SPTMConfig = SPTMConfig()
     ving: ViNGConfig = ViNGConfig()
     gcbc_greedy: tuple[bool, ...] = (False, True)
-    sptm_stop_thresholds: tuple[float, ...] = (0.5, 0.7, 0.9, 0.97)
-    ving_stop_thresholds: tuple[float, ...] = (0.5, 1.0, 2.0, 3.0)
+    # Wide on purpose: on the quick mazes (seed 0, 05a1511 checkpoints) ViNG's T read 4.9-7.3
+    # steps with the agent on the goal cell (identical images recur at many offsets in the
+    # exploration data); SPTM's R(current, goal) was >= 0.5 at every start and never reached
+    # 0.7 in 250 steps. The earlier grids (T <= 3; R 0.5 or >= 0.7) made both stop at once or
+    # never (SR 0 on every validation maze).
+    sptm_stop_thresholds: tuple[float, ...] = (0.5, 0.55, 0.6, 0.65, 0.7, 0.8, 0.9)
+    ving_stop_thresholds: tuple[float, ...] = (1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0)
     sweep_episodes: int = 100
 
     def __post_init__(self):
@@ -864,13 +869,15 @@ def indoor_baselines_quick() -> BaselinesConfig:
 
 
 def indoor_baselines_tiny() -> BaselinesConfig:
-    """For tests: two steps of every baseline, two values per sweep; as many validation
-    episodes per scene and bin as test episodes (2), so one compile serves both."""
+    """For tests: two steps of every baseline, two values per threshold sweep (GC-BC sampled
+    only: each greedy value is one more compile of the rollout); as many validation episodes
+    per scene and bin as test episodes (2), so one compile serves both."""
     tiny = indoor_tiny()
     return _indoor_baselines(
         tiny.o4a,
         4,
         FitConfig(2, 2, 0, 2),
+        gcbc_greedy=(False,),
         sptm_stop_thresholds=(0.5, 0.9),
         ving_stop_thresholds=(1.0, 3.0),
         sweep_episodes=tiny.episodes,
