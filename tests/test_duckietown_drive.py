@@ -13,13 +13,14 @@ from sims.duckietown.camera import CameraConfig
 from sims.duckietown.evaluate import (
     DriveConfig,
     DriveGroup,
+    clear_progress,
     integrate,
     make_table,
     summarize,
     touches,
 )
 from sims.duckietown.maps import MAPS_DIR, load_map
-from sims.duckietown.routes import default_routes
+from sims.duckietown.routes import LaneWidths, build_route, default_routes, route_pose
 from sims.duckietown.town import build_town
 
 
@@ -44,6 +45,22 @@ def test_touching_objects():
     duck = next(o for o in tmap.objects if o.name == "duckie1")
     assert bool(touches(town, jnp.array([duck.x + 0.05, duck.y, 0.0]), (0.18, 0.15)))
     assert not bool(touches(town, jnp.array([duck.x + 0.3, duck.y, 0.0]), (0.18, 0.15)))
+
+
+def test_a_robot_is_put_back_clear_of_objects():
+    tmap = load_map("loop_obstacles")
+    town, moves = build_town(tmap), default_routes(tmap)["outer"]
+    route, geo = build_route(tmap, moves), LaneWidths.of(tmap.tile_size)
+    body = (0.18, 0.15)
+    blocked = jax.jit(jax.vmap(lambda p: touches(town, route_pose(route, p, geo), body)))
+    grid = np.arange(0.0, len(moves), 0.05, dtype=np.float32)
+    first = float(grid[np.argmax(np.asarray(blocked(jnp.asarray(grid))))])  # an object on the lane
+    put = jax.jit(clear_progress, static_argnums=(4, 5, 6))
+    back = float(put(town, route, geo, jnp.float32(first), body, 9, 0.25))
+    assert back > first and not bool(blocked(jnp.asarray([back]))[0])
+    assert float(put(town, route, geo, jnp.float32(first), body, 1, 0.25)) == first  # no search
+    with pytest.raises(ValueError, match="clear_tries"):
+        DriveConfig(clear_tries=0)
 
 
 def _circler():

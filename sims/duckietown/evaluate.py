@@ -15,7 +15,11 @@ gym-duckietown does), then score against the ground-truth lane of the robot's ro
 - major infraction: the robot's centre leaves the road, it leaves its route (a wrong turn at an
   intersection), it touches an object, or it drives the wrong way (|phi| > 90 degrees); the
   robot's pose is then put back on the lane centre (``collision_skip`` tiles on after an object),
-  as a human would, and the agent restarts from its initial state.
+  at the first pose there or a little further on that touches no object (``clear_tries``), as a
+  human would, and the agent restarts from its initial state. (Put back onto an object, a robot
+  counts a major a step for one incident: on the obstacle courses of ``o4a duckietown tune``,
+  whose objects stand near the lane centres, 19 of the authors' controller's 61 majors were such
+  repeats.)
 
 Robots drive ``loops`` laps of their lane (thesis 3.3.2.1: 2 outer + 3 inner per model) and stop
 counting when done; the episode lasts long enough for the slowest lane.
@@ -65,6 +69,8 @@ class DriveConfig:
       dt: control period, seconds.
       step_margin: episode steps = laps x lane length / (speed x dt) x this.
       collision_skip: after touching an object, the robot is put back this many steps on.
+      clear_tries, clear_stride: the robot is put back at the first of ``clear_tries`` poses,
+        ``clear_stride`` route steps apart, that touches no object (the last if none is free).
       start_jitter: (lateral metres, heading radians) uniform start noise.
       max_speed, max_turn_rate: the Duckiebot's command limits, m/s and rad/s.
       seed: seed of the start poses and the looks.
@@ -76,6 +82,8 @@ class DriveConfig:
     dt: float = 0.05
     step_margin: float = 1.5
     collision_skip: float = 0.5
+    clear_tries: int = 9
+    clear_stride: float = 0.25
     start_jitter: tuple[float, float] = (0.02, 0.1)
     max_speed: float = 1.0
     max_turn_rate: float = 8.0
@@ -84,6 +92,8 @@ class DriveConfig:
     def __post_init__(self):
         if self.robots < 1 or min(self.loops) < 0 or max(self.loops) < 1:
             raise ValueError("robots must be >= 1, loops >= 0 and some lane must have laps")
+        if self.clear_tries < 1 or self.clear_stride < 0:
+            raise ValueError("clear_tries must be >= 1 and clear_stride >= 0")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -228,6 +238,24 @@ def touches(town, pose: jax.Array, body: tuple[float, float], samples: int = 5) 
     return hit_outline | inside
 
 
+def clear_progress(
+    town,
+    route,
+    geo: LaneWidths,
+    progress: jax.Array,
+    body: tuple[float, float],
+    tries: int,
+    stride: float,
+) -> jax.Array:
+    """() the first route position of ``progress + k * stride`` (k < ``tries``) whose lane-centre
+    pose touches no object (the last one if none is free)."""
+    candidates = progress + stride * jnp.arange(tries, dtype=jnp.float32)
+    poses = jax.vmap(lambda p: route_pose(route, p, geo))(candidates)
+    free = ~jax.vmap(lambda pose: touches(town, pose, body))(poses)
+    first = jnp.where(jnp.any(free), jnp.argmax(free), tries - 1)
+    return candidates[first]
+
+
 def flat_routes(routes: Sequence[dict[str, list[Move]]]) -> list[tuple[int, str, list[Move]]]:
     """(map index, lane name, moves) of every lane of every map, in order."""
     return [(m, lane, moves) for m, lanes in enumerate(routes) for lane, moves in lanes.items()]
@@ -339,7 +367,15 @@ def make_table(
         lane_following = group.task == "lane_following"
         touching = st.over_white | (lane_following & st.over_yellow)
         minor = active & touching & ~state.touching & ~major
-        back_to = st.progress + jnp.where(hit, config.collision_skip, 0.0)
+        back_to = clear_progress(
+            town,
+            route,
+            geo,
+            st.progress + jnp.where(hit, config.collision_skip, 0.0),
+            body_size,
+            config.clear_tries,
+            config.clear_stride,
+        )
         reset = route_pose(route, back_to, geo)
         init = group.agent.init(params)
         counters = Counters(
