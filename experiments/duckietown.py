@@ -32,9 +32,16 @@ TASKS = ("lane_following", "obstacle_avoidance")
 # ``o4a duckietown tune`` on TUNE_MAPS, none of them an evaluation map or a copy of one
 # (experiments/results/duckietown_tune_{task}.{json,md} record the search, its maps, scores and
 # command; each task's setting here is its record's winner).
+OBSTACLE_ROLES = {
+    "obstacles": ("duckiebot", "sign", "duckie", "obstacle"),
+    "divider": ("yellow",),
+}
 STEERING = {
     "authors": {"lane_following": {}, "obstacle_avoidance": {}},
-    "tuned": {"lane_following": {"gamma": 10.0}, "obstacle_avoidance": {"gamma": 10.0}},
+    "tuned": {
+        "lane_following": {"gamma": 10.0},
+        "obstacle_avoidance": {"gamma": 10.0, "divider_split": 1.0, **OBSTACLE_ROLES},
+    },
 }
 DEFAULT_STEERING = "tuned"
 
@@ -59,14 +66,19 @@ MAIN_TABLE = {
 
 
 def steering(task: str, preset: str = DEFAULT_STEERING, **overrides):
-    """The potential-field controller's settings for ``task`` in the world's class order."""
-    from o4a_jax.duckieformer.controller import SteeringConfig, class_weights
+    """The potential-field controller's settings for ``task`` in the world's class order
+    (a preset's ``weights`` override class weights by name; its ``obstacles`` and ``divider``
+    name the classes of those roles)."""
+    from o4a_jax.duckieformer.controller import SteeringConfig, class_indicator, class_weights
     from sims.duckietown.labels import CLASS_NAMES
 
     if preset not in STEERING:
         raise ValueError(f"unknown steering preset {preset!r} (one of {sorted(STEERING)})")
     settings = dict(STEERING[preset][task])
     weights = settings.pop("weights", None)
+    for role in ("obstacles", "divider"):
+        if role in settings:
+            settings[role] = class_indicator(settings[role], CLASS_NAMES)
     settings.update({k: v for k, v in overrides.items() if v is not None})
     return SteeringConfig(class_weights=class_weights(task, CLASS_NAMES, weights), **settings)
 
@@ -477,11 +489,18 @@ def _table_doc(preset: str, doc: dict) -> str:
 # -- tune -----------------------------------------------------------------------------------
 
 
-def parse_grid(items) -> dict[str, list[float]]:
-    """``["gamma=4,8", "memory=0,0.5"]`` -> {"gamma": [4.0, 8.0], "memory": [0.0, 0.5]}."""
-    from o4a_jax.duckieformer.controller import SteeringConfig
+GRID_WEIGHT = "weight."
 
-    fields = set(SteeringConfig.__dataclass_fields__) - {"class_weights", "speed"}
+
+def parse_grid(items) -> dict[str, list[float]]:
+    """``["gamma=4,8", "weight.yellow=0,1"]`` -> {"gamma": [4.0, 8.0], "weight.yellow": [0.0,
+    1.0]}: scalar ``SteeringConfig`` fields, or a class's weight (``weight.<class>``)."""
+    from o4a_jax.duckieformer.controller import SteeringConfig
+    from sims.duckietown.labels import CLASS_NAMES
+
+    per_class = {"class_weights", "obstacles", "divider"}
+    fields = set(SteeringConfig.__dataclass_fields__) - per_class - {"speed"}
+    fields |= {GRID_WEIGHT + name for name in CLASS_NAMES}
     grid = {}
     for item in items:
         name, _, values = item.partition("=")
@@ -491,13 +510,25 @@ def parse_grid(items) -> dict[str, list[float]]:
     return grid
 
 
+def stack_candidates(base, keys: list[str], combos: list[tuple[float, ...]]):
+    """``base`` (a SteeringConfig) stacked once per combination of ``keys`` values."""
+    import jax
+    import jax.numpy as jnp
+
+    from sims.duckietown.labels import CLASS_NAMES
+
+    stack = jax.tree.map(lambda a: jnp.broadcast_to(a, (len(combos),) + jnp.shape(a)), base)
+    column = {k: jnp.asarray([c[i] for c in combos], jnp.float32) for i, k in enumerate(keys)}
+    weights = list(stack.class_weights)
+    for k in [k for k in keys if k.startswith(GRID_WEIGHT)]:
+        weights[CLASS_NAMES.index(k[len(GRID_WEIGHT) :])] = column.pop(k)
+    return stack.replace(class_weights=tuple(weights), **column)
+
+
 def tune_command(args) -> int:
     """Every combination of ``--grid`` drives every lane of the tuning maps in one rollout;
     the scores (minor + 10 major per loop) are written, best first."""
     import itertools
-
-    import jax
-    import jax.numpy as jnp
 
     from experiments.provenance import write_text_atomic
     from sims.duckietown.evaluate import DriveConfig, DriveGroup
@@ -530,12 +561,7 @@ def tune_command(args) -> int:
             args.steering,
             band=band,
         )
-        stack = jax.tree.map(
-            lambda a: jnp.broadcast_to(a, (len(combos),) + jnp.shape(a)), base.params
-        )
-        stack = stack.replace(
-            **{k: jnp.asarray([c[i] for c in combos], jnp.float32) for i, k in enumerate(keys)}
-        )
+        stack = stack_candidates(base.params, keys, combos)
         groups.append(
             DriveGroup("oracle", base.agent, base.camera, args.task, None, True, stack, len(combos))
         )

@@ -142,3 +142,65 @@ def test_the_segmenter_predicts_the_worlds_classes():
     from sims.duckietown.labels import NUM_CLASSES
 
     assert SegmenterConfig().num_classes == NUM_CLASSES
+
+
+def _avoiding(**overrides):
+    """The authors' obstacle-avoidance weights with obstacles and the yellow divider named."""
+    from o4a_jax.duckieformer.controller import (
+        DIVIDER_CLASSES,
+        OBSTACLE_CLASSES,
+        class_indicator,
+    )
+
+    roles = dict(
+        obstacles=class_indicator(OBSTACLE_CLASSES, NAMES),
+        divider=class_indicator(DIVIDER_CLASSES, NAMES),
+    )
+    return SteeringConfig.authors("obstacle_avoidance", NAMES, **{**roles, **overrides})
+
+
+def test_the_lane_divider_is_the_line_through_the_yellow_cells():
+    from o4a_jax.duckieformer.controller import lane_divider
+
+    config = _avoiding()
+    mask = np.zeros((30, 40), np.int32)
+    rows = np.arange(10, 30)
+    cols = (30 - rows // 2).astype(int)  # a slanted line, further right at the top
+    mask[rows, cols] = YELLOW
+    x = np.asarray(jax.jit(lane_divider)(jnp.asarray(mask), config))
+    expect = (cols + 0.5) / 40 * 2 - 1
+    np.testing.assert_allclose(x[rows], expect, atol=0.03)
+    probs = jax.nn.one_hot(mask, 7)
+    np.testing.assert_allclose(lane_divider(probs, config), x, atol=1e-5)
+    few = np.zeros((30, 40), np.int32)
+    few[-1, 5] = YELLOW  # one cell: under divider_min, the centre column
+    assert (np.asarray(lane_divider(jnp.asarray(few), config)) == 0).all()
+
+
+def test_obstacles_are_pushed_across_the_divider_and_felt_from_further_away():
+    steer = jax.jit(steer_eq)
+    duckie = NAMES.index("duckie")
+    mask = np.zeros((30, 40), np.int32)
+    mask[12:30, 34] = YELLOW  # the divider on the right: the robot has drifted into the left lane
+    mask[-4:, 30:34] = duckie  # right of the image's centre, left of the divider
+    centre, divided = _avoiding(), _avoiding(divider_split=1.0)
+    plain = SteeringConfig.authors("obstacle_avoidance", NAMES)
+    m = jnp.asarray(mask)
+    assert float(steer(0.0, m, centre)) == pytest.approx(float(steer(0.0, m, plain)))  # Eq. 3.2.2
+    assert float(steer(0.0, m, centre)) > 0  # the centre split turns left, across the divider
+    assert float(steer(0.0, m, divided)) < 0  # the divider split turns right, into the free lane
+    half = float(steer(0.0, m, _avoiding(divider_split=0.5)))  # splits at x = 0.36: turns left
+    assert half > 0
+    probs = jax.nn.one_hot(m, 7)
+    assert float(steer(0.0, probs, divided)) == pytest.approx(float(steer(0.0, m, divided)))
+    far = np.zeros((30, 40), np.int32)
+    far[14:16, 5:9] = duckie  # above the bottom 3/8 of the rows
+    f = jnp.asarray(far)
+    assert float(steer(0.0, f, divided)) == 0.0
+    reach = _avoiding(divider_split=1.0, obstacle_band=0.6)
+    assert float(steer(0.0, f, reach)) < 0  # no divider seen: split at the centre, turn right
+    lines = np.zeros((30, 40), np.int32)
+    lines[14:16, 5:9] = WHITE  # lines keep the band of U
+    assert float(steer(0.0, jnp.asarray(lines), reach)) == 0.0
+    with pytest.raises(ValueError, match="obstacle_band"):
+        _avoiding(obstacle_band=1.5)

@@ -128,18 +128,43 @@ def test_the_commands_write_their_files(tmp_path, capsys):
 
 
 def test_tune_scores_a_grid_and_refuses_evaluation_maps(tmp_path):
-    from experiments.duckietown import STEERING, parse_grid, steering
+    from experiments.duckietown import (
+        GRID_WEIGHT,
+        OBSTACLE_ROLES,
+        STEERING,
+        parse_grid,
+        stack_candidates,
+        steering,
+    )
+    from o4a_jax.duckieformer.controller import DIVIDER_CLASSES, OBSTACLE_CLASSES
+    from sims.duckietown.labels import CLASS_NAMES
 
-    # the tuned preset is each task's tuning record's winner
+    # the tuned preset is each task's tuning record's winner, in every setting the grid searched
     for task in ("lane_following", "obstacle_avoidance"):
         path = MAPS_DIR.parents[2] / f"experiments/results/duckietown_tune_{task}.json"
         record = json.loads(path.read_text())["candidates"][0]
-        assert steering(task, "tuned").gamma == record["gamma"]
+        tuned = steering(task, "tuned")
+        for key in parse_grid(json.loads(path.read_text())["grid"]):
+            if key.startswith(GRID_WEIGHT):
+                value = tuned.class_weights[CLASS_NAMES.index(key[len(GRID_WEIGHT) :])]
+            else:
+                value = getattr(tuned, key)
+            assert value == pytest.approx(record[key]), (task, key)
     assert STEERING["authors"]["lane_following"] == {}
+    assert OBSTACLE_ROLES == {"obstacles": OBSTACLE_CLASSES, "divider": DIVIDER_CLASSES}
 
     assert parse_grid(["gamma=1,2", "memory=0"]) == {"gamma": [1.0, 2.0], "memory": [0.0]}
-    with pytest.raises(ValueError, match="bad --grid entry"):
-        parse_grid(["speed=1"])
+    for bad in ("speed=1", "obstacles=1", "weight.hand=1"):
+        with pytest.raises(ValueError, match="bad --grid entry"):
+            parse_grid([bad])
+    base = steering("obstacle_avoidance", "tuned")
+    keys = ["divider_split", "weight.yellow"]
+    stack = stack_candidates(base, keys, [(0.0, 0.0), (1.0, 2.5)])
+    yellow = CLASS_NAMES.index("yellow")
+    np.testing.assert_allclose(stack.divider_split, [0.0, 1.0])
+    np.testing.assert_allclose(stack.class_weights[yellow], [0.0, 2.5])
+    np.testing.assert_allclose(stack.class_weights[CLASS_NAMES.index("white")], [1.5, 1.5])
+    assert np.shape(stack.obstacles[CLASS_NAMES.index("duckie")]) == (2,)
     copy = tmp_path / "small_loop_copy.yaml"
     copy.write_text((MAPS_DIR / "small_loop.yaml").read_text())
     with pytest.raises(ValueError, match="not for tuning"):

@@ -13,6 +13,19 @@ potential of a repulsive field grows as the obstacle nears), ``row_power > 0`` w
 nearest rows more. The sum is normalised by sum |U|, which makes ``gamma`` independent of the
 mask's resolution.
 
+Obstacles (``SteeringConfig.obstacles``, the classes that are objects rather than lane markings)
+may get their own sign matrix ``V`` in the same sum, ``sum U (.) m_lines + sum V (.) m_obstacles``:
+``V`` changes sign at the lane divider (the yellow centre line, located in the mask itself)
+instead of the image's centre column (``divider_split = 1``; 0 is the printed U), so an object
+is pushed to the far side of the divider from it -- the free lane -- wherever the image centre
+happens to point; and it may reach further up the image (``obstacle_band``), so objects are
+felt earlier. With the centre split, the half an object falls in says little about where the
+free road is: out of a curve, or off the middle of the road (where the white lines alone leave
+the robot), an object in the other lane can fall in the robot's own half of the image, and one
+in the robot's lane, in a curve, on the half towards the road's edge, so the field pushes the
+robot into it or off the road (on loop_obstacles' inner lane: the two cones after its right
+curve, every lap). ``obstacles = None`` is Eq. 3.2.2 as printed.
+
 ``memory = 1`` is the printed equation (an integrator of the steering signal); the authors' ROS
 node instead sets omega from the current mask alone (``memory = 0``: the sum of +-0.01 matrices
 over the bottom 3/8, clipped at 300, normalised and scaled by omega_max = 6 rad/s, which is
@@ -32,6 +45,10 @@ import jax.numpy as jnp
 from flax import struct
 
 TASKS = ("lane_following", "obstacle_avoidance")
+# objects a robot must not touch, and the cue of the lane divider (Duckietown's yellow centre
+# line), by class name
+OBSTACLE_CLASSES = ("duckiebot", "sign", "duckie", "obstacle")
+DIVIDER_CLASSES = ("yellow",)
 
 # the authors' node (REFERENCE.md); "obstacle" (cones, barriers, which their dataset lacks) as
 # their "duck"
@@ -62,6 +79,12 @@ def class_weights(
     return tuple(float(weights.get(name, 0.0)) for name in class_names)
 
 
+def class_indicator(selected: Sequence[str], class_names: Sequence[str]) -> tuple[float, ...]:
+    """(K,) 1.0 for the classes of ``class_names`` named in ``selected``, else 0.0 (names that
+    ``class_names`` lacks are skipped: a world need not have every class)."""
+    return tuple(1.0 if name in selected else 0.0 for name in class_names)
+
+
 @struct.dataclass
 class SteeringConfig:
     """Parameters of the potential-field controller: a pytree (``band`` static), so a stack of
@@ -77,7 +100,18 @@ class SteeringConfig:
       column_power: U's column profile (1 - |x|)^column_power, x in [-1, 1] from the image's
         left to right edge (0: the printed +-1).
       row_power: U's row profile ((i + 1) / rows)^row_power over the band's rows i from the top
-        of the band (0: flat).
+        of the band (0: flat); rows above the band (``obstacle_band`` > ``band``) take the band
+        top's value.
+      obstacles: (K,) 1 for the classes that are obstacles (their mass goes through V), 0 for
+        lane markings (through U); None: every class through U (Eq. 3.2.2 as printed).
+      obstacle_band: fraction of the rows, from the bottom, in which obstacles count (None:
+        ``band``).
+      divider_split: where V changes sign in each row, from the image's centre column (0, U's
+        split) to the lane divider seen in that row (1).
+      divider: (K,) weight of each class as a cue of the lane divider (None: no divider; V then
+        splits at the centre).
+      divider_min: the divider is used only when its cues cover at least this fraction of the
+        mask's cells (else V splits at the centre).
     """
 
     class_weights: tuple[float, ...]
@@ -88,10 +122,19 @@ class SteeringConfig:
     speed: float = 0.25
     column_power: float = 0.0
     row_power: float = 0.0
+    obstacles: tuple[float, ...] | None = None
+    obstacle_band: float | None = None
+    divider_split: float = 0.0
+    divider: tuple[float, ...] | None = None
+    divider_min: float = 0.002
 
     def __post_init__(self):
         if not 0.0 < self.band <= 1.0:
             raise ValueError(f"band must be in (0, 1], got {self.band}")
+        for name in ("obstacle_band", "divider_split"):
+            value = getattr(self, name)
+            if isinstance(value, (int, float)) and not 0.0 <= value <= 1.0:
+                raise ValueError(f"{name} must be in [0, 1], got {value}")
         for name in ("omega_max", "column_power", "row_power"):
             value = getattr(self, name)
             if isinstance(value, (int, float)) and (
@@ -134,11 +177,63 @@ def steering_matrix(height: int, width: int, config: SteeringConfig) -> jax.Arra
     return jnp.concatenate([jnp.zeros((height - rows, width)), band], 0)
 
 
+def lane_divider(mask: jax.Array, config: SteeringConfig) -> jax.Array:
+    """(h,) image x of the lane divider in each row (-1 left edge .. +1 right edge): the
+    weighted least-squares line x = a + b * row through the divider cues (``config.divider``);
+    0 (the centre column) where the cues cover less than ``divider_min`` of the cells.
+
+    Args:
+      mask: (h, w) class ids or (h, w, K) probabilities.
+      config: controller parameters (``divider`` must be set).
+    """
+    cue = navigation_mask(mask, config.divider)
+    h, w = cue.shape
+    row = (jnp.arange(h, dtype=jnp.float32) + 0.5) / h  # 0 top .. 1 bottom
+    x = (jnp.arange(w, dtype=jnp.float32) + 0.5) / w * 2 - 1
+    mass = jnp.sum(cue)
+    safe = jnp.maximum(mass, 1e-6)
+    row_mean = jnp.sum(cue * row[:, None]) / safe
+    x_mean = jnp.sum(cue * x[None, :]) / safe
+    dr = row[:, None] - row_mean
+    # a small ridge on the slope: cues on one or two rows give a vertical line, not a guess
+    slope = jnp.sum(cue * dr * (x[None, :] - x_mean)) / (jnp.sum(cue * dr**2) + 1e-3 * safe)
+    line = jnp.clip(x_mean + slope * (row - row_mean), -1.0, 1.0)
+    return jnp.where(mass >= config.divider_min * h * w, line, 0.0)
+
+
+def obstacle_matrix(mask: jax.Array, config: SteeringConfig) -> jax.Array:
+    """(h, w) V: U's profiles over the bottom ``obstacle_band`` of the rows, its sign changing
+    in each row at ``divider_split`` of the way from the centre column to the lane divider."""
+    h, w = mask.shape[:2]
+    rows = max(1, int(round(h * config.band)))
+    reach = config.band if config.obstacle_band is None else config.obstacle_band
+    x = (jnp.arange(w) + 0.5) / w * 2 - 1
+    i = jnp.arange(h)
+    depth = ((jnp.maximum(i - (h - rows), 0) + 1.0) / rows) ** config.row_power
+    depth = jnp.where(h - i <= jnp.round(reach * h), depth, 0.0)
+    split = jnp.zeros(h)
+    if config.divider is not None:
+        split = config.divider_split * lane_divider(mask, config)
+    sign = jnp.where(x[None, :] < split[:, None], 1.0, -1.0)
+    return depth[:, None] * sign * (1 - jnp.abs(x[None, :])) ** config.column_power
+
+
 def steering_signal(mask: jax.Array, config: SteeringConfig) -> jax.Array:
-    """() sum of U (.) m over sum |U| (positive: more mass on the left)."""
-    m = navigation_mask(mask, config.class_weights)
-    u = steering_matrix(m.shape[0], m.shape[1], config)
-    return jnp.sum(u * m) / jnp.sum(jnp.abs(u))
+    """() (sum U (.) m_lines + sum V (.) m_obstacles) over sum |U| (positive: more mass on the
+    left, or obstacles left of the divider: a right turn).
+
+    Without ``config.obstacles`` every class is a line: sum U (.) m over sum |U|.
+    """
+    weights = jnp.asarray(config.class_weights, jnp.float32)
+    h, w = mask.shape[:2]
+    u = steering_matrix(h, w, config)
+    if config.obstacles is None:
+        return jnp.sum(u * navigation_mask(mask, weights)) / jnp.sum(jnp.abs(u))
+    obstacle = jnp.asarray(config.obstacles, jnp.float32)
+    lines = navigation_mask(mask, weights * (1 - obstacle))
+    objects = navigation_mask(mask, weights * obstacle)
+    v = obstacle_matrix(mask, config)
+    return (jnp.sum(u * lines) + jnp.sum(v * objects)) / jnp.sum(jnp.abs(u))
 
 
 def steer(omega: jax.Array, mask: jax.Array, config: SteeringConfig) -> jax.Array:
