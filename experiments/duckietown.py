@@ -31,7 +31,9 @@ TASKS = ("lane_following", "obstacle_avoidance")
 # Eq. 3.2.2 settings. "authors": the authors' ROS node (REFERENCE.md). "tuned": chosen by
 # ``o4a duckietown tune`` on TUNE_MAPS, none of them an evaluation map or a copy of one
 # (experiments/results/duckietown_tune_{task}.{json,md} record the search, its maps, scores and
-# command; each task's setting here is its record's winner).
+# command; each task's setting here is its record's winner). Obstacle avoidance's also names
+# the obstacle classes and the lane divider's cue (the yellow line), which its V matrix needs
+# (o4a_jax/duckieformer/controller.py); a yellow weight of 1.5 keeps the robot in a lane.
 OBSTACLE_ROLES = {
     "obstacles": ("duckiebot", "sign", "duckie", "obstacle"),
     "divider": ("yellow",),
@@ -40,7 +42,13 @@ STEERING = {
     "authors": {"lane_following": {}, "obstacle_avoidance": {}},
     "tuned": {
         "lane_following": {"gamma": 10.0},
-        "obstacle_avoidance": {"gamma": 10.0, "divider_split": 1.0, **OBSTACLE_ROLES},
+        "obstacle_avoidance": {
+            "gamma": 16.0,
+            "divider_split": 1.0,
+            "obstacle_band": 0.625,
+            "weights": {"yellow": 1.5},
+            **OBSTACLE_ROLES,
+        },
     },
 }
 DEFAULT_STEERING = "tuned"
