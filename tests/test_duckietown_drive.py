@@ -61,6 +61,14 @@ def test_a_robot_is_put_back_clear_of_objects():
     assert float(put(town, route, geo, jnp.float32(first), body, 1, 0.25)) == first  # no search
     with pytest.raises(ValueError, match="clear_tries"):
         DriveConfig(clear_tries=0)
+    # a start drawn onto an object (seed 2: the second of 4 outer robots, on cone1) moves on
+    config = DriveConfig(loops=(1, 0), robots=4, seed=2)
+    stander = DriveAgent(init=lambda p: jnp.float32(0.0), act=lambda p, s, o: (jnp.zeros(2), s))
+    group = DriveGroup("stand", stander, CameraConfig(24, 32, stride=8, cull=4))
+    drive, jobs, _ = make_table([tmap], [{"outer": moves}], [group], config, steps=2)
+    starts = jnp.asarray([j.progress for j in jobs[0]], jnp.float32)
+    assert bool(jnp.any(blocked(starts)))
+    assert int(jnp.sum(jax.jit(drive)(jax.random.key(0))[0].major)) == 0
 
 
 def _circler():

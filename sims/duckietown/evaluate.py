@@ -69,8 +69,9 @@ class DriveConfig:
       dt: control period, seconds.
       step_margin: episode steps = laps x lane length / (speed x dt) x this.
       collision_skip: after touching an object, the robot is put back this many steps on.
-      clear_tries, clear_stride: the robot is put back at the first of ``clear_tries`` poses,
-        ``clear_stride`` route steps apart, that touches no object (the last if none is free).
+      clear_tries, clear_stride: the robot is put back (and starts) at the first of
+        ``clear_tries`` poses, ``clear_stride`` route steps apart, that touches no object (the
+        last if none is free).
       start_jitter: (lateral metres, heading radians) uniform start noise.
       max_speed, max_turn_rate: the Duckiebot's command limits, m/s and rad/s.
       seed: seed of the start poses and the looks.
@@ -408,6 +409,12 @@ def make_table(
         laps = field("laps").astype(jnp.float32)
         p0, lat0, yaw0 = (field(n).astype(jnp.float32) for n in ("progress", "lateral", "heading"))
         geo_b = jax.vmap(lambda s: LaneWidths.of(s, road))(town_b.tile_size)
+        # a start drawn onto an object moves on along its lane, as a reset does
+        p0 = jax.vmap(
+            lambda t, r, g, p: clear_progress(
+                t, r, g, p, body_size, config.clear_tries, config.clear_stride
+            )
+        )(town_b, route_b, geo_b, p0)
         pose0 = jax.vmap(route_pose)(route_b, p0, geo_b, lat0).at[:, 2].add(yaw0)
         if group.camera.realistic:
             look_keys = jax.random.split(k_looks, b)
