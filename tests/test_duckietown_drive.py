@@ -13,13 +13,14 @@ from sims.duckietown.camera import CameraConfig
 from sims.duckietown.evaluate import (
     DriveConfig,
     DriveGroup,
+    clear_progress,
     integrate,
     make_table,
     summarize,
     touches,
 )
 from sims.duckietown.maps import MAPS_DIR, load_map
-from sims.duckietown.routes import default_routes
+from sims.duckietown.routes import LaneWidths, build_route, default_routes, route_pose
 from sims.duckietown.town import build_town
 
 
@@ -44,6 +45,30 @@ def test_touching_objects():
     duck = next(o for o in tmap.objects if o.name == "duckie1")
     assert bool(touches(town, jnp.array([duck.x + 0.05, duck.y, 0.0]), (0.18, 0.15)))
     assert not bool(touches(town, jnp.array([duck.x + 0.3, duck.y, 0.0]), (0.18, 0.15)))
+
+
+def test_a_robot_is_put_back_clear_of_objects():
+    tmap = load_map("loop_obstacles")
+    town, moves = build_town(tmap), default_routes(tmap)["outer"]
+    route, geo = build_route(tmap, moves), LaneWidths.of(tmap.tile_size)
+    body = (0.18, 0.15)
+    blocked = jax.jit(jax.vmap(lambda p: touches(town, route_pose(route, p, geo), body)))
+    grid = np.arange(0.0, len(moves), 0.05, dtype=np.float32)
+    first = float(grid[np.argmax(np.asarray(blocked(jnp.asarray(grid))))])  # an object on the lane
+    put = jax.jit(clear_progress, static_argnums=(4, 5, 6))
+    back = float(put(town, route, geo, jnp.float32(first), body, 9, 0.25))
+    assert back > first and not bool(blocked(jnp.asarray([back]))[0])
+    assert float(put(town, route, geo, jnp.float32(first), body, 1, 0.25)) == first  # no search
+    with pytest.raises(ValueError, match="clear_tries"):
+        DriveConfig(clear_tries=0)
+    # a start drawn onto an object (seed 2: the second of 4 outer robots, on cone1) moves on
+    config = DriveConfig(loops=(1, 0), robots=4, seed=2)
+    stander = DriveAgent(init=lambda p: jnp.float32(0.0), act=lambda p, s, o: (jnp.zeros(2), s))
+    group = DriveGroup("stand", stander, CameraConfig(24, 32, stride=8, cull=4))
+    drive, jobs, _ = make_table([tmap], [{"outer": moves}], [group], config, steps=2)
+    starts = jnp.asarray([j.progress for j in jobs[0]], jnp.float32)
+    assert bool(jnp.any(blocked(starts)))
+    assert int(jnp.sum(jax.jit(drive)(jax.random.key(0))[0].major)) == 0
 
 
 def _circler():
@@ -111,18 +136,43 @@ def test_the_commands_write_their_files(tmp_path, capsys):
 
 
 def test_tune_scores_a_grid_and_refuses_evaluation_maps(tmp_path):
-    from experiments.duckietown import STEERING, parse_grid, steering
+    from experiments.duckietown import (
+        GRID_WEIGHT,
+        OBSTACLE_ROLES,
+        STEERING,
+        parse_grid,
+        stack_candidates,
+        steering,
+    )
+    from o4a_jax.duckieformer.controller import DIVIDER_CLASSES, OBSTACLE_CLASSES
+    from sims.duckietown.labels import CLASS_NAMES
 
-    # the tuned preset is each task's tuning record's winner
+    # the tuned preset is each task's tuning record's winner, in every setting the grid searched
     for task in ("lane_following", "obstacle_avoidance"):
         path = MAPS_DIR.parents[2] / f"experiments/results/duckietown_tune_{task}.json"
         record = json.loads(path.read_text())["candidates"][0]
-        assert steering(task, "tuned").gamma == record["gamma"]
+        tuned = steering(task, "tuned")
+        for key in parse_grid(json.loads(path.read_text())["grid"]):
+            if key.startswith(GRID_WEIGHT):
+                value = tuned.class_weights[CLASS_NAMES.index(key[len(GRID_WEIGHT) :])]
+            else:
+                value = getattr(tuned, key)
+            assert value == pytest.approx(record[key]), (task, key)
     assert STEERING["authors"]["lane_following"] == {}
+    assert OBSTACLE_ROLES == {"obstacles": OBSTACLE_CLASSES, "divider": DIVIDER_CLASSES}
 
     assert parse_grid(["gamma=1,2", "memory=0"]) == {"gamma": [1.0, 2.0], "memory": [0.0]}
-    with pytest.raises(ValueError, match="bad --grid entry"):
-        parse_grid(["speed=1"])
+    for bad in ("speed=1", "obstacles=1", "weight.hand=1"):
+        with pytest.raises(ValueError, match="bad --grid entry"):
+            parse_grid([bad])
+    base = steering("obstacle_avoidance", "tuned")
+    keys = ["divider_split", "weight.yellow"]
+    stack = stack_candidates(base, keys, [(0.0, 0.0), (1.0, 2.5)])
+    yellow = CLASS_NAMES.index("yellow")
+    np.testing.assert_allclose(stack.divider_split, [0.0, 1.0])
+    np.testing.assert_allclose(stack.class_weights[yellow], [0.0, 2.5])
+    np.testing.assert_allclose(stack.class_weights[CLASS_NAMES.index("white")], [1.5, 1.5])
+    assert np.shape(stack.obstacles[CLASS_NAMES.index("duckie")]) == (2,)
     copy = tmp_path / "small_loop_copy.yaml"
     copy.write_text((MAPS_DIR / "small_loop.yaml").read_text())
     with pytest.raises(ValueError, match="not for tuning"):
