@@ -27,13 +27,17 @@ BACKBONE = BackboneConfig(channels=(4,), strides=(2,), hidden=(8,), code_dim=4)
 HEADS = HeadsConfig((8,), (8,), (8, 8))
 
 
-def toy_data(lengths=(7, 12, 5)) -> common.TrajectoryData:
-    """Trajectories of the given lengths (tiny blank images, action = step % 9)."""
+def toy_data(lengths=(7, 12, 5), image_of=None) -> common.TrajectoryData:
+    """Trajectories of the given lengths (tiny images, action = step % 9); every sample's image
+    is its own unless ``image_of`` (N,) names which image each sample shows."""
     n = sum(lengths)
     traj = np.repeat(np.arange(len(lengths)), lengths).astype(np.int32)
     step = np.concatenate([np.arange(k) for k in lengths]).astype(np.int32)
+    image = np.arange(n) if image_of is None else np.asarray(image_of)
+    obs = np.zeros((n, 1, 2, 2, 3), np.uint8)
+    obs[:, 0, 0, 0, 0], obs[:, 0, 0, 0, 1] = image % 256, image // 256
     ds = data_lib.Dataset(
-        obs=np.zeros((n, 1, 2, 2, 3), np.uint8),
+        obs=obs,
         action=(step % 9).astype(np.int32),
         traj=traj,
         step=step,
@@ -115,6 +119,41 @@ def test_distance_pairs_have_clipped_temporal_targets():
     np.testing.assert_allclose(steps[same], np.minimum(np.abs(dst - src), 20)[same])
     assert (steps[~same] == 20).all() and (~same[ahead]).sum() == 0
     assert (~same[1500:]).mean() > 0.3  # the uniform share reaches other trajectories
+
+
+def test_image_ids_are_equal_exactly_for_pixel_identical_observations():
+    obs = np.random.default_rng(0).integers(0, 256, (6, 2, 3, 3, 3), dtype=np.uint8)
+    obs[4], obs[5] = obs[1], obs[2]
+    obs[3] = obs[0]
+    obs[3, 1, 2, 2, 2] ^= 1  # one bit of one camera differs: another image
+    ids = common.image_ids(obs)
+    assert ids.dtype == np.int32 and ids.shape == (6,)
+    same = ids[:, None] == ids[None, :]
+    expect = np.eye(6, dtype=bool)
+    expect[1, 4] = expect[4, 1] = expect[2, 5] = expect[5, 2] = True
+    np.testing.assert_array_equal(same, expect)
+
+
+def test_identical_images_are_never_negatives_and_are_zero_steps_apart():
+    # Three trajectories through a 5-cell corridor: an image is a function of the cell, so
+    # the same image recurs far apart in time and in other trajectories (a maze's aliasing).
+    lengths = (40, 70, 9)
+    cell = np.concatenate([np.arange(k) % 5 for k in lengths])
+    data = toy_data(lengths, image_of=cell)
+    anchor, _, neg, valid = jax.jit(sptm.sample_reachability_pairs, static_argnums=(2, 3, 4))(
+        data, jax.random.key(1), 4000, 4, 20
+    )
+    anchor, neg, valid = map(np.asarray, (anchor, neg, valid))
+    for k in range(2):
+        assert not (valid[:, k] & (cell[neg[:, k]] == cell[anchor])).any()
+        assert (valid[:, k] & (cell[neg[:, k]] != cell[anchor])).any()  # others still count
+    src, dst, steps = jax.jit(ving.sample_distance_pairs, static_argnums=(2, 3, 4, 5))(
+        data, jax.random.key(2), 2000, 30, 500, 20.0
+    )
+    src, dst, steps = map(np.asarray, (src, dst, steps))
+    same_image = cell[src] == cell[dst]
+    assert same_image.sum() > 100 and (steps[same_image] == 0).all()
+    assert (steps[~same_image] > 0).all()
 
 
 def test_hardest_negatives_pick_the_best_scoring_valid_candidate():

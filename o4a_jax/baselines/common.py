@@ -42,6 +42,7 @@ class TrajectoryData:
     traj_first: jax.Array  # (N,) int32, first sample of each sample's trajectory
     traj_last: jax.Array  # (N,) int32, last sample of each sample's trajectory
     anchors: jax.Array  # (A,) int32, samples with a recorded successor
+    image_id: jax.Array  # (N,) int32, equal exactly where two observations are pixel-identical
 
 
 def trajectory_bounds(has_next: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -54,6 +55,23 @@ def trajectory_bounds(has_next: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     ends = np.concatenate([starts[1:] - 1, [n - 1]])
     traj_id = np.cumsum(np.isin(np.arange(n), starts)) - 1
     return starts[traj_id].astype(np.int32), ends[traj_id].astype(np.int32)
+
+
+def image_ids(obs: np.ndarray) -> np.ndarray:
+    """(N,) int32 ids of (N, ...) observations, equal exactly where two are pixel-identical.
+
+    In a grid world an observation is a function of the cell and heading, so one image recurs
+    at many temporal offsets and in many trajectories; labels drawn from time alone then call a
+    pair of identical images a negative (SPTM) or d_max apart (ViNG). The ids let the samplers
+    see what an agent can see: the same image is the same place.
+    """
+    obs = np.ascontiguousarray(obs)
+    if obs.shape[0] == 0:
+        return np.zeros(0, np.int32)
+    rows = obs.reshape(obs.shape[0], -1)
+    keys = rows.view(np.dtype((np.void, rows.shape[1] * rows.itemsize)))[:, 0]
+    _, inverse = np.unique(keys, return_inverse=True)
+    return inverse.reshape(-1).astype(np.int32)
 
 
 def trajectory_data(ds: data_lib.Dataset) -> TrajectoryData:
@@ -69,6 +87,7 @@ def trajectory_data(ds: data_lib.Dataset) -> TrajectoryData:
         traj_first=jnp.asarray(first),
         traj_last=jnp.asarray(last),
         anchors=jnp.asarray(anchors, jnp.int32),
+        image_id=jnp.asarray(image_ids(np.asarray(ds.obs))),
     )
 
 

@@ -121,8 +121,10 @@ class SPTMConfig:
 
 
 def is_negative(data: common.TrajectoryData, a: jax.Array, b: jax.Array, gap: int) -> jax.Array:
-    """Whether samples a and b are a negative pair: other trajectories, or >= gap steps apart."""
-    return (data.traj_first[a] != data.traj_first[b]) | (jnp.abs(a - b) >= gap)
+    """Whether samples a and b are a negative pair: other trajectories, or >= gap steps apart,
+    and never two pixel-identical observations (the same image is the same place)."""
+    apart = (data.traj_first[a] != data.traj_first[b]) | (jnp.abs(a - b) >= gap)
+    return apart & (data.image_id[a] != data.image_id[b])
 
 
 def sample_reachability_pairs(
@@ -134,7 +136,8 @@ def sample_reachability_pairs(
       anchor, positive: (B,) int32; positives within ``window`` steps in the same trajectory.
       negatives: (B, 2) int32, a uniform sample and a same-trajectory sample >= ``gap`` away.
       valid: (B, 2) bool, whether each negative is one (the uniform draw may land near the
-        anchor; a short trajectory may have no sample ``gap`` away).
+        anchor; a short trajectory may have no sample ``gap`` away; either may show the
+        anchor's very image).
     """
     k_a, k_p, k_r, k_t = jax.random.split(key, 4)
     n = data.obs.shape[0]
@@ -150,7 +153,9 @@ def sample_reachability_pairs(
     has_temporal = left + right > 0
     temporal = jnp.where(u < left, first + u, anchor + gap + (u - left))
     temporal = jnp.where(has_temporal, temporal, anchor)  # a valid index either way
-    valid = jnp.stack([is_negative(data, anchor, uniform, gap), has_temporal], axis=1)
+    valid = jnp.stack(
+        [is_negative(data, anchor, uniform, gap), is_negative(data, anchor, temporal, gap)], axis=1
+    )
     return anchor, positive, jnp.stack([uniform, temporal], axis=1), valid
 
 

@@ -88,7 +88,8 @@ def sample_distance_pairs(
     """(source (B,), target (B,), steps (B,) float32) with steps the clipped temporal distance.
 
     The first ``B - num_negatives`` targets lie 0..max_offset steps after their source in its
-    trajectory; the rest are uniform over the data (d_max when in another trajectory).
+    trajectory; the rest are uniform over the data (d_max when in another trajectory). A target
+    pixel-identical to its source is 0 steps away.
     """
     k_s, k_o, k_u = jax.random.split(key, 3)
     n = data.obs.shape[0]
@@ -99,6 +100,8 @@ def sample_distance_pairs(
     target = jnp.where(jnp.arange(batch_size) >= batch_size - num_negatives, uniform, ahead)
     same = data.traj_first[target] == data.traj_first[source]
     steps = jnp.where(same, jnp.abs(target - source).astype(jnp.float32), max_distance)
+    # Two pixel-identical observations are the same place: distance 0, whenever they were seen.
+    steps = jnp.where(data.image_id[target] == data.image_id[source], 0.0, steps)
     return source, target, jnp.minimum(steps, max_distance)
 
 
