@@ -525,7 +525,9 @@ def duckieformer_tiny() -> DuckieFormerExperiment:
 
 def duckieformer_paper() -> DuckieFormerExperiment:
     """The thesis's chapter at its scale, for one H100: ViT-S/8 pretrained with DINO on 4,096
-    rendered 480p frames (bfloat16, fused attention; stopped at 6 minutes), heads and
+    rendered 480p frames in the realistic looks (Duckiebot lens, textures, distractors; the
+    labelled frames and the closed loop see them too) (bfloat16, fused attention; stopped at 6
+    minutes), heads and
     fine-tuning at 480p (batch 8 x 1,750 steps = the thesis's 200 epochs of 70 frames, each
     phase), Table 3.1 rows at 240p / 480p / 960p (4:3) and speed at 240 / 480 / 960 px square,
     Fig. 3.4's sweep b = 1..12, the labelled-frames curve 10..1,000, Tables 3.2 / 3.3 laps.
@@ -557,6 +559,7 @@ def duckieformer_paper() -> DuckieFormerExperiment:
     return DuckieFormerExperiment(
         train_hw=(480, 640),
         unlabelled=4096,
+        poses=PoseSampling(realistic=True),
         dino=dino,
         dino_fit=FitConfig(1500, 50, 0, 250),
         pretrain_budget_s=360.0,

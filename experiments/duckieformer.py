@@ -675,10 +675,13 @@ def bench(exp, out: Path, preset: str) -> list[dict]:
 
 
 def drive(exp, out: Path, preset: str) -> list[dict]:
-    """Closed-loop laps with the learned segmenters, the oracle mask and the HSV baseline."""
+    """Closed-loop laps with the learned segmenters, the oracle mask and the HSV baseline, the
+    camera seeing the looks the segmenters were trained on (``exp.poses.realistic``)."""
     t0 = time.perf_counter()
     rows = []
+    images = "realistic" if exp.poses.realistic else "flat"
     for spec in exp.drives:
+        spec = dataclasses.replace(spec, realistic=exp.poses.realistic)
         runs = [
             (f"{exp.model(tag).segmenter.name}_{hw[0]}p", tag, hw) for tag, hw in exp.drive_models
         ]
@@ -704,6 +707,7 @@ def drive(exp, out: Path, preset: str) -> list[dict]:
                 {
                     "controller": name,
                     **result,
+                    "images": images,
                     "device": device_name(),
                     "preset": preset,
                     "wall_s": round(time.perf_counter() - t1, 1),

@@ -29,25 +29,30 @@ class PoseSampling:
       max_lateral: lateral offset from the lane centre, uniform within +-this, metres.
       max_yaw_deg: heading error, uniform within +-this, degrees.
       batch: frames rendered per jitted call.
+      realistic: the realistic looks (a look drawn per frame: textures, lighting, shadows,
+        white / yellow distractors, the Duckiebot's wide-angle lens, motion blur, sensor
+        noise; ``sims.duckietown.frames``); False: flat colours through a pinhole camera.
     """
 
     max_lateral: float = 0.12
     max_yaw_deg: float = 25.0
     batch: int = 32
+    realistic: bool = False
 
 
 @functools.lru_cache(maxsize=16)
 def _frame_renderer(map_name: str, hw: tuple[int, int], sampling: PoseSampling):
     """A jitted ``(key, num) -> (rgb (num, H, W, 3), label (num, H, W), pose (num, 3), map)``
     for one map (built once per map, size and pose distribution, so every split reuses its
-    compile): ``sims.duckietown.frames`` at random poses of the map's lanes, flat colours."""
+    compile): ``sims.duckietown.frames`` at random poses of the map's lanes, in the looks
+    ``sampling.realistic`` names."""
     from sims.duckietown.frames import PoseNoise, frame_sampler
 
     noise = PoseNoise(
         max_lateral=sampling.max_lateral, max_heading=math.radians(sampling.max_yaw_deg)
     )
     return frame_sampler(
-        [map_name], hw, realistic=False, noise=noise, batch=sampling.batch, poses=True
+        [map_name], hw, realistic=sampling.realistic, noise=noise, batch=sampling.batch, poses=True
     )
 
 
@@ -112,6 +117,8 @@ class DriveSpec:
       speed: forward speed, m/s.
       max_steps: cap on control periods (None: enough for the laps).
       seed: start poses and routes.
+      realistic: the camera sees the realistic looks through the Duckiebot lens (as
+        ``PoseSampling.realistic`` renders them for training); False: flat, pinhole.
     """
 
     map: str = "small_loop"
@@ -123,6 +130,7 @@ class DriveSpec:
     speed: float = 0.25
     max_steps: int | None = None
     seed: int = 0
+    realistic: bool = False
 
 
 def drive(
@@ -147,6 +155,7 @@ def drive(
     from sims.duckietown.evaluate import DriveConfig, DriveGroup, num_steps
 
     tmaps, routes = load_maps([spec.map], seed=spec.seed)
+    lens = "duckiebot" if spec.realistic else "pinhole"
     config = DriveConfig(
         loops=(spec.outer_loops, spec.inner_loops),
         robots=spec.robots,
@@ -157,12 +166,19 @@ def drive(
         if segment == "hsv" and spec.task != "lane_following":
             raise ValueError("the HSV baseline drives lane following only")
         group = driving_group(
-            segment, spec.task, hw, dt=config.dt, speed=spec.speed, gamma=spec.gamma
+            segment,
+            spec.task,
+            hw,
+            realistic=spec.realistic,
+            lens=lens,
+            dt=config.dt,
+            speed=spec.speed,
+            gamma=spec.gamma,
         )
     elif callable(segment):
         params = (None, steering(spec.task, speed=spec.speed, gamma=spec.gamma))
         agent = segmentation_agent(lambda _, rgb: segment(rgb))
-        camera = CameraConfig(*hw, cull=16)
+        camera = CameraConfig(*hw, lens=lens, realistic=spec.realistic, cull=16)
         group = DriveGroup("segmenter", agent, camera, spec.task, params=params)
     else:
         raise ValueError(f"segment must be a function, 'oracle' or 'hsv', got {segment!r}")

@@ -27,7 +27,7 @@ BACKBONE = BackboneConfig(channels=(4,), strides=(2,), hidden=(8,), code_dim=4)
 HEADS = HeadsConfig((8,), (8,), (8, 8))
 
 
-def toy_data(lengths=(7, 12, 5), image_of=None) -> common.TrajectoryData:
+def toy_data(lengths=(7, 12, 5), image_of=None, max_offset=None) -> common.TrajectoryData:
     """Trajectories of the given lengths (tiny images, action = step % 9); every sample's image
     is its own unless ``image_of`` (N,) names which image each sample shows."""
     n = sum(lengths)
@@ -47,7 +47,7 @@ def toy_data(lengths=(7, 12, 5), image_of=None) -> common.TrajectoryData:
         action_names=env.ACTION_NAMES,
         world_names=("w",),
     )
-    return common.trajectory_data(ds)
+    return common.trajectory_data(ds, max_offset)
 
 
 def tiny_maze(text=LOOP, name="loop"):
@@ -134,19 +134,41 @@ def test_image_ids_are_equal_exactly_for_pixel_identical_observations():
     np.testing.assert_array_equal(same, expect)
 
 
-def test_identical_images_are_never_negatives_and_are_zero_steps_apart():
+def test_observed_offsets_are_the_fewest_steps_between_two_images_in_one_trajectory():
+    rng = np.random.default_rng(3)
+    lengths = (30, 45, 12)
+    image = rng.integers(0, 9, sum(lengths))
+    first, _ = common.trajectory_bounds(
+        np.concatenate([np.r_[np.ones(k - 1, bool), False] for k in lengths])
+    )
+    table = common.observed_offsets(image, first, 6)
+    expect = np.full((9, 9), 7)
+    for i, j in itertools.product(range(len(image)), repeat=2):
+        if first[i] == first[j] and abs(i - j) <= 6:
+            expect[image[i], image[j]] = min(expect[image[i], image[j]], abs(i - j))
+    np.testing.assert_array_equal(table, expect)
+    assert common.observed_offsets(np.arange(20), np.zeros(20, int), 6) is None  # no recurrence
+    assert common.observed_offsets(image, first, 6, max_images=8) is None  # too many images
+    with pytest.raises(ValueError, match="max_offset"):
+        common.observed_offsets(image, first, 255)
+
+
+@pytest.mark.parametrize("table", [False, True])
+def test_identical_images_are_never_negatives_and_are_zero_steps_apart(table):
     # Three trajectories through a 5-cell corridor: an image is a function of the cell, so
     # the same image recurs far apart in time and in other trajectories (a maze's aliasing).
     lengths = (40, 70, 9)
     cell = np.concatenate([np.arange(k) % 5 for k in lengths])
-    data = toy_data(lengths, image_of=cell)
+    data = toy_data(lengths, image_of=cell, max_offset=20 if table else None)
+    assert (data.image_offsets is not None) == table
     anchor, _, neg, valid = jax.jit(sptm.sample_reachability_pairs, static_argnums=(2, 3, 4))(
         data, jax.random.key(1), 4000, 4, 20
     )
     anchor, neg, valid = map(np.asarray, (anchor, neg, valid))
     for k in range(2):
         assert not (valid[:, k] & (cell[neg[:, k]] == cell[anchor])).any()
-        assert (valid[:, k] & (cell[neg[:, k]] != cell[anchor])).any()  # others still count
+        if not table:  # other images still count (the table: every cell is near, below)
+            assert (valid[:, k] & (cell[neg[:, k]] != cell[anchor])).any()
     src, dst, steps = jax.jit(ving.sample_distance_pairs, static_argnums=(2, 3, 4, 5))(
         data, jax.random.key(2), 2000, 30, 500, 20.0
     )
@@ -154,6 +176,23 @@ def test_identical_images_are_never_negatives_and_are_zero_steps_apart():
     same_image = cell[src] == cell[dst]
     assert same_image.sum() > 100 and (steps[same_image] == 0).all()
     assert (steps[~same_image] > 0).all()
+    if table:  # every two cells of the corridor are seen within 4 steps: nothing is far
+        assert not valid.any() and steps.max() <= 4
+        ring = (cell[dst] - cell[src]) % 5
+        np.testing.assert_array_equal(steps, np.minimum(ring, 5 - ring))
+
+
+def test_a_recurring_image_table_labels_by_the_images_not_the_samples():
+    # Two trajectories along 30 places; the second walks back from place 28 to 19 at its end,
+    # 20 steps after it was at 19: time alone calls that pair far, the images say it is one.
+    walk = np.r_[np.arange(30), np.arange(30), np.arange(28, 18, -1)]
+    data = toy_data((30, 40), image_of=walk, max_offset=20)
+    a = jnp.array([49, 35, 0])
+    b = jnp.array([69, 40, 29])  # place 19 twice | place 5 vs 10 | place 0 vs 29
+    np.testing.assert_array_equal(sptm.is_negative(data, a, b, 20), [False, False, True])
+    plain = toy_data((30, 40), max_offset=20)  # the same walk with no recurring image
+    assert plain.image_offsets is None
+    np.testing.assert_array_equal(sptm.is_negative(plain, a, b, 20), [True, False, True])
 
 
 def test_hardest_negatives_pick_the_best_scoring_valid_candidate():
@@ -519,7 +558,9 @@ def test_evaluate_methods_tunes_on_validation_mazes_only(tmp_path):
     exp = dataclasses.replace(configs.maze_tiny(), episodes=6, max_steps=5)
     exp = dataclasses.replace(exp, o4a=model.config)
     cfg = dataclasses.replace(configs.baselines_tiny(), sptm_stop_thresholds=(0.3, 0.8, 1.01))
-    cfg = dataclasses.replace(cfg, sweep_episodes=5)
+    # l x M = 2 steps: in so small a maze every two images are seen within the default's gap.
+    sptm_cfg = dataclasses.replace(cfg.sptm, positive_window=1, negative_factor=2)
+    cfg = dataclasses.replace(cfg, sweep_episodes=5, sptm=sptm_cfg)
     methods = ("sptm",)
     rows = maze_baselines.evaluate_methods(
         methods, model, worlds, parts, roles, exp, tmp_path, jax.random.key(1), cfg

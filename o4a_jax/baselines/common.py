@@ -43,6 +43,8 @@ class TrajectoryData:
     traj_last: jax.Array  # (N,) int32, last sample of each sample's trajectory
     anchors: jax.Array  # (A,) int32, samples with a recorded successor
     image_id: jax.Array  # (N,) int32, equal exactly where two observations are pixel-identical
+    # (U, U) uint8 fewest steps seen between two images (``observed_offsets``), or None.
+    image_offsets: jax.Array | None = None
 
 
 def trajectory_bounds(has_next: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -74,20 +76,55 @@ def image_ids(obs: np.ndarray) -> np.ndarray:
     return inverse.reshape(-1).astype(np.int32)
 
 
-def trajectory_data(ds: data_lib.Dataset) -> TrajectoryData:
-    """The device-side TrajectoryData of a dataset (all its samples)."""
+def observed_offsets(
+    image_id: np.ndarray, traj_first: np.ndarray, max_offset: int, max_images: int = 4096
+) -> np.ndarray | None:
+    """The fewest steps the data shows between two images: a (U, U) uint8 table.
+
+    Entry (u, v) is the least |i - j| over samples i showing image u and j showing image v in
+    one trajectory, or ``max_offset + 1`` when no such pair lies within ``max_offset`` steps. In
+    a world whose images recur (a grid maze), the steps between two particular samples say
+    little: a random walk comes back to a cell 50 steps later, so SPTM's "at least l x M steps
+    apart" and ViNG's temporal targets label neighbouring places as far. The table is what the
+    data does say about two images. None when no image recurs (it would repeat the per-sample
+    rule) or there are more than ``max_images`` distinct images (the table would not fit).
+    """
+    image_id, traj_first = np.asarray(image_id), np.asarray(traj_first)
+    n = len(image_id)
+    if not 0 <= max_offset < 255:
+        raise ValueError(f"max_offset must be in [0, 254], got {max_offset}")
+    u = int(image_id.max()) + 1 if n else 0
+    if u == n or u > max_images:
+        return None
+    table = np.full((u, u), max_offset + 1, np.uint8)
+    for k in range(min(max_offset, n - 1) + 1):  # increasing k: the first write is the least
+        i = np.arange(n - k)
+        i = i[traj_first[i] == traj_first[i + k]]
+        a, b = image_id[i], image_id[i + k]
+        new = table[a, b] > k
+        table[a[new], b[new]] = k
+        table[b[new], a[new]] = k
+    return table
+
+
+def trajectory_data(ds: data_lib.Dataset, max_offset: int | None = None) -> TrajectoryData:
+    """The device-side TrajectoryData of a dataset (all its samples); with ``max_offset``, its
+    :func:`observed_offsets` table up to that many steps where its images recur."""
     has_next = ds.transitions()
     anchors = np.flatnonzero(has_next)
     if len(anchors) == 0:
         raise ValueError("the dataset has no transition (no sample with a recorded successor)")
     first, last = trajectory_bounds(has_next)
+    ids = image_ids(np.asarray(ds.obs))
+    offsets = None if max_offset is None else observed_offsets(ids, first, max_offset)
     return TrajectoryData(
         obs=jnp.asarray(ds.obs),
         action=jnp.asarray(ds.action, jnp.int32),
         traj_first=jnp.asarray(first),
         traj_last=jnp.asarray(last),
         anchors=jnp.asarray(anchors, jnp.int32),
-        image_id=jnp.asarray(image_ids(np.asarray(ds.obs))),
+        image_id=jnp.asarray(ids),
+        image_offsets=None if offsets is None else jnp.asarray(offsets),
     )
 
 
@@ -207,6 +244,7 @@ def fit_pair_model(
     key: jax.Array,
     workdir: str | Path | None = None,
     progress_fn: ProgressFn | None = None,
+    max_offset: int | None = None,
 ) -> tuple[dict, list[dict[str, float]]]:
     """Trains a baseline's network with :func:`o4a_jax.train.fit`.
 
@@ -219,6 +257,8 @@ def fit_pair_model(
       key: the stage's key.
       workdir: the run's checkpoint folder (resumable); None for no checkpoints.
       progress_fn: ``(step, metrics)`` after every chunk.
+      max_offset: the reach of the data's :func:`observed_offsets` table the loss reads (None:
+        no table).
 
     Returns:
       ({"backbone": variables, "head": params} with the best validation loss, history).
@@ -227,12 +267,13 @@ def fit_pair_model(
     train_ds, val_ds = role_datasets(dataset, roles)
     loss = loss_fn(model)
     optimizer = optim.make(fit_config.num_steps)
-    eval_fn = make_eval(loss, trajectory_data(val_ds), k_val) if val_ds is not None else None
+    val_data = trajectory_data(val_ds, max_offset) if val_ds is not None else None
+    eval_fn = make_eval(loss, val_data, k_val) if val_data is not None else None
     result = train.fit(
         name,
         init_state(model, optimizer, k_init),
         make_step(loss, optimizer),
-        trajectory_data(train_ds),
+        trajectory_data(train_ds, max_offset),
         k_fit,
         fit_config,
         eval_fn=eval_fn,

@@ -122,7 +122,11 @@ class SPTMConfig:
 
 def is_negative(data: common.TrajectoryData, a: jax.Array, b: jax.Array, gap: int) -> jax.Array:
     """Whether samples a and b are a negative pair: other trajectories, or >= gap steps apart,
-    and never two pixel-identical observations (the same image is the same place)."""
+    and never two pixel-identical observations (the same image is the same place). Where the
+    data's images recur (``data.image_offsets``): the data never shows their images within
+    ``gap`` steps of each other."""
+    if data.image_offsets is not None:
+        return data.image_offsets[data.image_id[a], data.image_id[b]] >= gap
     apart = (data.traj_first[a] != data.traj_first[b]) | (jnp.abs(a - b) >= gap)
     return apart & (data.image_id[a] != data.image_id[b])
 
@@ -482,5 +486,6 @@ def train_sptm(
         key,
         workdir,
         progress_fn,
+        max_offset=config.negative_gap,
     )
     return SPTMModel(config, model, params, history)

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 from pathlib import Path
 
 import jax
@@ -89,7 +90,9 @@ def sample_distance_pairs(
 
     The first ``B - num_negatives`` targets lie 0..max_offset steps after their source in its
     trajectory; the rest are uniform over the data (d_max when in another trajectory). A target
-    pixel-identical to its source is 0 steps away.
+    pixel-identical to its source is 0 steps away; where the data's images recur
+    (``data.image_offsets``), a target is the fewest steps the data shows between the two
+    images (d_max beyond d_max).
     """
     k_s, k_o, k_u = jax.random.split(key, 3)
     n = data.obs.shape[0]
@@ -98,6 +101,9 @@ def sample_distance_pairs(
     ahead = common.uniform_between(k_o, source, last)
     uniform = jax.random.randint(k_u, (batch_size,), 0, n)
     target = jnp.where(jnp.arange(batch_size) >= batch_size - num_negatives, uniform, ahead)
+    if data.image_offsets is not None:  # images recur: the fewest steps seen between them
+        steps = data.image_offsets[data.image_id[source], data.image_id[target]]
+        return source, target, jnp.minimum(steps.astype(jnp.float32), max_distance)
     same = data.traj_first[target] == data.traj_first[source]
     steps = jnp.where(same, jnp.abs(target - source).astype(jnp.float32), max_distance)
     # Two pixel-identical observations are the same place: distance 0, whenever they were seen.
@@ -330,5 +336,6 @@ def train_ving(
         key,
         workdir,
         progress_fn,
+        max_offset=int(math.ceil(config.max_distance)),
     )
     return ViNGModel(config, model, params, history)

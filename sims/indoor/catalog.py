@@ -43,11 +43,10 @@ def load_scene(
         style, num = match.group(1), int(match.group(2))
         plan, obstacles = generate(num, ProcgenConfig(style=style))
         return build_scene(plan, obstacles, seed=num, config=config)
+    path = Path(spec)
     if spec in PACKAGED_PLANS:
         plan = load_text_grid(PLANS_DIR / f"{spec}.txt", resolution=PACKAGED_PLANS[spec])
-        return build_scene(plan, (), seed=seed, config=config)
-    path = Path(spec)
-    if path.suffix in (".yaml", ".yml"):
+    elif path.suffix in (".yaml", ".yml"):
         plan = load_map_server(path, resolution=resolution, crop=crop)
     elif path.suffix == ".txt":
         plan = load_text_grid(path, resolution=resolution)
