@@ -77,3 +77,37 @@ def test_depth_sweep_heads_equal_single_depth_models():
         )
     with pytest.raises(ValueError, match="probes a ViT"):
         seg.make_depth_sweep(seg.SegmenterConfig(backbone="cnn"))
+
+
+def test_realistic_option_renders_the_realistic_looks_for_training_and_driving(monkeypatch):
+    from experiments import duckieformer_world as world
+    from experiments import duckietown as dt
+
+    key = jax.random.key(3)
+    flat, real = (
+        world.render_road_frames(
+            ("small_loop",), 4, (24, 32), key, world.PoseSampling(batch=4, realistic=r)
+        )
+        for r in (False, True)
+    )
+    np.testing.assert_array_equal(flat["pose"], real["pose"])  # same poses, other looks
+
+    def spread(frames):  # colour spread inside each class: flat colours have (almost) none
+        rgb, label = frames["rgb"].astype(np.float32), frames["label"]
+        return np.mean([rgb[label == c].std(0).mean() for c in np.unique(label)])
+
+    assert spread(real) > 2 * spread(flat)
+
+    seen = []
+
+    def fake_table(tmaps, routes, groups, config, steps):
+        seen.extend(groups)
+        return [(groups[0], 0, [{"loops": 0, "minor": 0, "major": 0}])], 0.0, 0.0, 1, 0.0
+
+    monkeypatch.setattr(dt, "run_table", fake_table)
+    for realistic in (False, True):
+        for segment in ("oracle", lambda rgb: jnp.zeros((3, 4), jnp.int32)):
+            spec = world.DriveSpec("small_loop", max_steps=2, realistic=realistic)
+            world.drive(spec, (24, 32), segment)
+            assert seen[-1].camera.realistic == realistic
+            assert seen[-1].camera.lens == ("duckiebot" if realistic else "pinhole")
