@@ -4,7 +4,9 @@
   ``R(o_s, o_t) = sigmoid(head(h(o_s), h(o_t)))``: the probability that o_t is reachable from o_s.
   Positives lie within ``l`` steps of the anchor in its trajectory; negatives lie ``l x M`` or more
   steps away in it, or in another trajectory or world; each anchor also gets the highest-scoring
-  valid negative of its batch (in-batch hard-negative mining).
+  valid negative of its batch (in-batch hard-negative mining). Where images recur (a grid maze:
+  an image is a cell and heading), a pair is a negative only if the data never shows its two
+  images within ``l x M`` steps (``common.observed_offsets``): a random walk's revisit is not far.
 - Memory graph: every sample of the navigated world's data is a vertex; temporal edges join
   consecutive samples; a visual shortcut joins samples i and j when their (symmetrised) score
   and the median score of the ``dT_w`` aligned pairs (i + s, j + s) around them both reach

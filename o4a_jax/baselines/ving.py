@@ -3,7 +3,9 @@
 - Temporal-distance regressor T: O4A's backbone h and a pair head with f-dagger's architecture and
   one output, regressing the number of steps from o_s to o_t, clipped at ``d_max``. Pairs come from
   one trajectory (o_t up to ``max_offset`` steps after o_s) or, for a share of the batch, from
-  anywhere in the data (another trajectory: target d_max, ViNG's negative mining).
+  anywhere in the data (another trajectory: target d_max, ViNG's negative mining). Where images
+  recur (a grid maze), the target is the fewest steps the data shows between the two images
+  (``common.observed_offsets``), so T(o, o) = 0 however often o was seen.
 - Graph: the samples of the navigated world, sparsified in data order: a sample within
   ``delta_sparsify`` predicted steps of an already kept vertex, both ways, is merged into the
   nearest such vertex. Kept vertices are joined by directed edges where T predicts at most
