@@ -612,3 +612,20 @@ def test_methods_parsing(capsys):
     with pytest.raises(SystemExit) as e:
         cli.main(["maze", "--methods", "o4a,bogus"])
     assert e.value.code == 2 and "unknown method(s) bogus" in capsys.readouterr().err
+
+
+def test_evaluation_can_select_by_another_metric_than_the_loss():
+    data = toy_data((40, 70, 9))
+
+    def loss_fn(params, batch_stats, data, key, train):
+        loss = jnp.sum(params["w"] ** 2)
+        return loss, (batch_stats, {"loss": loss, "error": 1.0 - params["w"][0]})
+
+    state = type("S", (), {"params": {"w": jnp.array([0.25, 1.0])}, "batch_stats": None})
+    plain = common.make_eval(loss_fn, data, jax.random.key(0), num_batches=2)(state)
+    assert float(plain["val_loss"]) == pytest.approx(1.0625) and "val_objective" not in plain
+    chosen = common.make_eval(loss_fn, data, jax.random.key(0), 2, select="error")(state)
+    assert float(chosen["val_loss"]) == pytest.approx(0.75)
+    assert float(chosen["val_objective"]) == pytest.approx(1.0625)
+    with pytest.raises(KeyError, match="not a metric"):
+        common.make_eval(loss_fn, data, jax.random.key(0), 2, select="acc")(state)

@@ -196,8 +196,18 @@ def make_step(loss_fn: LossFn, optimizer: optax.GradientTransformation) -> train
     return step
 
 
-def make_eval(loss_fn: LossFn, data, key: jax.Array, num_batches: int = 4):
-    """``state -> {"val_loss", ...}`` on fixed validation batches (eval-mode batch norm)."""
+def make_eval(
+    loss_fn: LossFn, data, key: jax.Array, num_batches: int = 4, select: str | None = None
+):
+    """``state -> {"val_loss", ...}`` on fixed validation batches (eval-mode batch norm).
+
+    With ``select``, ``val_loss`` (what :func:`o4a_jax.train.fit` keeps the lowest of) is that
+    metric of the loss function's instead, and the training loss is reported as
+    ``val_objective``: a classifier's cross-entropy on unseen worlds can rise while it learns to
+    tell them apart, so the lowest one may be a constant predictor.
+    """
+    if select == "loss":
+        select = None
 
     @jax.jit
     def evaluate(params, batch_stats, data):
@@ -209,7 +219,12 @@ def make_eval(loss_fn: LossFn, data, key: jax.Array, num_batches: int = 4):
 
     def eval_fn(state):
         metrics = evaluate(state.params, state.batch_stats, data)
-        return {"val_" + k: v for k, v in metrics.items()}
+        out = {"val_" + k: v for k, v in metrics.items()}
+        if select is not None:
+            if select not in metrics:
+                raise KeyError(f"select={select!r} is not a metric of the loss: {sorted(metrics)}")
+            out["val_objective"], out["val_loss"] = out["val_loss"], out["val_" + select]
+        return out
 
     return eval_fn
 
@@ -245,6 +260,7 @@ def fit_pair_model(
     workdir: str | Path | None = None,
     progress_fn: ProgressFn | None = None,
     max_offset: int | None = None,
+    select: str | None = None,
 ) -> tuple[dict, list[dict[str, float]]]:
     """Trains a baseline's network with :func:`o4a_jax.train.fit`.
 
@@ -259,6 +275,8 @@ def fit_pair_model(
       progress_fn: ``(step, metrics)`` after every chunk.
       max_offset: the reach of the data's :func:`observed_offsets` table the loss reads (None:
         no table).
+      select: the validation metric whose lowest value picks the kept parameters (None: the
+        loss; see :func:`make_eval`).
 
     Returns:
       ({"backbone": variables, "head": params} with the best validation loss, history).
@@ -268,7 +286,7 @@ def fit_pair_model(
     loss = loss_fn(model)
     optimizer = optim.make(fit_config.num_steps)
     val_data = trajectory_data(val_ds, max_offset) if val_ds is not None else None
-    eval_fn = make_eval(loss, val_data, k_val) if val_data is not None else None
+    eval_fn = make_eval(loss, val_data, k_val, select=select) if val_data is not None else None
     result = train.fit(
         name,
         init_state(model, optimizer, k_init),

@@ -214,12 +214,15 @@ def make_loss(model: common.PairModel, config: SPTMConfig) -> common.LossFn:
             optax.sigmoid_binary_cross_entropy(neg, jnp.zeros_like(neg)), valid
         )
         loss = pos_ce + neg_ce
+        pos_acc = jnp.mean(pos > 0)
+        neg_acc = common.masked_mean((neg < 0).astype(jnp.float32), valid)
         metrics = {
             "loss": loss,
+            "balanced_error": 1.0 - 0.5 * (pos_acc + neg_acc),  # selects the kept parameters
             "negatives": valid.sum(1).mean(),  # per anchor
             "hard_negatives": hard_share,  # share of anchors with one
-            "pos_acc": jnp.mean(pos > 0),
-            "neg_acc": common.masked_mean((neg < 0).astype(jnp.float32), valid),
+            "pos_acc": pos_acc,
+            "neg_acc": neg_acc,
         }
         return loss, (batch_stats, metrics)
 
@@ -489,5 +492,9 @@ def train_sptm(
         workdir,
         progress_fn,
         max_offset=config.negative_gap,
+        # On unseen worlds the cross-entropy was lowest for a near-constant R (seed 0 of the
+        # quick mazes: val loss 1.29 at step 500, R = 0.64 on every pair; rising to 1.38 by
+        # step 3,000 while balanced accuracy rose from 0.61 to 0.66).
+        select="balanced_error",
     )
     return SPTMModel(config, model, params, history)
