@@ -121,17 +121,20 @@ def test_distance_pairs_have_clipped_temporal_targets():
     assert (~same[1500:]).mean() > 0.3  # the uniform share reaches other trajectories
 
 
-def test_image_ids_are_equal_exactly_for_pixel_identical_observations():
+def test_image_ids_are_equal_exactly_for_pixel_identical_observations(monkeypatch):
     obs = np.random.default_rng(0).integers(0, 256, (6, 2, 3, 3, 3), dtype=np.uint8)
     obs[4], obs[5] = obs[1], obs[2]
     obs[3] = obs[0]
     obs[3, 1, 2, 2, 2] ^= 1  # one bit of one camera differs: another image
-    ids = common.image_ids(obs)
-    assert ids.dtype == np.int32 and ids.shape == (6,)
-    same = ids[:, None] == ids[None, :]
     expect = np.eye(6, dtype=bool)
     expect[1, 4] = expect[4, 1] = expect[2, 5] = expect[5, 2] = True
-    np.testing.assert_array_equal(same, expect)
+    ids = common.image_ids(obs)
+    assert ids.dtype == np.int32 and ids.shape == (6,)
+    np.testing.assert_array_equal(ids[:, None] == ids[None, :], expect)
+    # hashes that all collide: the exact check notices and sorts the images themselves
+    monkeypatch.setattr(common, "_row_hashes", lambda rows: np.zeros(len(rows), np.uint64))
+    ids = common.image_ids(obs)
+    np.testing.assert_array_equal(ids[:, None] == ids[None, :], expect)
 
 
 def test_observed_offsets_are_the_fewest_steps_between_two_images_in_one_trajectory():

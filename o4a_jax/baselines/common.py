@@ -67,13 +67,37 @@ def image_ids(obs: np.ndarray) -> np.ndarray:
     pair of identical images a negative (SPTM) or d_max apart (ViNG). The ids let the samplers
     see what an agent can see: the same image is the same place.
     """
-    obs = np.ascontiguousarray(obs)
-    if obs.shape[0] == 0:
+    obs = np.asarray(obs)
+    n = obs.shape[0]
+    if n == 0:
         return np.zeros(0, np.int32)
-    rows = obs.reshape(obs.shape[0], -1)
-    keys = rows.view(np.dtype((np.void, rows.shape[1] * rows.itemsize)))[:, 0]
-    _, inverse = np.unique(keys, return_inverse=True)
-    return inverse.reshape(-1).astype(np.int32)
+    rows = obs.reshape(n, -1).view(np.uint8)
+    # A 64-bit hash per row, then an exact check of every row against its hash group's first
+    # row; a collision falls back to exact sorting (which copies the data).
+    _, first, inverse = np.unique(_row_hashes(rows), return_index=True, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    chunk = max(1, 2**24 // rows.shape[1])
+    for lo in range(0, n, chunk):
+        rep = first[inverse[lo : lo + chunk]]
+        if not np.array_equal(rows[lo : lo + chunk], rows[rep]):
+            keys = np.ascontiguousarray(rows).view(np.dtype((np.void, rows.shape[1])))[:, 0]
+            inverse = np.unique(keys, return_inverse=True)[1].reshape(-1)
+            break
+    return inverse.astype(np.int32)
+
+
+def _row_hashes(rows: np.ndarray, chunk_bytes: int = 2**24) -> np.ndarray:
+    """(N,) uint64 hashes of (N, D) uint8 rows, computed a chunk at a time."""
+    n, d = rows.shape
+    width = -(-d // 8) * 8
+    mult = np.random.default_rng(0).integers(1, 2**63, width // 8, dtype=np.uint64) | 1
+    hashes = np.empty(n, np.uint64)
+    chunk = max(1, chunk_bytes // width)
+    for lo in range(0, n, chunk):
+        block = np.zeros((min(chunk, n - lo), width), np.uint8)
+        block[:, :d] = rows[lo : lo + chunk]
+        hashes[lo : lo + chunk] = (block.view(np.uint64) * mult).sum(1, dtype=np.uint64)
+    return hashes
 
 
 def observed_offsets(
