@@ -204,8 +204,9 @@ class BaselinesConfig:
     # steps with the agent on the goal cell (identical images recur at many offsets in the
     # exploration data); SPTM's R(current, goal) was >= 0.5 at every start and never reached
     # 0.7 in 250 steps. The earlier grids (T <= 3; R 0.5 or >= 0.7) made both stop at once or
-    # never (SR 0 on every validation maze). The samplers now treat pixel-identical images as
-    # one place (``baselines.common.image_ids``), the cause of both.
+    # never (SR 0 on every validation maze). The samplers now label pairs by the images
+    # (``baselines.common.observed_offsets``), which fixed T(o, o) and SPTM's negatives; both
+    # still reach few goals (``experiments/results/baselines_maze_diag.md``).
     sptm_stop_thresholds: tuple[float, ...] = (0.5, 0.55, 0.6, 0.65, 0.7, 0.8, 0.9)
     ving_stop_thresholds: tuple[float, ...] = (1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0)
     sweep_episodes: int = 100
