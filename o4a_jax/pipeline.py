@@ -109,7 +109,7 @@ class O4AConfig:
                 "local_restarts and local_restart_steps must be >= 1, got "
                 f"{self.local_restarts} and {self.local_restart_steps}"
             )
-        if self.local_restart_steps % self.local_fit.chunk_size:
+        if self.local_restarts > 1 and self.local_restart_steps % self.local_fit.chunk_size:
             raise ValueError(
                 f"local_restart_steps={self.local_restart_steps} must be a multiple of "
                 f"local_fit.chunk_size={self.local_fit.chunk_size}"

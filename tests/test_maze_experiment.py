@@ -164,3 +164,20 @@ def test_o4a_learns_to_navigate_a_small_maze(tmp_path, mazes):
     rows = maze_exp.run(exp, [mazes["open_a"], mazes["pillar"]], [], [mazes["open_b"]], out,
                         show_progress=False)  # fmt: skip
     assert rows[0]["sr"] >= 0.6 and rows[0]["seed"] == exp.seed, rows[0]
+
+
+@pytest.mark.parametrize(
+    "registry",
+    [
+        "MAZE_PRESETS",
+        "BASELINE_PRESETS",
+        "DUCKIEFORMER_PRESETS",
+        "INDOOR_PRESETS",
+        "INDOOR_BASELINE_PRESETS",
+    ],
+)
+def test_every_preset_passes_its_own_validation(registry):
+    # The GPU presets never run in CI, so a validation rule that one of them breaks (the paper
+    # preset's single start against the restart-chunk rule) is caught only here.
+    for name, make in getattr(configs, registry).items():
+        assert make() is not None, f"{registry}[{name!r}]"
