@@ -46,7 +46,9 @@ def maze_paper() -> MazeExperiment:
     """The thesis's schedule (4.3.1.2): h + f-dagger 100k steps at batch 256, f 45k, p+ 10k.
 
     Command: ``o4a maze --preset paper --out runs/maze_paper`` (one GPU).
-    Expected (thesis Table 4.1): SR 0.94, SPL 0.78 averaged over omaze, room, random_shape4.
+    Thesis Table 4.1: SR 0.94, SPL 0.78 averaged over omaze, room, random_shape4. Measured on one
+    H100 (``experiments/results/maze.md``, 3 seeds): SR 0.999 +- 0.001, SPL 0.996 +- 0.003,
+    435-443 s a seed including compilation.
     """
     return MazeExperiment(
         o4a=O4AConfig(
@@ -74,10 +76,9 @@ def maze_fast() -> MazeExperiment:
     batch 256 in bfloat16, f 4k, p+ 3k; ``experiments.maze_sweep`` showed 1k-2k local steps fail.
 
     Command: ``o4a maze --preset fast --seeds 0 1 2`` (one GPU).
-    Measured on one H200 (``experiments/results/maze_fast.md``): SR 0.998 +- 0.003, SPL 0.980 +-
-    0.009 over 3 seeds (room 0.982 on seed 2, short of the 0.99 target); 243 s for 3 seeds,
-    compilation included (seed 0 123 s, later seeds 58-61 s). 6k local steps is the next
-    schedule to measure (``--preset fast`` after raising local_fit; no GPU run yet).
+    Measured on one H100 (``experiments/results/maze_fast.md``): SR 0.998 +- 0.003, SPL 0.979 +-
+    0.008 over 3 seeds (every seed's mean SR >= 0.994; seed 0's room 0.984); 189 s for 3 seeds
+    in one process, compilation included (seed 0 104 s, later seeds 40-45 s).
     """
     paper = maze_paper()
     o4a = dataclasses.replace(
