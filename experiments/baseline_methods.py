@@ -3,8 +3,9 @@
 Glue only, shared by ``experiments.maze_baselines`` and ``experiments.indoor_o4a``: trains GC-BC,
 SPTM or ViNG with the run's O4A backbone and head sizes (same capacity; checkpoints under
 ``out/checkpoints``, resumed by a rerun), builds SPTM's and ViNG's graphs from each navigated
-world's own exploration data (steered by O4A's h and f-dagger), and picks a method's free value
-from validation summaries (:func:`tune`). Which episodes validate and which test is the caller's.
+world's own exploration data, trains the locomotion network that steers both to their waypoints
+(:func:`waypoint_controller`), and picks a method's free value from validation summaries
+(:func:`tune`). Which episodes validate and which test is the caller's.
 """
 
 from __future__ import annotations
@@ -64,6 +65,38 @@ def with_capacity(config, o4a_config: pipeline.O4AConfig):
     return dataclasses.replace(config, backbone=o4a_config.backbone, heads=o4a_config.heads)
 
 
+def waypoint_controller(
+    model: pipeline.O4AModel,
+    dataset: data_lib.Dataset,
+    roles: Mapping[str, str],
+    config: configs.BaselinesConfig,
+    workdir: Path,
+    log: Callable,
+    key: jax.Array,
+) -> tuple[baselines.PairModel, dict]:
+    """SPTM's and ViNG's controller L as ``(pair model, {"backbone", "head"})``: its first
+    ``num_actions`` outputs score the moves toward a waypoint image.
+
+    With ``config.waypoint_offset`` set, a goal-conditioned policy (``config.gcbc``'s network
+    and schedule, at the run's O4A capacity) trained on hindsight goals 1 to that many steps
+    ahead, in ``workdir/waypoint_policy`` (a second caller resumes the finished run, so SPTM and
+    ViNG of one seed share it); otherwise O4A's h and f-dagger.
+    """
+    if config.waypoint_offset is None:
+        backbone, locomotion, _, _ = model.networks()
+        return (
+            baselines.PairModel(backbone, locomotion),
+            {"backbone": model.backbone, "head": model.locomotion},
+        )
+    policy_config = dataclasses.replace(
+        with_capacity(config.gcbc, model.config), max_goal_offset=config.waypoint_offset
+    )
+    policy = baselines.train_gcbc(
+        dataset, dict(roles), policy_config, key, workdir, log, name="waypoint_policy"
+    )
+    return policy.model, policy.params
+
+
 def prepare_learned(
     method: str,
     model: pipeline.O4AModel,
@@ -74,13 +107,14 @@ def prepare_learned(
     stop_action: int,
     out: Path,
     key: jax.Array,
+    controller_key: jax.Array | None = None,
 ) -> PreparedMethod:
     """Trains a learned baseline (resuming) and returns how to build its agents and params.
 
     Args:
       method: one of LEARNED.
-      model: the trained O4A: its config sets the capacity, its h and f-dagger steer SPTM and
-        ViNG.
+      model: the trained O4A: its config sets the capacity (and, with
+        ``config.waypoint_offset=None``, its h and f-dagger steer SPTM and ViNG).
       dataset, roles: every world's data and its role; trains on the train worlds' train
         split, validation loss on the val worlds (``o4a_jax.baselines.common.role_datasets``).
       navigated: world -> its own exploration data, for every world SPTM or ViNG navigate
@@ -90,6 +124,9 @@ def prepare_learned(
       out: the seed's folder (checkpoints in ``out/checkpoints/<method>``, training curves
         appended to ``out/baseline_metrics.jsonl``).
       key: the method's training key.
+      controller_key: the waypoint policy's training key (:func:`waypoint_controller`); pass
+        one that does not depend on the method, so SPTM and ViNG share one policy (default:
+        derived from ``key``).
     """
     if method not in LEARNED:
         raise ValueError(f"not a learned baseline: {method!r}; choose from {', '.join(LEARNED)}")
@@ -120,9 +157,12 @@ def prepare_learned(
         )
         thresholds = config.ving_stop_thresholds
     t1 = time.perf_counter()
-    backbone, locomotion, _, _ = model.networks()
-    steer = baselines.PairModel(backbone, locomotion)
-    steer_params = {"backbone": model.backbone, "head": model.locomotion}
+    if controller_key is None:
+        controller_key = jax.random.fold_in(key, 1)
+    steer, steer_params = waypoint_controller(
+        model, dataset, roles, config, workdir, log, controller_key
+    )
+    t2 = time.perf_counter()
     graphs = {
         w: trained.world_graph(ds, steer, steer_params, model.config.encode_batch)
         for w, ds in navigated.items()
@@ -149,7 +189,11 @@ def prepare_learned(
             }
             for w, g in graphs.items()
         },
-        timings={"train_s": t1 - t0, "graph_s": time.perf_counter() - t1},
+        timings={
+            "train_s": t1 - t0,
+            "controller_s": t2 - t1,
+            "graph_s": time.perf_counter() - t2,
+        },
     )
 
 

@@ -195,6 +195,11 @@ class BaselinesConfig:
       ving_stop_thresholds: the ViNG sweep of STOP thresholds on T(current, goal), in steps.
       sweep_episodes: episodes per validation maze (indoors: per scene and difficulty bin) and
         swept value.
+      waypoint_offset: SPTM's and ViNG's controller, the locomotion network L that steers to
+        their waypoints: ``gcbc``'s network and schedule trained with hindsight goals 1 to this
+        many steps ahead (10: SPTM's positive window l and ViNG's edge threshold, the waypoint
+        distances their graphs plan over), one policy per seed shared by both. None steers with
+        O4A's f-dagger instead, which was trained on one-step pairs only.
     """
 
     gcbc: GCBCConfig = GCBCConfig()
@@ -211,8 +216,13 @@ class BaselinesConfig:
     sptm_stop_thresholds: tuple[float, ...] = (0.5, 0.55, 0.6, 0.65, 0.7, 0.8, 0.9)
     ving_stop_thresholds: tuple[float, ...] = (1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0)
     sweep_episodes: int = 100
+    waypoint_offset: int | None = 10
 
     def __post_init__(self):
+        if self.waypoint_offset is not None and self.waypoint_offset < 1:
+            raise ValueError(
+                f"BaselinesConfig.waypoint_offset must be None or >= 1, got {self.waypoint_offset}"
+            )
         for name in ("gcbc_greedy", "sptm_stop_thresholds", "ving_stop_thresholds"):
             if not getattr(self, name):
                 raise ValueError(f"BaselinesConfig.{name} must name at least one value to try")

@@ -19,9 +19,10 @@ The baselines GC-BC, SPTM and ViNG (``experiments.baseline_methods``; settings i
 ``configs.INDOOR_BASELINE_PRESETS``) train in ``eval`` / ``all`` on O4A's training data,
 regenerated from the seed, with O4A's backbone and head sizes (checkpoints under
 ``seed_S/checkpoints/<method>``, resumed by the next call); SPTM and ViNG build each scene's
-graph from its own data and steer with O4A's h and f-dagger. Their free values (GC-BC greedy
-or sampled, SPTM / ViNG STOP thresholds) are tuned on validation episodes drawn apart from the
-test episodes; the test episodes are O4A's. ``seed_S/eval_<method>.json`` keeps the sweep.
+graph from its own data and steer with a waypoint policy
+(``baseline_methods.waypoint_controller``). Their free values (GC-BC greedy or sampled,
+SPTM / ViNG STOP thresholds) are tuned on validation episodes drawn apart from the test
+episodes; the test episodes are O4A's. ``seed_S/eval_<method>.json`` keeps the sweep.
 
 Outputs in ``--out DIR``: ``results.json`` / ``results.md`` (rows per method, scene,
 difficulty and seed; ``scene: "mean"`` over scenes, ``difficulty: "mean"`` over bins,
@@ -240,7 +241,16 @@ def evaluate_baseline(
     k_train = jax.random.fold_in(key, 10_000 + configs.INDOOR_METHODS.index(method))
     navigated = {n: dataset.select(dataset.world == i) for i, n in enumerate(names)}
     prep = baseline_methods.prepare_learned(
-        method, model, dataset, roles, navigated, config, STOP, out, k_train
+        method,
+        model,
+        dataset,
+        roles,
+        navigated,
+        config,
+        STOP,
+        out,
+        k_train,
+        controller_key=jax.random.fold_in(key, 20_000),  # SPTM and ViNG share one L
     )
     evaluators: dict = {}
 

@@ -54,7 +54,7 @@ def methods_argument(text: str) -> tuple[str, ...]:
         raise argparse.ArgumentTypeError(str(e)) from None
 
 
-def _prepare(method, model, dataset, datasets, roles, mazes, config, out, key):
+def _prepare(method, model, dataset, datasets, roles, mazes, config, out, key, controller_key=None):
     """Trains what ``method`` needs and returns how to build its agents and params
     (a ``baseline_methods.PreparedMethod``)."""
     stop = datasets[mazes["test"][0]].action_names.index("STOP")
@@ -73,7 +73,7 @@ def _prepare(method, model, dataset, datasets, roles, mazes, config, out, key):
         return PreparedMethod(lambda v: agent, lambda m, v: None, oracle_stop=True)
     navigated = {m: datasets[m] for m in mazes["val"] + mazes["test"]}
     return baseline_methods.prepare_learned(
-        method, model, dataset, roles, navigated, config, stop, out, key
+        method, model, dataset, roles, navigated, config, stop, out, key, controller_key
     )
 
 
@@ -93,8 +93,8 @@ def evaluate_methods(
 
     Args:
       methods: names from METHODS.
-      model: the trained O4A (its h and f-dagger steer SPTM and ViNG; its p+ per test maze
-        serves O4A and its ablations).
+      model: the trained O4A (its p+ per test maze serves O4A and its ablations; its sizes
+        are the baselines' capacity).
       worlds: maze name -> (world, params), every role.
       datasets: each maze's exploration data (a list in ``worlds`` order, or a mapping).
       roles: maze name -> "train", "val" or "test".
@@ -154,7 +154,10 @@ def evaluate_methods(
     rows, sweeps = [], []
     for method in methods:
         k_train, k_eval = jax.random.split(jax.random.fold_in(key, 10_000 + METHODS.index(method)))
-        prep = _prepare(method, model, dataset, datasets, roles, mazes, config, out, k_train)
+        k_controller = jax.random.fold_in(key, 20_000)  # one per seed: SPTM and ViNG share L
+        prep = _prepare(
+            method, model, dataset, datasets, roles, mazes, config, out, k_train, k_controller
+        )
         t0 = time.perf_counter()
 
         def validate(values, prep=prep, k_eval=k_eval):

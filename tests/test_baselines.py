@@ -581,6 +581,7 @@ def test_evaluate_methods_tunes_on_validation_mazes_only(tmp_path):
     assert sptm_row["tuned"] == {"stop_threshold": best["stop_threshold"]}
     assert sptm_row["method_graph"]["nodes"] == 80  # every sample of the test maze is a vertex
     assert (tmp_path / "checkpoints" / "sptm").is_dir()
+    assert (tmp_path / "checkpoints" / "waypoint_policy").is_dir()  # SPTM steers with L
     log = [json.loads(line) for line in (tmp_path / "baseline_metrics.jsonl").open()]
     hard = [r["sptm/hard_negatives"] for r in log if "sptm/hard_negatives" in r]
     assert hard and min(hard) > 0  # hard negatives are on by default
@@ -632,3 +633,40 @@ def test_evaluation_can_select_by_another_metric_than_the_loss():
     assert float(chosen["val_objective"]) == pytest.approx(1.0625)
     with pytest.raises(KeyError, match="not a metric"):
         common.make_eval(loss_fn, data, jax.random.key(0), 2, select="acc")(state)
+
+
+def test_waypoint_controller_is_a_short_horizon_policy_or_f_dagger(tmp_path):
+    from experiments import baseline_methods
+
+    worlds, parts, roles = tiny_dataset()
+    ds = data_lib.concatenate(parts)
+    model = fake_o4a(worlds, parts, jax.random.key(0))
+    cfg = configs.baselines_tiny()
+    log = baseline_methods.jsonl_log(tmp_path / "log.jsonl")
+    with pytest.raises(ValueError, match="waypoint_offset"):
+        dataclasses.replace(cfg, waypoint_offset=0)
+
+    # None: O4A's own h and f-dagger, untouched.
+    off = dataclasses.replace(cfg, waypoint_offset=None)
+    steer, params = baseline_methods.waypoint_controller(
+        model, ds, roles, off, tmp_path, log, jax.random.key(1)
+    )
+    assert params["head"] is model.locomotion and params["backbone"] is model.backbone
+    assert not (tmp_path / "waypoint_policy").exists()
+
+    # An offset: a policy of its own, trained on goals at most that many steps ahead, saved
+    # apart from GC-BC's, and resumed (not retrained) by a second caller.
+    on = dataclasses.replace(cfg, waypoint_offset=3)
+    steer, params = baseline_methods.waypoint_controller(
+        model, ds, roles, on, tmp_path, log, jax.random.key(1)
+    )
+    assert (tmp_path / "waypoint_policy").is_dir() and not (tmp_path / "gcbc").exists()
+    x = steer.encode(params, parts[0].obs[:1])[0]
+    logits = steer.pair(params["head"], x, x)
+    assert logits.shape == (len(parts[0].action_names),)  # the actions, no NOT_CONNECTED
+    logged = [json.loads(line) for line in (tmp_path / "log.jsonl").open()]
+    assert any("waypoint_policy/loss" in r for r in logged)
+    _, again = baseline_methods.waypoint_controller(
+        model, ds, roles, on, tmp_path, log, jax.random.key(2)
+    )
+    chex.assert_trees_all_equal(again, params)

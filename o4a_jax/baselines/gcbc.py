@@ -143,17 +143,20 @@ def train_gcbc(
     key: jax.Array,
     workdir: str | Path | None = None,
     progress_fn: common.ProgressFn | None = None,
+    name: str = "gcbc",
 ) -> GCBCModel:
     """Trains GC-BC on the train worlds (validation loss on the val worlds picks the checkpoint).
 
-    Checkpoints go to ``workdir/gcbc`` and a rerun resumes from them.
+    Checkpoints go to ``workdir/<name>`` and a rerun resumes from them; ``name`` also prefixes
+    the logged metrics (another name trains another policy beside GC-BC, e.g. SPTM's and ViNG's
+    waypoint policy).
     """
     num_actions = len(dataset.action_names)
     model = common.make_pair_model(
         config.backbone, config.heads, tuple(dataset.obs.shape[1:]), num_actions
     )
     params, history = common.fit_pair_model(
-        "gcbc",
+        name,
         model,
         lambda m: make_loss(m, config),
         dataset,

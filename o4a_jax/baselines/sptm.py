@@ -15,8 +15,9 @@
 - Navigation: localisation among the ``k`` best-scoring vertices, preferring one near the previous
   localisation (same trajectory, within ``H_max`` steps) that scores at least ``s_local``;
   the waypoint is the furthest vertex of the shortest path, ``H_min..H_max`` hops ahead, that
-  scores at least ``s_reach`` (``H_min`` if none); O4A's locomotion head f-dagger steers to it over
-  the collision-free moves; STOP when R(current, goal) reaches the tuned threshold.
+  scores at least ``s_reach`` (``H_min`` if none); the controller L (a goal-conditioned
+  policy, ``experiments.baseline_methods.waypoint_controller``) steers to it over the
+  collision-free moves; STOP when R(current, goal) reaches the tuned threshold.
 """
 
 from __future__ import annotations
@@ -337,7 +338,7 @@ def build_memory_graph(
 @struct.dataclass
 class SPTMParams:
     reach: dict  # {"backbone": variables, "head": params} of R
-    steer: dict  # {"backbone": O4A's h variables, "head": f-dagger params}
+    steer: dict  # {"backbone", "head"} of the controller L
     graph: topo.GraphArrays
     stop_threshold: jax.Array  # ()
 

@@ -169,7 +169,7 @@ class GraphArrays:
     """A world's graph as the jitted agents read it, padded (V, U: padded vertex/image counts)."""
 
     image_codes: jax.Array  # (U, n) the method's codes of the distinct images
-    image_steer: jax.Array  # (U, m) O4A's codes of the distinct images (f-dagger's input)
+    image_steer: jax.Array  # (U, m) the controller's codes of the distinct images
     image_valid: jax.Array  # (U,) bool
     node_image: jax.Array  # (V,) int32
     node_traj: jax.Array  # (V,) int32 first sample of the vertex's trajectory
@@ -192,7 +192,7 @@ def graph_arrays(
     Args:
       graph: the graph.
       image_codes: (U, n) the method's codes of the world's distinct images.
-      image_steer: (U, m) O4A's codes of the same images.
+      image_steer: (U, m) the controller's codes of the same images.
       traj_first: (N,) first sample of each sample's trajectory (for local localisation).
       next_hop: (V, V) from :func:`planning_tables`.
       num_nodes, num_images: padded sizes (default: the next multiple of BUCKET and of
@@ -237,7 +237,7 @@ class WorldGraph:
     Attributes:
       graph: the graph.
       image_codes: (U, n) the method's codes of the world's distinct images.
-      image_steer: (U, m) O4A's codes of the same images (the locomotion head's input).
+      image_steer: (U, m) the controller's codes of the same images (its input).
       traj_first: (N,) first sample of each sample's trajectory.
       next_hop: (V, V) the next-hop table (:func:`planning_tables`).
     """
@@ -262,13 +262,14 @@ class WorldGraph:
 
 @dataclasses.dataclass(frozen=True)
 class EncodedWorld:
-    """A one-world dataset's distinct images, encoded by a method's network and by O4A's h.
+    """A one-world dataset's distinct images, encoded by a method's network and by the
+    controller's backbone.
 
     Attributes:
       node_image: (N,) int32 the distinct image of every sample.
       traj_first, traj_last: (N,) int32 each sample's trajectory bounds.
       codes: (U, n) the method's codes of the distinct images (in order of first appearance).
-      steer_codes: (U, m) O4A's codes of the same images.
+      steer_codes: (U, m) the controller's codes of the same images.
     """
 
     node_image: np.ndarray
@@ -293,7 +294,8 @@ class EncodedWorld:
 def encode_world(
     ds, model: PairModel, params: dict, steer: PairModel, steer_params: dict, batch: int = 1024
 ) -> EncodedWorld:
-    """Encodes a one-world dataset's distinct images with a method's network and O4A's h."""
+    """Encodes a one-world dataset's distinct images with a method's network and the
+    controller's backbone."""
     first, node_image = graph_lib.unique_observations(ds.obs)
     traj_first, traj_last = trajectory_bounds(ds.transitions())
     images = ds.obs[first]
@@ -337,7 +339,8 @@ def best_free_move(
 ) -> jax.Array:
     """The collision-free move with the highest locomotion logit; STOP if none is free.
 
-    ``logits`` are f-dagger's (num_actions + 1,) over the actions and NOT_CONNECTED.
+    ``logits``: (num_actions,) or more (f-dagger's NOT_CONNECTED last); the first
+    ``num_actions`` score the actions.
     """
     moves = free_actions & (jnp.arange(num_actions) != stop_action)
     masked = jnp.where(moves, logits[:num_actions], -jnp.inf)
@@ -353,7 +356,8 @@ def steer_towards(
     free_actions: jax.Array,
     stop_action: int,
 ) -> jax.Array:
-    """f-dagger(h(obs), h(waypoint's image)) over the collision-free moves (O4A's h and head)."""
+    """The controller L(h(obs), h(waypoint's image)) over the collision-free moves (``steer``: a
+    goal-conditioned policy, or O4A's h and f-dagger)."""
     x = steer.encode(steer_params, obs[None])[0]
     logits = steer.pair(steer_params["head"], x, graph.image_steer[graph.node_image[waypoint]])
     return best_free_move(logits, free_actions, free_actions.shape[0], stop_action)

@@ -12,8 +12,9 @@
   ``edge_threshold`` steps, and where consecutive samples were merged into different vertices;
   every edge is weighted by T's prediction.
 - Navigation: localisation at the vertex T predicts nearest; the waypoint is the next vertex of
-  the shortest path to the goal's vertex; O4A's locomotion head f-dagger steers to it over the
-  collision-free moves; STOP when T(current, goal) falls to the tuned threshold.
+  the shortest path to the goal's vertex; the controller L (a goal-conditioned policy,
+  ``experiments.baseline_methods.waypoint_controller``) steers to it over the collision-free
+  moves; STOP when T(current, goal) falls to the tuned threshold.
 """
 
 from __future__ import annotations
@@ -218,7 +219,7 @@ def build_graph(
 @struct.dataclass
 class ViNGParams:
     distance: dict  # {"backbone": variables, "head": params} of T
-    steer: dict  # {"backbone": O4A's h variables, "head": f-dagger params}
+    steer: dict  # {"backbone", "head"} of the controller L
     graph: topo.GraphArrays
     stop_threshold: jax.Array  # () steps
 
