@@ -27,7 +27,9 @@ BACKBONE = BackboneConfig(channels=(4,), strides=(2,), hidden=(8,), code_dim=4)
 HEADS = HeadsConfig((8,), (8,), (8, 8))
 
 
-def toy_data(lengths=(7, 12, 5), image_of=None, max_offset=None) -> common.TrajectoryData:
+def toy_data(
+    lengths=(7, 12, 5), image_of=None, max_offset=None, with_images=True
+) -> common.TrajectoryData:
     """Trajectories of the given lengths (tiny images, action = step % 9); every sample's image
     is its own unless ``image_of`` (N,) names which image each sample shows."""
     n = sum(lengths)
@@ -47,7 +49,7 @@ def toy_data(lengths=(7, 12, 5), image_of=None, max_offset=None) -> common.Traje
         action_names=env.ACTION_NAMES,
         world_names=("w",),
     )
-    return common.trajectory_data(ds, max_offset)
+    return common.trajectory_data(ds, max_offset, with_images)
 
 
 def tiny_maze(text=LOOP, name="loop"):
@@ -78,7 +80,10 @@ def steer_model(key):
 
 @pytest.mark.parametrize("max_offset", [None, 3])
 def test_hindsight_goals_are_future_samples_of_the_same_trajectory(max_offset):
-    data = toy_data()
+    data = toy_data(with_images=False)  # GC-BC's data: no image ids are computed
+    assert data.image_id is None and data.image_offsets is None
+    with pytest.raises(ValueError, match="needs the image ids"):
+        toy_data(max_offset=3, with_images=False)
     sample = jax.jit(gcbc.sample_hindsight_goals, static_argnums=(2, 3))
     anchor, goal = sample(data, jax.random.key(0), 4000, max_offset)
     anchor, goal = np.asarray(anchor), np.asarray(goal)

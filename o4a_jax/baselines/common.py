@@ -42,7 +42,9 @@ class TrajectoryData:
     traj_first: jax.Array  # (N,) int32, first sample of each sample's trajectory
     traj_last: jax.Array  # (N,) int32, last sample of each sample's trajectory
     anchors: jax.Array  # (A,) int32, samples with a recorded successor
-    image_id: jax.Array  # (N,) int32, equal exactly where two observations are pixel-identical
+    # (N,) int32, equal exactly where two observations are pixel-identical; None where the
+    # loss never compares images (GC-BC), which spares hashing every observation.
+    image_id: jax.Array | None = None
     # (U, U) uint8 fewest steps seen between two images (``observed_offsets``), or None.
     image_offsets: jax.Array | None = None
 
@@ -131,15 +133,20 @@ def observed_offsets(
     return table
 
 
-def trajectory_data(ds: data_lib.Dataset, max_offset: int | None = None) -> TrajectoryData:
+def trajectory_data(
+    ds: data_lib.Dataset, max_offset: int | None = None, with_images: bool = True
+) -> TrajectoryData:
     """The device-side TrajectoryData of a dataset (all its samples); with ``max_offset``, its
-    :func:`observed_offsets` table up to that many steps where its images recur."""
+    :func:`observed_offsets` table up to that many steps where its images recur. Without
+    ``with_images`` no image ids either (and no table)."""
+    if max_offset is not None and not with_images:
+        raise ValueError("an observed_offsets table (max_offset) needs the image ids")
     has_next = ds.transitions()
     anchors = np.flatnonzero(has_next)
     if len(anchors) == 0:
         raise ValueError("the dataset has no transition (no sample with a recorded successor)")
     first, last = trajectory_bounds(has_next)
-    ids = image_ids(np.asarray(ds.obs))
+    ids = image_ids(np.asarray(ds.obs)) if with_images else None
     offsets = None if max_offset is None else observed_offsets(ids, first, max_offset)
     return TrajectoryData(
         obs=jnp.asarray(ds.obs),
@@ -147,7 +154,7 @@ def trajectory_data(ds: data_lib.Dataset, max_offset: int | None = None) -> Traj
         traj_first=jnp.asarray(first),
         traj_last=jnp.asarray(last),
         anchors=jnp.asarray(anchors, jnp.int32),
-        image_id=jnp.asarray(ids),
+        image_id=None if ids is None else jnp.asarray(ids),
         image_offsets=None if offsets is None else jnp.asarray(offsets),
     )
 
@@ -285,6 +292,7 @@ def fit_pair_model(
     progress_fn: ProgressFn | None = None,
     max_offset: int | None = None,
     select: str | None = None,
+    with_images: bool = True,
 ) -> tuple[dict, list[dict[str, float]]]:
     """Trains a baseline's network with :func:`o4a_jax.train.fit`.
 
@@ -301,6 +309,7 @@ def fit_pair_model(
         no table).
       select: the validation metric whose lowest value picks the kept parameters (None: the
         loss; see :func:`make_eval`).
+      with_images: give the loss the data's image ids (``TrajectoryData.image_id``).
 
     Returns:
       ({"backbone": variables, "head": params} with the best validation loss, history).
@@ -309,13 +318,17 @@ def fit_pair_model(
     train_ds, val_ds = role_datasets(dataset, roles)
     loss = loss_fn(model)
     optimizer = optim.make(fit_config.num_steps)
-    val_data = trajectory_data(val_ds, max_offset) if val_ds is not None else None
+
+    def device_data(ds):
+        return trajectory_data(ds, max_offset, with_images)
+
+    val_data = device_data(val_ds) if val_ds is not None else None
     eval_fn = make_eval(loss, val_data, k_val, select=select) if val_data is not None else None
     result = train.fit(
         name,
         init_state(model, optimizer, k_init),
         make_step(loss, optimizer),
-        trajectory_data(train_ds, max_offset),
+        device_data(train_ds),
         k_fit,
         fit_config,
         eval_fn=eval_fn,

@@ -166,5 +166,6 @@ def train_gcbc(
         key,
         workdir,
         progress_fn,
+        with_images=False,  # relabelled goals are samples, never compared by image
     )
     return GCBCModel(config, model, params, num_actions, history)
