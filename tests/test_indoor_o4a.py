@@ -138,7 +138,8 @@ def test_tiny_baselines_end_to_end_tuned_on_validation_episodes(tmp_path):
     val = starts(jax.random.fold_in(k_eval, nav.VALIDATION_FOLD), cfg.sweep_episodes)
     assert val and not val & starts(k_eval, exp.episodes)
     log = [json.loads(line) for line in (seed_dir / "baseline_metrics.jsonl").open()]
-    assert {k.split("/")[0] for r in log for k in r if k != "step"} == set(methods)
+    # every method trained, and SPTM's and ViNG's shared waypoint policy beside them
+    assert {k.split("/")[0] for r in log for k in r if k != "step"} == {*methods, "waypoint_policy"}
     assert set(json.loads((out / "results.json").read_text())["tuned"]) == set(methods)
     assert "Chosen on validation episodes" in (out / "results.md").read_text()
     with pytest.raises(ValueError, match="no indoor baseline preset"):
