@@ -26,6 +26,8 @@ from o4a_jax import data as data_lib
 from o4a_jax.baselines import topological as topo
 
 LEARNED = ("gcbc", "sptm", "ving")
+# fold_in(a seed's evaluation key, this) trains SPTM's and ViNG's shared waypoint policy
+CONTROLLER_FOLD = 20_000
 
 
 @dataclasses.dataclass
@@ -65,6 +67,26 @@ def with_capacity(config, o4a_config: pipeline.O4AConfig):
     return dataclasses.replace(config, backbone=o4a_config.backbone, heads=o4a_config.heads)
 
 
+def waypoint_policy(
+    config: configs.BaselinesConfig,
+    o4a_config: pipeline.O4AConfig,
+    dataset: data_lib.Dataset,
+    roles: Mapping[str, str],
+    workdir: str | Path,
+    log: Callable | None,
+    key: jax.Array,
+) -> baselines.GCBCModel:
+    """The goal-conditioned waypoint policy of ``config.waypoint_offset`` (set): ``config.gcbc``'s
+    network and schedule at the run's O4A capacity, on hindsight goals 1 to that many steps
+    ahead, checkpointed in ``workdir/waypoint_policy`` (a rerun resumes it)."""
+    policy_config = dataclasses.replace(
+        with_capacity(config.gcbc, o4a_config), max_goal_offset=config.waypoint_offset
+    )
+    return baselines.train_gcbc(
+        dataset, dict(roles), policy_config, key, workdir, log, name="waypoint_policy"
+    )
+
+
 def waypoint_controller(
     model: pipeline.O4AModel,
     dataset: data_lib.Dataset,
@@ -77,10 +99,8 @@ def waypoint_controller(
     """SPTM's and ViNG's controller L as ``(pair model, {"backbone", "head"})``: its first
     ``num_actions`` outputs score the moves toward a waypoint image.
 
-    With ``config.waypoint_offset`` set, a goal-conditioned policy (``config.gcbc``'s network
-    and schedule, at the run's O4A capacity) trained on hindsight goals 1 to that many steps
-    ahead, in ``workdir/waypoint_policy`` (a second caller resumes the finished run, so SPTM and
-    ViNG of one seed share it); otherwise O4A's h and f-dagger.
+    With ``config.waypoint_offset`` set, :func:`waypoint_policy` (a second caller resumes the
+    finished run, so SPTM and ViNG of one seed share it); otherwise O4A's h and f-dagger.
     """
     if config.waypoint_offset is None:
         backbone, locomotion, _, _ = model.networks()
@@ -88,12 +108,7 @@ def waypoint_controller(
             baselines.PairModel(backbone, locomotion),
             {"backbone": model.backbone, "head": model.locomotion},
         )
-    policy_config = dataclasses.replace(
-        with_capacity(config.gcbc, model.config), max_goal_offset=config.waypoint_offset
-    )
-    policy = baselines.train_gcbc(
-        dataset, dict(roles), policy_config, key, workdir, log, name="waypoint_policy"
-    )
+    policy = waypoint_policy(config, model.config, dataset, roles, workdir, log, key)
     return policy.model, policy.params
 
 
@@ -107,7 +122,7 @@ def prepare_learned(
     stop_action: int,
     out: Path,
     key: jax.Array,
-    controller_key: jax.Array | None = None,
+    controller_key: jax.Array,
 ) -> PreparedMethod:
     """Trains a learned baseline (resuming) and returns how to build its agents and params.
 
@@ -124,9 +139,9 @@ def prepare_learned(
       out: the seed's folder (checkpoints in ``out/checkpoints/<method>``, training curves
         appended to ``out/baseline_metrics.jsonl``).
       key: the method's training key.
-      controller_key: the waypoint policy's training key (:func:`waypoint_controller`); pass
-        one that does not depend on the method, so SPTM and ViNG share one policy (default:
-        derived from ``key``).
+      controller_key: the waypoint policy's training key (:func:`waypoint_controller`), the
+        same for every method of a seed (``fold_in(eval key, CONTROLLER_FOLD)``), so SPTM and
+        ViNG share one policy.
     """
     if method not in LEARNED:
         raise ValueError(f"not a learned baseline: {method!r}; choose from {', '.join(LEARNED)}")
@@ -157,8 +172,6 @@ def prepare_learned(
         )
         thresholds = config.ving_stop_thresholds
     t1 = time.perf_counter()
-    if controller_key is None:
-        controller_key = jax.random.fold_in(key, 1)
     steer, steer_params = waypoint_controller(
         model, dataset, roles, config, workdir, log, controller_key
     )

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import collections
-import dataclasses
 import sys
 
 import jax
@@ -50,11 +49,8 @@ def agents(run, datasets, dataset, roles, maze: str) -> None:
     """Prints where SPTM and ViNG lose on ``maze`` (see the module docstring)."""
     exp, cfg = configs.maze_quick(), configs.baselines_quick()
     o4a = exp.o4a
-    policy_cfg = dataclasses.replace(
-        baseline_methods.with_capacity(cfg.gcbc, o4a), max_goal_offset=cfg.waypoint_offset
-    )
-    policy = baselines.train_gcbc(
-        dataset, roles, policy_cfg, jax.random.key(0), f"{run}/checkpoints", name="waypoint_policy"
+    policy = baseline_methods.waypoint_policy(  # resumes the run's finished policy
+        cfg, o4a, dataset, roles, f"{run}/checkpoints", None, jax.random.key(0)
     )
     world, wparams = env.make_maze(layout.load_shipped(maze), exp.image_size)
     dist = np.asarray(wparams.dist)

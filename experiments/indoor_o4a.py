@@ -250,7 +250,7 @@ def evaluate_baseline(
         STOP,
         out,
         k_train,
-        controller_key=jax.random.fold_in(key, 20_000),  # SPTM and ViNG share one L
+        jax.random.fold_in(key, baseline_methods.CONTROLLER_FOLD),
     )
     evaluators: dict = {}
 

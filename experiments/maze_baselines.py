@@ -152,9 +152,9 @@ def evaluate_methods(
         return metrics.summarize(fn(world_params, params, *episodes[maze], eval_key))
 
     rows, sweeps = [], []
+    k_controller = jax.random.fold_in(key, baseline_methods.CONTROLLER_FOLD)
     for method in methods:
         k_train, k_eval = jax.random.split(jax.random.fold_in(key, 10_000 + METHODS.index(method)))
-        k_controller = jax.random.fold_in(key, 20_000)  # one per seed: SPTM and ViNG share L
         prep = _prepare(
             method, model, dataset, datasets, roles, mazes, config, out, k_train, k_controller
         )
