@@ -214,7 +214,7 @@ class BaselinesConfig:
     # (``baselines.common.observed_offsets``), which fixed T(o, o) and SPTM's negatives. With
     # the waypoint policy and the oracle's STOP, SPTM then reached omaze's goal cell in 62% of
     # 100 episodes (seed 0), but its own STOP at R >= 0.9 fired about 2 cells short (SR 0.16;
-    # R >= 0.95: 0.38; R never reached 0.98): the grid's top end is where it decides.
+    # R >= 0.95: 0.38; 0.97: 0.10; ``baselines_maze_diag.md``): the grid's top end decides.
     sptm_stop_thresholds: tuple[float, ...] = (0.8, 0.9, 0.92, 0.94, 0.95, 0.96, 0.97)
     ving_stop_thresholds: tuple[float, ...] = (1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0)
     sweep_episodes: int = 100
