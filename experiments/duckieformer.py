@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
+import itertools
 import json
 import time
 import zlib
@@ -649,8 +650,11 @@ def segmentation_table(rows: list[dict]) -> str:
 def bench(exp, out: Path, preset: str) -> list[dict]:
     """Images/s of every model at ``bench_hws`` (random weights: speed does not depend on them)."""
     t0 = time.perf_counter()
-    rows = []
+    rows, seen = [], set()
     for model in exp.models:
+        if repr(model.segmenter) in seen:  # e.g. the same ViT with and without pretraining
+            continue
+        seen.add(repr(model.segmenter))
         params = seg.make_segmenter(model.segmenter).init(jax.random.key(0))["params"]
         batches = exp.bench_batches or (exp.bench_batch,) * len(exp.bench_hws)
         for hw, batch in zip(exp.bench_hws, batches, strict=True):
@@ -766,17 +770,45 @@ def commit(out: Path, kinds=tuple(RESULT_KINDS)) -> list[Path]:
         src = out / f"{kind}.json"
         if not src.is_file():
             continue
-        rows = json.loads(src.read_text())["rows"]
+        record = json.loads(src.read_text())
+        source = {k: record[k] for k in ("command", "git_commit") if k in record}
         key, table = RESULT_KINDS[kind]
+        # Last row of a key wins, inside the new file as against the committed one.
+        rows = {tuple(r.get(k) for k in key): {**r, **source} for r in record["rows"]}
+        rows = list(rows.values())
         path = RESULTS / f"duckieformer_{kind}.json"
         old = json.loads(path.read_text())["rows"] if path.is_file() else []
         new_keys = {tuple(r.get(k) for k in key) for r in rows}
         merged = [r for r in old if tuple(r.get(k) for k in key) not in new_keys] + rows
         write_json_atomic(path, {"rows": merged})
-        write_text_atomic(path.with_suffix(".md"), table(merged))
+        md = path.with_suffix(".md")
+        write_text_atomic(md, _preamble(md, kind) + table(merged) + _sources(merged))
         print(f"recorded {len(rows)} rows in {path}")
         written.append(path)
     return written
+
+
+def _preamble(md: Path, kind: str) -> str:
+    """The text above the table of a committed results page (its title and notes, written by
+    hand), kept when the table is rewritten; a title for a new page."""
+    if md.is_file():
+        lines = md.read_text().splitlines(keepends=True)
+        head = [ln for ln in itertools.takewhile(lambda ln: not ln.startswith("|"), lines)]
+        if head:
+            return "".join(head)
+    return f"# Duckie-Former: {kind}\n\n"
+
+
+def _sources(rows: list[dict]) -> str:
+    """The commands, commits and devices behind a results table's rows (rows committed before
+    ``commit`` recorded them name none)."""
+    seen = dict.fromkeys(
+        (r["command"], r["git_commit"], r.get("device", "?")) for r in rows if r.get("command")
+    )
+    if not seen:
+        return ""
+    lines = [f"- `{c}` at {(g or 'unknown')[:7]} on {d}" for c, g, d in seen]
+    return "\nRows produced by:\n\n" + "\n".join(lines) + "\n"
 
 
 # ---------------------------------------------------------------------------------------------
@@ -909,7 +941,8 @@ def run(args: argparse.Namespace) -> int:
 
 def bench_table(rows: list[dict]) -> str:
     lines = [
-        "| model | input | params | batch | dtype | CPU im/s | GPU im/s | GPU GB | device |",
+        "| model | input | params | batch | dtype | CPU im/s | GPU im/s | GPU GB (batch 1) "
+        "| device |",
         "|---|---|---:|---:|---|---:|---:|---:|---|",
     ]
     for r in rows:

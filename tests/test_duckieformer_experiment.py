@@ -53,6 +53,10 @@ def test_cli_runs_every_stage_and_resumes(tmp_path, monkeypatch):
     assert cli.main(argv[:1] + ["commit"] + argv[2:]) == 0
     for kind in ("segmentation", "drive", "curve", "depth_sweep"):
         assert (tmp_path / "results" / f"duckieformer_{kind}.json").is_file()
+    committed = json.loads((tmp_path / "results" / "duckieformer_segmentation.json").read_text())
+    assert all(r["command"] == "o4a duckieformer eval --preset tiny" for r in committed["rows"])
+    md = (tmp_path / "results" / "duckieformer_segmentation.md").read_text()
+    assert "`o4a duckieformer eval --preset tiny` at" in md  # the table names its source
     assert cli.main(argv[:1] + ["train", "--only", "vit9_dino"] + argv[2:]) == 2
 
 
