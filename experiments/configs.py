@@ -74,6 +74,9 @@ def maze_fast() -> MazeExperiment:
 
     Each stage is one ``lax.scan`` (no host round trip inside a stage); h + f-dagger 4k steps at
     batch 256 in bfloat16, f 4k, p+ 3k; ``experiments.maze_sweep`` showed 1k-2k local steps fail.
+    Loop closures only within the siamese positive margin, as in the quick preset: without it
+    the same command on an H200 (``maze_fast_h200_no_margin.md``) put 14 wormholes into seed 0's
+    room (closure precision 0.52, SR 0.702), where the H100 run had none.
 
     Command: ``o4a maze --preset fast --seeds 0 1 2`` (one GPU).
     Measured on one H100 (``experiments/results/maze_fast.md``): SR 0.998 +- 0.003, SPL 0.979 +-
@@ -86,6 +89,7 @@ def maze_fast() -> MazeExperiment:
         local_fit=FitConfig(4_000, 4_000, 4_000, 4_000),
         dynamics_fit=FitConfig(4_000, 4_000, 4_000, 4_000),
         geodesic_fit=FitConfig(3_000, 3_000, 0, 3_000),
+        closure_max_distance="margin",
     )
     return dataclasses.replace(paper, o4a=o4a)
 
