@@ -440,7 +440,8 @@ def duckieformer_quick() -> DuckieFormerExperiment:
     seeds) and both CNN baselines (width 16, 1 seed); the mIoU curve over 10-200 labelled
     frames; scores at 48x64 / 96x128 / 192x256 (the 240p / 480p / 960p ladder at a fifth);
     the 1-block ViT, the oracle mask and the HSV stack driving small_loop (1 outer + 1 inner
-    loop).
+    loop). Every frame (pretraining, labelled sets, the drive's camera) in the realistic looks
+    (textures, lighting, distractors, the Duckiebot lens), as in the paper preset.
 
     Command: ``o4a duckieformer all --preset quick --out runs/df_quick`` (or the stages
     ``pretrain``, ``train``, ``eval``, ``drive`` in turn).
@@ -483,6 +484,7 @@ def duckieformer_quick() -> DuckieFormerExperiment:
     return DuckieFormerExperiment(
         train_hw=(96, 128),
         unlabelled=600,
+        poses=PoseSampling(realistic=True),
         dino=dino,
         dino_fit=FitConfig(300, 50, 0, 100),
         models=models,
