@@ -364,6 +364,11 @@ def run(
     if len(set(seeds)) != len(seeds):
         raise ValueError(f"seeds must be distinct, got {seeds}")
     mesh = sharding.make_mesh(num_devices) if num_devices != 1 else None
+    command = f"o4a maze --preset {preset} --seeds {' '.join(map(str, seeds))}"
+    if num_devices != 1:
+        command += f" --devices {num_devices}"
+    if tuple(methods) != ("o4a",):
+        command += f" --methods {','.join(methods)}"
     rows, timings = [], {}
     for seed in seeds:
         seed_rows, extra = run_seed(
@@ -377,20 +382,29 @@ def run(
                 out / f"seed_{seed}", extra["eval_key"], preset=preset,
             )  # fmt: skip
         timings[f"seed_{seed}"] = extra["timings_s"]
+        # After every seed, so a run stopped by a time limit keeps the seeds it finished
+        # (a results file names only the seeds in it; ``maze-merge`` joins such files).
+        _write_results(
+            out, exp, layouts, rows, timings, command, preset, time.perf_counter() - t_start,
+            seeds_requested=seeds,
+        )  # fmt: skip
+    return aggregate(rows)
+
+
+def _write_results(
+    out: Path, exp, layouts, rows, timings, command, preset, wall, seeds_requested
+) -> None:
+    """``out/results.{json,md}`` for the seeds in ``timings`` (those finished so far)."""
+    done = [int(s.removeprefix("seed_")) for s in timings]
     rows = aggregate(rows)
-    wall = time.perf_counter() - t_start
-    command = f"o4a maze --preset {preset} --seeds {' '.join(map(str, seeds))}"
-    if num_devices != 1:
-        command += f" --devices {num_devices}"
-    if tuple(methods) != ("o4a",):
-        command += f" --methods {','.join(methods)}"
     record = {
         "experiment": "maze (thesis Table 4.1)",
         "preset": preset,
         "command": command,
         "device": device_name(),
         "git_commit": git_commit(),
-        "seeds": seeds,
+        "seeds": done,
+        "complete": done == list(seeds_requested),
         "wall_clock_s": wall,
         "timings_s": timings,
         "config": dataclasses.asdict(exp),
@@ -403,12 +417,13 @@ def run(
     out.mkdir(parents=True, exist_ok=True)
     write_json_atomic(out / "results.json", record)
     md = results_table(rows, f"O4A on the mazes ({preset} preset, {device_name()})")
-    md += f"\nWall clock {wall:.0f} s for {len(seeds)} seed(s); per seed: "
+    if not record["complete"]:
+        md = f"Partial: seeds {done} of {list(seeds_requested)} finished.\n\n" + md
+    md += f"\nWall clock {wall:.0f} s for {len(done)} seed(s); per seed: "
     md += "; ".join(
         f"{s}: " + ", ".join(f"{k} {v:.0f}" for k, v in t.items()) for s, t in timings.items()
     )
     write_text_atomic(out / "results.md", md + ".\n")
-    return rows
 
 
 def add_parser(subparsers) -> None:

@@ -107,6 +107,28 @@ def test_killed_run_resumes_from_its_last_checkpoint(tmp_path, mazes):
     assert json.loads((out / "results.json").read_text())["rows"][0]["maze"] == "open_b"
 
 
+def test_a_run_stopped_between_seeds_keeps_the_finished_seeds(tmp_path, mazes, monkeypatch):
+    real = maze_exp.run_seed
+
+    class TimeLimit(Exception):
+        pass
+
+    def run_seed(exp, *args, **kwargs):
+        if exp.seed == 1:
+            raise TimeLimit  # as a device command's time limit would stop it
+        return real(exp, *args, **kwargs)
+
+    monkeypatch.setattr(maze_exp, "run_seed", run_seed)
+    out = tmp_path / "run"
+    with pytest.raises(TimeLimit):
+        maze_exp.run(configs.maze_tiny(), [mazes["open_a"]], [], [mazes["open_b"]], out,
+                     show_progress=False, seeds=[0, 1])  # fmt: skip
+    record = json.loads((out / "results.json").read_text())
+    assert record["seeds"] == [0] and record["complete"] is False
+    assert {r["seed"] for r in record["rows"]} == {0, "mean", "std"}
+    assert (out / "results.md").read_text().startswith("Partial: seeds [0] of [0, 1]")
+
+
 def test_seed_aggregates_are_mean_and_std_over_seeds():
     rows = []
     for seed, (a, b) in enumerate([(1.0, 0.5), (0.8, 0.7)]):
