@@ -79,9 +79,10 @@ def maze_fast() -> MazeExperiment:
     room (closure precision 0.52, SR 0.702), where the H100 run had none.
 
     Command: ``o4a maze --preset fast --seeds 0 1 2`` (one GPU).
-    Measured on one H100 (``experiments/results/maze_fast.md``): SR 0.998 +- 0.003, SPL 0.979 +-
-    0.008 over 3 seeds (every seed's mean SR >= 0.994; seed 0's room 0.984); 189 s for 3 seeds
-    in one process, compilation included (seed 0 104 s, later seeds 40-45 s).
+    Measured before the margin, on one H100 (``experiments/results/maze_fast.md``): SR 0.998
+    +- 0.003, SPL 0.979 +- 0.008 over 3 seeds (every seed's mean SR >= 0.994; seed 0's room
+    0.984); 189 s for 3 seeds in one process, compilation included (seed 0 104 s, later seeds
+    40-45 s). With the margin: not measured on a GPU yet.
     """
     paper = maze_paper()
     o4a = dataclasses.replace(
