@@ -135,8 +135,10 @@ def _train_fns(config: BackboneConfig, obs: jax.Array) -> tuple[dict, dict]:
     return fns, args
 
 
-def backbone_rows(name: str, config: BackboneConfig, images: int, repeats: int) -> list[dict]:
-    obs = _observations(images, 64)
+def backbone_rows(
+    name: str, config: BackboneConfig, images: int, repeats: int, size: int = 64
+) -> list[dict]:
+    obs = _observations(images, size)
     fns, args = _train_fns(config, obs)
     res = interleaved(fns, args, repeats)
     rows = []
@@ -145,6 +147,7 @@ def backbone_rows(name: str, config: BackboneConfig, images: int, repeats: int) 
             {
                 "size": name,
                 "images": images,
+                "image_size": size,
                 "variant": variant,
                 "images_per_s": round(images / rec["wall_s"], 1),
                 "wall_s": round(rec["wall_s"], 4),
@@ -209,9 +212,53 @@ def layer_rows(config: BackboneConfig, images: int, repeats: int) -> list[dict]:
     return rows
 
 
-def scan_rows(config: BackboneConfig, images: int, steps: int) -> list[dict]:
+def floor_rows(name: str, config: BackboneConfig, images: int, size: int, repeats: int) -> dict:
+    """The matmul floor of one training step's convolutions: for each layer, XLA's own matmuls
+    of the im2col shapes (forward (N.Ho.Wo, 9.Cin) x (9.Cin, Cout), input gradient (N.Ho.Wo,
+    Cout) x (Cout, 9.Cin), weight gradient (9.Cin, N.Ho.Wo) x (N.Ho.Wo, Cout); none for the first
+    layer's input) on operands already in memory. No im2col copy, batch norm, activation,
+    dense layer or optimizer is in it, so no convolution path built of XLA:CPU's matmuls can
+    train a step in less CPU time."""
+    rng = np.random.default_rng(2)
+    fns, args, flops = {}, {}, {}
+    h, cin = size, 3
+    for i, (cout, s) in enumerate(zip(config.channels, config.strides, strict=True)):
+        ho = -(-h // s)
+        m, k = images * ho * ho, 9 * cin
+        a = jnp.asarray(rng.standard_normal((m, k), np.float32))
+        b = jnp.asarray(rng.standard_normal((k, cout), np.float32))
+        g = jnp.asarray(rng.standard_normal((m, cout), np.float32))
+        parts = {
+            "forward": (lambda a, b: a @ b, (a, b)),
+            "weight_grad": (lambda a, g: jax.lax.dot_general(a, g, (((0,), (0,)), ((), ()))),
+                            (a, g)),
+            "input_grad": (lambda g, b: jax.lax.dot_general(g, b, (((1,), (1,)), ((), ()))),
+                           (g, b)),
+        }  # fmt: skip
+        for part, (fn, a_) in parts.items():
+            if part == "input_grad" and i == 0:
+                continue  # the images need no gradient
+            fns[f"conv_{i}/{part}"], args[f"conv_{i}/{part}"] = jax.jit(fn), a_
+            flops[f"conv_{i}/{part}"] = 2 * m * k * cout
+        h, cin = ho, cout
+    res = interleaved(fns, args, repeats)
+    cpu = sum(r["cpu_s"] for r in res.values())
+    total = sum(flops.values())
+    return {
+        "size": name,
+        "images": images,
+        "image_size": size,
+        "conv_flop_per_step": total,
+        "conv_gflop_per_step": round(total / 1e9, 2),
+        "floor_cpu_s": round(cpu, 4),
+        "floor_wall_s": round(sum(r["wall_s"] for r in res.values()), 4),
+        "matmul_gflop_per_cpu_s": round(total / cpu / 1e9, 1),
+    }
+
+
+def scan_rows(config: BackboneConfig, images: int, steps: int, size: int = 64) -> list[dict]:
     """One SGD step of the backbone, in a ``steps``-long lax.scan vs a Python loop of jits."""
-    obs = _observations(images, 64)
+    obs = _observations(images, size)
     rows = []
     for impl, conv_impl, input_grad in VARIANTS:
         config = dataclasses.replace(config, conv_impl=conv_impl, conv_input_grad=input_grad)
@@ -347,13 +394,14 @@ def markdown(result: dict) -> str:
         "`xla_forward`: the stock forward pass alone; `xla_no_kernel_grads`: the stock backward "
         "pass without the convolution kernels' gradients (a ceiling for any weight-gradient fix).",
         "",
-        "| size | images | variant | images/s | wall s | cpu s | compile s | speedup "
+        "| size | images | px | variant | images/s | wall s | cpu s | compile s | speedup "
         "| cpu speedup |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in result["backbone"]:
         lines.append(
-            f"| {r['size']} | {r['images']} | {r['variant']} | {r['images_per_s']} | "
+            f"| {r['size']} | {r['images']} | {r.get('image_size', 64)} | {r['variant']} | "
+            f"{r['images_per_s']} | "
             f"{r['wall_s']} | {r['cpu_s']} | {r.get('compile_s', '')} | "
             f"{r.get('speedup_vs_xla', '')} | {r.get('cpu_speedup_vs_xla', '')} |"
         )
@@ -390,6 +438,27 @@ def markdown(result: dict) -> str:
             f"| {r['impl']} | {r['mode']} | {r['steps']} | {r['images']} | {r['s_per_step']} | "
             f"{r['cpu_s_per_step']} | {r['first_call_s']} |"
         )
+    if result.get("floor"):
+        lines += [
+            "",
+            "## The floor: XLA:CPU's matmuls on the im2col shapes",
+            "",
+            "Per training step, the three matmuls of every convolution (forward, input gradient, "
+            "weight gradient; operands already in memory, nothing else of the step) timed one "
+            "by one, CPU seconds summed: no path built of XLA:CPU's matmuls trains a step in "
+            "less. `max speedup` = the stock step's CPU time over that floor; the 3x target "
+            "needs the whole step within `3x target`.",
+            "",
+            "| size | images | px | conv GFLOP | matmul GFLOP per cpu s | floor cpu s "
+            "| stock cpu s | 3x target cpu s | ours (best) cpu s | max speedup |",
+            "|---|---|---|---|---|---|---|---|---|---|",
+        ]
+        for r in result["floor"]:
+            lines.append(
+                f"| {r['size']} | {r['images']} | {r['image_size']} | {r['conv_gflop_per_step']} "
+                f"| {r['matmul_gflop_per_cpu_s']} | {r['floor_cpu_s']} | {r['stock_cpu_s']} | "
+                f"{r['target_3x_cpu_s']} | {r['best_cpu_s']} | {r['max_speedup']} |"
+            )
     if result.get("notes"):
         lines += ["", "## Notes", ""] + [f"- {n}" for n in result["notes"]]
     return "\n".join(lines) + "\n"
@@ -420,15 +489,29 @@ def main(argv=None):
     load_before = load_average()
     paper = dataclasses.replace(maze_paper().o4a.backbone, compute_dtype="float32")
     quick = maze_quick().o4a.backbone
-    backbone, torch_rows = [], []
-    for name, config, images in (
-        ("thesis", paper, 128),
-        ("thesis", paper, 256),
-        ("quick", quick, quick_images()),
+    quick_size = maze_quick().image_size
+    backbone, torch_rows, floor = [], [], []
+    for name, config, images, size in (
+        ("thesis", paper, 128, 64),
+        ("thesis", paper, 256, 64),
+        ("quick", quick, quick_images(), quick_size),
     ):
-        print(f"backbone {name}, {images} images ...", flush=True)
-        backbone += backbone_rows(name, config, images, args.repeats)
-        if args.torch_python:
+        print(f"backbone {name}, {images} images of {size} px ...", flush=True)
+        rows = backbone_rows(name, config, images, args.repeats, size)
+        backbone += rows
+        row = floor_rows(name, config, images, size, args.repeats)
+        stock = next(r["cpu_s"] for r in rows if r["variant"] == "xla")
+        best = min(r["cpu_s"] for r in rows if not r["variant"].startswith("xla"))
+        floor.append(
+            {
+                **row,
+                "stock_cpu_s": stock,
+                "best_cpu_s": best,
+                "target_3x_cpu_s": round(stock / 3, 4),
+                "max_speedup": round(stock / row["floor_cpu_s"], 2),
+            }
+        )
+        if args.torch_python and size == 64:  # the PyTorch twin takes 64 px images
             row = torch_row(args.torch_python, name, config, images, args.repeats)
             if row is not None:
                 torch_rows.append(row)
@@ -440,7 +523,7 @@ def main(argv=None):
         if r["impl"] == "xla":
             totals[r["layer"]] = totals.get(r["layer"], 0.0) + r["cpu_ms"]
     print("scan vs loop ...", flush=True)
-    scan = scan_rows(quick, quick_images(), args.scan_steps)
+    scan = scan_rows(quick, quick_images(), args.scan_steps, quick_size)
     load_after = load_average()
     cores = os.cpu_count() or 1
     result = {
@@ -460,6 +543,7 @@ def main(argv=None):
         "layers": layers,
         "worst_layer": max(totals, key=totals.get),
         "scan": scan,
+        "floor": floor,
         "notes": NOTES,
     }
     out = Path(args.out)

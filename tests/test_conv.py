@@ -222,3 +222,16 @@ def test_backbone_im2col_matches_xla_from_the_same_parameters():
         _close_trees(grads, g_xla, 1e-5)
     evaluate = jax.jit(lambda v, o: (net_xla.apply(v, o), net_ours.apply(v, o)))
     _close(*evaluate(variables, obs)[::-1], 1e-5)
+
+
+def test_conv_bench_floor_counts_the_three_matmuls_of_every_layer():
+    from experiments import conv_bench
+
+    config = BackboneConfig(channels=(4, 8), strides=(4, 2), hidden=(8,), code_dim=4)
+    row = conv_bench.floor_rows("tiny", config, images=2, size=16, repeats=1)
+    # layer 0: 16 px / 4 -> 4x4 outputs, forward + weight gradient only (images need no grad)
+    first = 2 * (2 * 4 * 4) * (9 * 3) * 4
+    # layer 1: 4 px / 2 -> 2x2 outputs, all three matmuls
+    second = 2 * (2 * 2 * 2) * (9 * 4) * 8
+    assert row["conv_flop_per_step"] == 2 * first + 3 * second
+    assert {"floor_cpu_s", "matmul_gflop_per_cpu_s"} <= set(row)
