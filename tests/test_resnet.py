@@ -89,3 +89,44 @@ def test_bad_inputs_are_named():
         net.apply(variables, _obs(0)[:, 0])
     with pytest.raises(ValueError, match="stage widths"):
         ResNetConfig(stage_widths=(4,), blocks_per_stage=(1, 1))
+
+
+@pytest.mark.parametrize("input_grad", ["xla", "col2im"])
+def test_im2col_convolutions_give_the_stock_values_and_gradients(input_grad):
+    obs = _obs(4)
+    stock = make_backbone(dataclasses.replace(TINY, conv_impl="xla"), (2, 24, 24, 3))
+    ours = make_backbone(
+        dataclasses.replace(TINY, conv_impl="im2col", conv_input_grad=input_grad), (2, 24, 24, 3)
+    )
+    variables = stock.init(jax.random.key(0))
+    # one parameter tree for both paths, so checkpoints load in either
+    chex.assert_trees_all_equal_shapes(variables, ours.init(jax.random.key(0)))
+    # away from the initialisation (its zero last-BN scales block the blocks' kernel gradients)
+    leaves, treedef = jax.tree.flatten(variables["params"])
+    keys = jax.random.split(jax.random.key(1), len(leaves))
+    noisy = [p + 0.3 * jax.random.normal(k, p.shape) for p, k in zip(leaves, keys, strict=True)]
+    variables = {**variables, "params": jax.tree.unflatten(treedef, noisy)}
+
+    def loss(net, params):
+        codes, stats = net.apply({**variables, "params": params}, obs, train=True)
+        return jnp.sum(jnp.sin(codes)), stats
+
+    (l0, s0), g0 = jax.value_and_grad(functools.partial(loss, stock), has_aux=True)(
+        variables["params"]
+    )
+    (l1, s1), g1 = jax.value_and_grad(functools.partial(loss, ours), has_aux=True)(
+        variables["params"]
+    )
+    np.testing.assert_allclose(l1, l0, rtol=1e-5)
+    chex.assert_trees_all_close(s1, s0, rtol=1e-5, atol=1e-6)
+    chex.assert_trees_all_close(g1, g0, rtol=1e-4, atol=1e-5)
+    for name in ("stem", "stage0_0", "stage1_0"):  # every convolution's kernel has a gradient
+        kernels = [
+            v for k, v in jax.tree_util.tree_leaves_with_path(g0[name]) if "kernel" in str(k)
+        ]
+        assert kernels and all(float(jnp.abs(v).sum()) > 0 for v in kernels)
+
+
+def test_conv_impl_is_validated():
+    with pytest.raises(ValueError, match="conv_impl must be one of"):
+        ResNetConfig(conv_impl="fft")

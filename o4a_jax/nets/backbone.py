@@ -16,28 +16,10 @@ import jax
 import jax.numpy as jnp
 
 from o4a_jax.nets.common import MLP, Network
-from o4a_jax.nets.conv import INPUT_GRADS, Conv
+from o4a_jax.nets.conv import CONV_IMPLS, INPUT_GRADS, Conv, resolve_conv_impl
 from o4a_jax.nets.resnet import ResNetConfig, make_resnet_backbone
 
-CONV_IMPLS = ("auto", "xla", "im2col")
-
-
-def resolve_conv_impl(conv_impl: str, backend: str | None = None) -> str:
-    """The convolution path a backbone uses: "xla" (stock ``nn.Conv``) or "im2col".
-
-    "auto" picks "im2col" on the CPU backend, where XLA's filter gradient is slow
-    (experiments/results/conv_bench_cpu.md), and "xla" on every other backend.
-
-    Args:
-      conv_impl: "auto", "xla" or "im2col".
-      backend: the platform deciding "auto"; ``jax.default_backend()`` when None.
-    """
-    if conv_impl not in CONV_IMPLS:
-        raise ValueError(f"conv_impl must be one of {CONV_IMPLS}, got {conv_impl!r}")
-    if conv_impl != "auto":
-        return conv_impl
-    backend = jax.default_backend() if backend is None else backend
-    return "im2col" if backend == "cpu" else "xla"
+__all__ = ["CONV_IMPLS", "BackboneConfig", "ConvBackbone", "make_backbone", "resolve_conv_impl"]
 
 
 @dataclasses.dataclass(frozen=True)

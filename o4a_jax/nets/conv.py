@@ -196,6 +196,27 @@ def _col2im_input_grad(g, kernel, x_shape, strides):
 INPUT_GRADS = ("xla", "col2im")
 
 
+CONV_IMPLS = ("auto", "xla", "im2col")
+
+
+def resolve_conv_impl(conv_impl: str, backend: str | None = None) -> str:
+    """The convolution path a backbone uses: "xla" (stock ``nn.Conv``) or "im2col".
+
+    "auto" picks "im2col" on the CPU backend, where XLA's filter gradient is slow
+    (experiments/results/conv_bench_cpu.md), and "xla" on every other backend.
+
+    Args:
+      conv_impl: "auto", "xla" or "im2col".
+      backend: the platform deciding "auto"; ``jax.default_backend()`` when None.
+    """
+    if conv_impl not in CONV_IMPLS:
+        raise ValueError(f"conv_impl must be one of {CONV_IMPLS}, got {conv_impl!r}")
+    if conv_impl != "auto":
+        return conv_impl
+    backend = jax.default_backend() if backend is None else backend
+    return "im2col" if backend == "cpu" else "xla"
+
+
 @functools.partial(jax.custom_vjp, nondiff_argnums=(2, 3))
 def _conv2d(x, kernel, strides, input_grad):
     return _xla_conv(x, kernel, strides)

@@ -19,6 +19,7 @@ import jax
 import jax.numpy as jnp
 
 from o4a_jax.nets.common import Network
+from o4a_jax.nets.conv import CONV_IMPLS, INPUT_GRADS, Conv, resolve_conv_impl
 
 
 @dataclasses.dataclass(frozen=True)
@@ -34,6 +35,11 @@ class ResNetConfig:
       code_dim: n, the size of the codes x = h(o).
       compute_dtype: "float32" or "bfloat16" for convolutions and batch norm outputs.
       bn_momentum: batch-norm running-average momentum.
+      conv_impl: how the 2-D convolutions run, as in ``BackboneConfig``: "xla" (``nn.Conv``),
+        "im2col" (:class:`o4a_jax.nets.conv.Conv`, the same parameters and values with a
+        faster weight gradient on CPU) or "auto" (im2col on CPU, xla elsewhere, decided when
+        the network is traced).
+      conv_input_grad: the im2col path's input gradient, "xla" or "col2im".
     """
 
     stage_widths: tuple[int, ...] = (64, 128, 256, 512)
@@ -43,8 +49,15 @@ class ResNetConfig:
     code_dim: int = 256
     compute_dtype: str = "float32"
     bn_momentum: float = 0.9
+    conv_impl: str = "auto"
+    conv_input_grad: str = "xla"
 
     def __post_init__(self):
+        if self.conv_impl not in CONV_IMPLS or self.conv_input_grad not in INPUT_GRADS:
+            raise ValueError(
+                f"ResNetConfig: conv_impl must be one of {CONV_IMPLS} and conv_input_grad one "
+                f"of {INPUT_GRADS}, got {self.conv_impl!r}, {self.conv_input_grad!r}"
+            )
         if len(self.stage_widths) != len(self.blocks_per_stage):
             raise ValueError(
                 f"ResNetConfig: {len(self.stage_widths)} stage widths but "
@@ -54,6 +67,17 @@ class ResNetConfig:
             raise ValueError("ResNetConfig needs a positive code_dim and fusion channels")
 
 
+def _conv2d_factory(impl: str, input_grad: str, dtype):
+    """``(features, k, stride, name) -> module``: a bias-free k x k 'SAME' convolution."""
+    if impl == "xla":
+        return lambda w, k, s, name: nn.Conv(
+            w, (k, k), strides=s, use_bias=False, dtype=dtype, name=name
+        )
+    return lambda w, k, s, name: Conv(
+        w, (k, k), strides=s, use_bias=False, dtype=dtype, input_grad=input_grad, name=name
+    )
+
+
 class BasicBlock(nn.Module):
     """Two 3x3 convolutions with batch norm and a projected shortcut when the shape changes."""
 
@@ -61,6 +85,8 @@ class BasicBlock(nn.Module):
     stride: int
     dtype: jnp.dtype
     momentum: float
+    conv_impl: str = "xla"
+    conv_input_grad: str = "xla"
 
     @nn.compact
     def __call__(self, x: jax.Array, train: bool) -> jax.Array:
@@ -73,9 +99,7 @@ class BasicBlock(nn.Module):
                 name=name,
             )
 
-        conv = lambda w, k, s, name: nn.Conv(  # noqa: E731
-            w, (k, k), strides=s, use_bias=False, dtype=self.dtype, name=name
-        )
+        conv = _conv2d_factory(self.conv_impl, self.conv_input_grad, self.dtype)
         y = nn.relu(bn("bn_1")(conv(self.width, 3, self.stride, "conv_1")(x)))
         # Zero-initialised last scale: each block starts as the identity (Goyal et al. 2017).
         y = bn("bn_2", nn.initializers.zeros)(conv(self.width, 3, 1, "conv_2")(y))
@@ -99,7 +123,8 @@ class ResNetBackbone(nn.Module):
         dtype = jnp.dtype(cfg.compute_dtype)
         b, k = obs.shape[:2]
         x = obs.reshape((b * k,) + obs.shape[2:]).astype(dtype) / 255.0 - 0.5
-        x = nn.Conv(cfg.stem_width, (7, 7), strides=2, use_bias=False, dtype=dtype, name="stem")(x)
+        impl = resolve_conv_impl(cfg.conv_impl)
+        x = _conv2d_factory(impl, cfg.conv_input_grad, dtype)(cfg.stem_width, 7, 2, "stem")(x)
         x = nn.BatchNorm(
             use_running_average=not train, momentum=cfg.bn_momentum, dtype=dtype, name="stem_bn"
         )(x)
@@ -109,9 +134,15 @@ class ResNetBackbone(nn.Module):
         ):
             for j in range(blocks):
                 stride = 2 if (i > 0 and j == 0) else 1
-                x = BasicBlock(width, stride, dtype, cfg.bn_momentum, name=f"stage{i}_{j}")(
-                    x, train
-                )
+                x = BasicBlock(
+                    width,
+                    stride,
+                    dtype,
+                    cfg.bn_momentum,
+                    impl,
+                    cfg.conv_input_grad,
+                    name=f"stage{i}_{j}",
+                )(x, train)
         feats = jnp.mean(x, axis=(1, 2)).astype(jnp.float32)  # (B*K, F)
         signal = feats.reshape(b, k, -1).transpose(0, 2, 1)  # (B, F, K): cameras as channels
         return CameraFusion(cfg.fusion_channels, cfg.code_dim, name="fusion")(signal)
