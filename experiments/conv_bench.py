@@ -33,7 +33,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from experiments.configs import maze_paper, maze_quick
+from experiments.configs import indoor_quick, maze_paper, maze_quick
 from experiments.provenance import cpu_model, git_commit, write_text_atomic
 from o4a_jax.checkpoint import write_json_atomic
 from o4a_jax.nets import BackboneConfig, make_backbone
@@ -92,13 +92,15 @@ def interleaved(fns: dict, args: dict, repeats: int) -> dict[str, dict]:
     return out
 
 
-def _observations(images: int, size: int) -> jax.Array:
+def _observations(images: int, size: int, cameras: int = 1) -> jax.Array:
     rng = np.random.default_rng(0)
-    return jnp.asarray(rng.integers(0, 256, (images, 1, size, size, 3)), jnp.uint8)
+    return jnp.asarray(rng.integers(0, 256, (images, cameras, size, size, 3)), jnp.uint8)
 
 
-def _train_fns(config: BackboneConfig, obs: jax.Array) -> tuple[dict, dict]:
-    """Jitted programs over (variables, obs): fwd+bwd per path, plus the stock path's bounds."""
+def _train_fns(config, obs: jax.Array, bounds: bool = True) -> tuple[dict, dict]:
+    """Jitted programs over (variables, obs): fwd+bwd per path, plus (``bounds``, for the maze
+    backbone's flat parameter tree) the stock path's forward alone and its backward without
+    the kernels' gradients."""
     fns, args = {}, {}
     for impl, conv_impl, input_grad in VARIANTS:
         config = dataclasses.replace(config, conv_impl=conv_impl, conv_input_grad=input_grad)
@@ -111,7 +113,7 @@ def _train_fns(config: BackboneConfig, obs: jax.Array) -> tuple[dict, dict]:
 
         fns[impl] = jax.jit(jax.grad(loss, has_aux=True))
         args[impl] = (variables["params"], variables["batch_stats"], obs)
-        if impl == "xla":
+        if impl == "xla" and bounds:
             fns["xla_forward"] = jax.jit(loss)
             args["xla_forward"] = args[impl]
 
@@ -136,10 +138,10 @@ def _train_fns(config: BackboneConfig, obs: jax.Array) -> tuple[dict, dict]:
 
 
 def backbone_rows(
-    name: str, config: BackboneConfig, images: int, repeats: int, size: int = 64
+    name: str, config, images: int, repeats: int, size: int = 64, cameras: int = 1
 ) -> list[dict]:
-    obs = _observations(images, size)
-    fns, args = _train_fns(config, obs)
+    obs = _observations(images, size, cameras)
+    fns, args = _train_fns(config, obs, bounds=isinstance(config, BackboneConfig))
     res = interleaved(fns, args, repeats)
     rows = []
     for variant, rec in res.items():
@@ -516,6 +518,15 @@ def main(argv=None):
             if row is not None:
                 torch_rows.append(row)
     backbone += torch_rows
+    indoor = indoor_quick()
+    local = indoor.o4a.local
+    samples = (2 + local.negatives_same_world + local.negatives_any_world
+               + local.negatives_temporal) * local.batch_size  # fmt: skip
+    size, cameras = indoor.world.image.height, len(indoor.world.cameras)
+    print(f"indoor ResNet, {samples} samples x {cameras} cameras of {size} px ...", flush=True)
+    backbone += backbone_rows(
+        "indoor_quick", indoor.o4a.backbone, samples, args.repeats, size, cameras
+    )
     print("layers ...", flush=True)
     layers = layer_rows(paper, 128, args.repeats)
     totals: dict[str, float] = {}
