@@ -110,8 +110,10 @@ def maze_quick() -> MazeExperiment:
     """
     return MazeExperiment(
         o4a=O4AConfig(
+            # XLA's own convolutions: at 40 px and these widths the im2col weight gradient
+            # ("auto" on CPU) measured 0.57x their speed (conv_bench_cpu.md)
             backbone=BackboneConfig(
-                channels=(8, 8, 16, 16, 32, 32), hidden=(128, 128), code_dim=32
+                channels=(8, 8, 16, 16, 32, 32), hidden=(128, 128), code_dim=32, conv_impl="xla"
             ),
             heads=HeadsConfig((128,) * 3, (128,) * 3, (128,) * 5),
             local=LocalConfig(batch_size=32, negatives_temporal=1),

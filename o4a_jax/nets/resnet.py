@@ -35,10 +35,11 @@ class ResNetConfig:
       code_dim: n, the size of the codes x = h(o).
       compute_dtype: "float32" or "bfloat16" for convolutions and batch norm outputs.
       bn_momentum: batch-norm running-average momentum.
-      conv_impl: how the 2-D convolutions run, as in ``BackboneConfig``: "xla" (``nn.Conv``),
-        "im2col" (:class:`o4a_jax.nets.conv.Conv`, the same parameters and values with a
-        faster weight gradient on CPU) or "auto" (im2col on CPU, xla elsewhere, decided when
-        the network is traced).
+      conv_impl: how the 2-D convolutions run, as in ``BackboneConfig``: "xla" (``nn.Conv``,
+        the default: at the indoor quick preset's size im2col measured 0.74x its CPU speed,
+        ``experiments/results/conv_bench_cpu.md``), "im2col" (:class:`o4a_jax.nets.conv.Conv`,
+        the same parameters and values, an im2col weight gradient) or "auto" (im2col on CPU,
+        xla elsewhere, decided when the network is traced).
       conv_input_grad: the im2col path's input gradient, "xla" or "col2im".
     """
 
@@ -49,7 +50,7 @@ class ResNetConfig:
     code_dim: int = 256
     compute_dtype: str = "float32"
     bn_momentum: float = 0.9
-    conv_impl: str = "auto"
+    conv_impl: str = "xla"
     conv_input_grad: str = "xla"
 
     def __post_init__(self):
