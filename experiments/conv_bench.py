@@ -37,8 +37,7 @@ from experiments.configs import indoor_quick, maze_paper, maze_quick
 from experiments.provenance import cpu_model, git_commit, write_text_atomic
 from o4a_jax.checkpoint import write_json_atomic
 from o4a_jax.nets import BackboneConfig, make_backbone
-from o4a_jax.nets.backbone import resolve_conv_impl
-from o4a_jax.nets.conv import conv2d, conv2d_reference
+from o4a_jax.nets.conv import conv2d, conv2d_reference, resolve_conv_impl
 
 RESULTS = Path(__file__).parent / "results" / "conv_bench_cpu"
 IMPLS = ("xla", "im2col")
@@ -367,11 +366,16 @@ def torch_row(python: str, name: str, config: BackboneConfig, images: int, repea
     }
 
 
-def quick_images() -> int:
-    """Images through h in one quick-preset local step: (2 + negatives) x anchors."""
-    local = maze_quick().o4a.local
+def local_step_samples(local) -> int:
+    """Observations through h in one local step of ``local`` (a LocalConfig): (2 + negatives)
+    x anchors."""
     negatives = local.negatives_same_world + local.negatives_any_world + local.negatives_temporal
     return (2 + negatives) * local.batch_size
+
+
+def quick_images() -> int:
+    """Images through h in one quick-preset local step."""
+    return local_step_samples(maze_quick().o4a.local)
 
 
 def markdown(result: dict) -> str:
@@ -468,7 +472,7 @@ def markdown(result: dict) -> str:
 
 NOTES = [
     "conv_impl='auto' resolves to "
-    "'im2col' on the CPU backend and 'xla' elsewhere (o4a_jax.nets.backbone.resolve_conv_impl).",
+    "'im2col' on the CPU backend and 'xla' elsewhere (o4a_jax.nets.conv.resolve_conv_impl).",
     "The forward pass and the input gradient of the im2col path are XLA's own (they were the "
     "fastest measured here in a Python loop of jitted steps); only the weight gradient is "
     "replaced, so the forward time and the `xla_no_kernel_grads` row bound what this path can "
@@ -519,9 +523,7 @@ def main(argv=None):
                 torch_rows.append(row)
     backbone += torch_rows
     indoor = indoor_quick()
-    local = indoor.o4a.local
-    samples = (2 + local.negatives_same_world + local.negatives_any_world
-               + local.negatives_temporal) * local.batch_size  # fmt: skip
+    samples = local_step_samples(indoor.o4a.local)
     size, cameras = indoor.world.image.height, len(indoor.world.cameras)
     print(f"indoor ResNet, {samples} samples x {cameras} cameras of {size} px ...", flush=True)
     backbone += backbone_rows(

@@ -774,12 +774,11 @@ def commit(out: Path, kinds=tuple(RESULT_KINDS)) -> list[Path]:
         source = {k: record[k] for k in ("command", "git_commit") if k in record}
         key, table = RESULT_KINDS[kind]
         # Last row of a key wins, inside the new file as against the committed one.
-        rows = {tuple(r.get(k) for k in key): {**r, **source} for r in record["rows"]}
-        rows = list(rows.values())
+        fresh = {tuple(r.get(k) for k in key): {**r, **source} for r in record["rows"]}
+        rows = list(fresh.values())
         path = RESULTS / f"duckieformer_{kind}.json"
         old = json.loads(path.read_text())["rows"] if path.is_file() else []
-        new_keys = {tuple(r.get(k) for k in key) for r in rows}
-        merged = [r for r in old if tuple(r.get(k) for k in key) not in new_keys] + rows
+        merged = [r for r in old if tuple(r.get(k) for k in key) not in fresh] + rows
         write_json_atomic(path, {"rows": merged})
         md = path.with_suffix(".md")
         write_text_atomic(md, _preamble(md, kind) + table(merged) + _sources(merged))
@@ -793,7 +792,7 @@ def _preamble(md: Path, kind: str) -> str:
     hand), kept when the table is rewritten; a title for a new page."""
     if md.is_file():
         lines = md.read_text().splitlines(keepends=True)
-        head = [ln for ln in itertools.takewhile(lambda ln: not ln.startswith("|"), lines)]
+        head = list(itertools.takewhile(lambda ln: not ln.startswith("|"), lines))
         if head:
             return "".join(head)
     return f"# Duckie-Former: {kind}\n\n"

@@ -384,17 +384,18 @@ def run(
         timings[f"seed_{seed}"] = extra["timings_s"]
         # After every seed, so a run stopped by a time limit keeps the seeds it finished
         # (a results file names only the seeds in it; ``maze-merge`` joins such files).
-        _write_results(
+        table = _write_results(
             out, exp, layouts, rows, timings, command, preset, time.perf_counter() - t_start,
             seeds_requested=seeds,
         )  # fmt: skip
-    return aggregate(rows)
+    return table
 
 
 def _write_results(
     out: Path, exp, layouts, rows, timings, command, preset, wall, seeds_requested
-) -> None:
-    """``out/results.{json,md}`` for the seeds in ``timings`` (those finished so far)."""
+) -> list[dict]:
+    """Writes ``out/results.{json,md}`` for the seeds in ``timings`` (those finished so far)
+    and returns their rows with the aggregates."""
     done = [int(s.removeprefix("seed_")) for s in timings]
     rows = aggregate(rows)
     record = {
@@ -424,6 +425,7 @@ def _write_results(
         f"{s}: " + ", ".join(f"{k} {v:.0f}" for k, v in t.items()) for s, t in timings.items()
     )
     write_text_atomic(out / "results.md", md + ".\n")
+    return rows
 
 
 def add_parser(subparsers) -> None:

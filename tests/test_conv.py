@@ -11,8 +11,14 @@ import numpy as np
 import pytest
 
 from o4a_jax.nets import BackboneConfig, make_backbone
-from o4a_jax.nets.backbone import resolve_conv_impl
-from o4a_jax.nets.conv import Conv, conv2d, conv2d_reference, im2col, same_padding
+from o4a_jax.nets.conv import (
+    Conv,
+    conv2d,
+    conv2d_reference,
+    im2col,
+    resolve_conv_impl,
+    same_padding,
+)
 
 
 def _inputs(seed, n, h, w, cin, cout, kernel, dtype):

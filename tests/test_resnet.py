@@ -117,6 +117,13 @@ def test_im2col_convolutions_give_the_stock_values_and_gradients(input_grad):
     (l1, s1), g1 = jax.value_and_grad(functools.partial(loss, ours), has_aux=True)(
         variables["params"]
     )
+
+    # the switch acts: the im2col path's backward is built of matmuls the stock one lacks
+    def matmuls(net):
+        grad = jax.grad(lambda p: loss(net, p)[0])
+        return str(jax.make_jaxpr(grad)(variables["params"])).count("dot_general")
+
+    assert matmuls(ours) > matmuls(stock)
     np.testing.assert_allclose(l1, l0, rtol=1e-5)
     chex.assert_trees_all_close(s1, s0, rtol=1e-5, atol=1e-6)
     chex.assert_trees_all_close(g1, g0, rtol=1e-4, atol=1e-5)

@@ -1,7 +1,8 @@
 """Networks as pure ``(init, apply)`` pairs (see :class:`o4a_jax.nets.common.Network`)."""
 
-from o4a_jax.nets.backbone import BackboneConfig, ConvBackbone, make_backbone, resolve_conv_impl
+from o4a_jax.nets.backbone import BackboneConfig, ConvBackbone, make_backbone
 from o4a_jax.nets.common import MLP, Network
+from o4a_jax.nets.conv import resolve_conv_impl
 from o4a_jax.nets.heads import (
     ForwardDynamics,
     GeodesicRegressor,

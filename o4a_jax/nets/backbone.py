@@ -8,7 +8,6 @@ concatenated before the linear layers (the fusion the thesis does with 1-D convo
 from __future__ import annotations
 
 import dataclasses
-import functools
 from collections.abc import Sequence
 
 import flax.linen as nn
@@ -16,10 +15,8 @@ import jax
 import jax.numpy as jnp
 
 from o4a_jax.nets.common import MLP, Network
-from o4a_jax.nets.conv import CONV_IMPLS, INPUT_GRADS, Conv, resolve_conv_impl
+from o4a_jax.nets.conv import check_conv_options, conv_module
 from o4a_jax.nets.resnet import ResNetConfig, make_resnet_backbone
-
-__all__ = ["CONV_IMPLS", "BackboneConfig", "ConvBackbone", "make_backbone", "resolve_conv_impl"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -59,15 +56,7 @@ class BackboneConfig:
             )
         if self.code_dim < 1:
             raise ValueError(f"BackboneConfig: code_dim must be positive, got {self.code_dim}")
-        if self.conv_impl not in CONV_IMPLS:
-            raise ValueError(
-                f"BackboneConfig: conv_impl must be one of {CONV_IMPLS}, got {self.conv_impl!r}"
-            )
-        if self.conv_input_grad not in INPUT_GRADS:
-            raise ValueError(
-                f"BackboneConfig: conv_input_grad must be one of {INPUT_GRADS}, "
-                f"got {self.conv_input_grad!r}"
-            )
+        check_conv_options("BackboneConfig", self.conv_impl, self.conv_input_grad)
 
 
 class ConvBackbone(nn.Module):
@@ -92,10 +81,7 @@ class ConvBackbone(nn.Module):
             raise ValueError(f"backbone expects (B, K, H, W, 3) observations, got {obs.shape}")
         if obs.dtype != jnp.uint8:
             raise TypeError(f"backbone expects uint8 observations, got {obs.dtype}")
-        if resolve_conv_impl(self.conv_impl) == "xla":
-            conv = nn.Conv
-        else:
-            conv = functools.partial(Conv, input_grad=self.conv_input_grad)
+        conv = conv_module(self.conv_impl, self.conv_input_grad)
         b, k = obs.shape[:2]
         x = obs.reshape((b * k,) + obs.shape[2:]).astype(self.dtype) / 255.0 - 0.5
         for i, (c, s) in enumerate(zip(self.channels, self.strides, strict=True)):

@@ -217,6 +217,26 @@ def resolve_conv_impl(conv_impl: str, backend: str | None = None) -> str:
     return "im2col" if backend == "cpu" else "xla"
 
 
+def check_conv_options(owner: str, conv_impl: str, input_grad: str) -> None:
+    """Raises a ValueError naming ``owner`` (a config class) for an unknown conv_impl or
+    conv_input_grad."""
+    if conv_impl not in CONV_IMPLS:
+        raise ValueError(f"{owner}: conv_impl must be one of {CONV_IMPLS}, got {conv_impl!r}")
+    if input_grad not in INPUT_GRADS:
+        raise ValueError(
+            f"{owner}: conv_input_grad must be one of {INPUT_GRADS}, got {input_grad!r}"
+        )
+
+
+def conv_module(conv_impl: str, input_grad: str = "xla"):
+    """The 2-D convolution module ``conv_impl`` names (resolved at call time, so call it while
+    tracing): ``flax.linen.Conv``, or :class:`Conv` with ``input_grad``; both take
+    ``(features, kernel_size, strides=..., ...)`` and build the same parameters."""
+    if resolve_conv_impl(conv_impl) == "xla":
+        return nn.Conv
+    return functools.partial(Conv, input_grad=input_grad)
+
+
 @functools.partial(jax.custom_vjp, nondiff_argnums=(2, 3))
 def _conv2d(x, kernel, strides, input_grad):
     return _xla_conv(x, kernel, strides)

@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 
 from o4a_jax.nets.common import Network
-from o4a_jax.nets.conv import CONV_IMPLS, INPUT_GRADS, Conv, resolve_conv_impl
+from o4a_jax.nets.conv import check_conv_options, conv_module
 
 
 @dataclasses.dataclass(frozen=True)
@@ -54,11 +54,7 @@ class ResNetConfig:
     conv_input_grad: str = "xla"
 
     def __post_init__(self):
-        if self.conv_impl not in CONV_IMPLS or self.conv_input_grad not in INPUT_GRADS:
-            raise ValueError(
-                f"ResNetConfig: conv_impl must be one of {CONV_IMPLS} and conv_input_grad one "
-                f"of {INPUT_GRADS}, got {self.conv_impl!r}, {self.conv_input_grad!r}"
-            )
+        check_conv_options("ResNetConfig", self.conv_impl, self.conv_input_grad)
         if len(self.stage_widths) != len(self.blocks_per_stage):
             raise ValueError(
                 f"ResNetConfig: {len(self.stage_widths)} stage widths but "
@@ -68,15 +64,10 @@ class ResNetConfig:
             raise ValueError("ResNetConfig needs a positive code_dim and fusion channels")
 
 
-def _conv2d_factory(impl: str, input_grad: str, dtype):
+def _conv2d_factory(conv_impl: str, input_grad: str, dtype):
     """``(features, k, stride, name) -> module``: a bias-free k x k 'SAME' convolution."""
-    if impl == "xla":
-        return lambda w, k, s, name: nn.Conv(
-            w, (k, k), strides=s, use_bias=False, dtype=dtype, name=name
-        )
-    return lambda w, k, s, name: Conv(
-        w, (k, k), strides=s, use_bias=False, dtype=dtype, input_grad=input_grad, name=name
-    )
+    conv = conv_module(conv_impl, input_grad)
+    return lambda w, k, s, name: conv(w, (k, k), strides=s, use_bias=False, dtype=dtype, name=name)
 
 
 class BasicBlock(nn.Module):
@@ -124,8 +115,9 @@ class ResNetBackbone(nn.Module):
         dtype = jnp.dtype(cfg.compute_dtype)
         b, k = obs.shape[:2]
         x = obs.reshape((b * k,) + obs.shape[2:]).astype(dtype) / 255.0 - 0.5
-        impl = resolve_conv_impl(cfg.conv_impl)
-        x = _conv2d_factory(impl, cfg.conv_input_grad, dtype)(cfg.stem_width, 7, 2, "stem")(x)
+        x = _conv2d_factory(cfg.conv_impl, cfg.conv_input_grad, dtype)(
+            cfg.stem_width, 7, 2, "stem"
+        )(x)
         x = nn.BatchNorm(
             use_running_average=not train, momentum=cfg.bn_momentum, dtype=dtype, name="stem_bn"
         )(x)
@@ -140,7 +132,7 @@ class ResNetBackbone(nn.Module):
                     stride,
                     dtype,
                     cfg.bn_momentum,
-                    impl,
+                    cfg.conv_impl,
                     cfg.conv_input_grad,
                     name=f"stage{i}_{j}",
                 )(x, train)
