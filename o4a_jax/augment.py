@@ -292,7 +292,10 @@ def adjust_hue(img, shift):
     a = 2 * jnp.pi * shift
     m0, m1, m2 = (jnp.asarray(b) for b in _HUE_BASIS)
     m = m0 + jnp.cos(a) * m1 + jnp.sin(a) * m2
-    return jnp.clip(jnp.einsum("hwc,dc->hwd", img, m), 0, 1)
+    # three multiply-adds per output channel rather than a (HW, 3) x (3, 3) dot: XLA's CPU
+    # backend fuses these with the rest of the pipeline (the dot ran 1.6x slower, vmapped)
+    out = jnp.stack([sum(m[d, c] * img[..., c] for c in range(3)) for d in range(3)], axis=-1)
+    return jnp.clip(out, 0, 1)
 
 
 JITTER_UNIFORMS = 5
@@ -341,6 +344,18 @@ def random_grayscale(key: jax.Array, image: jax.Array, p: float = 0.2) -> jax.Ar
     return grayscale(image, jax.random.uniform(key) < p)
 
 
+def _reflect_band(n: int, taps: jax.Array) -> jax.Array:
+    """(n, n) matrix M with (M @ v)[i] = sum_t taps[t] v[reflect(i + t - r)], r = len(taps) // 2:
+    a 1-D filter with reflected borders (numpy's "reflect": the edge sample is not repeated)."""
+    r = taps.shape[0] // 2
+    idx = np.arange(n)[:, None] + np.arange(-r, r + 1)[None, :]
+    period = max(2 * (n - 1), 1)  # reflecting as often as the filter reaches past the edges
+    idx = np.abs(idx) % period
+    idx = np.where(idx > n - 1, period - idx, idx)
+    rows = np.broadcast_to(np.arange(n)[:, None], idx.shape)
+    return jnp.zeros((n, n), taps.dtype).at[rows, idx].add(jnp.broadcast_to(taps, idx.shape))
+
+
 def blur(image, u, sigma=(0.1, 2.0), p=0.5, kernel_size: int | None = None) -> jax.Array:
     """A separable Gaussian blur from 2 uniforms: applied where u[0] < p, sigma (pixels)
     uniform in ``sigma``; the kernel spans +-3 sigma_max unless ``kernel_size`` (odd) is given;
@@ -353,14 +368,18 @@ def blur(image, u, sigma=(0.1, 2.0), p=0.5, kernel_size: int | None = None) -> j
     t = jnp.arange(size, dtype=jnp.float32) - size // 2
     g = jnp.exp(-0.5 * jnp.square(t / s))
     g = g / g.sum()
-    r = size // 2
     h, w = img.shape[:2]
-    # separable: shifted copies of the reflect-padded image (XLA's CPU backend runs this many
-    # times faster than a grouped convolution)
-    x = jnp.pad(img, ((r, r), (0, 0), (0, 0)), mode="reflect")
-    x = sum(g[i] * x[i : i + h] for i in range(size))
-    x = jnp.pad(x, ((0, 0), (r, r), (0, 0)), mode="reflect")
-    x = sum(g[i] * x[:, i : i + w] for i in range(size))
+    # both passes as one product with banded (H, H) and (W, W) matrices: more FLOPs than
+    # shifted copies, but XLA's CPU backend fused the shifted reads with whatever produced the
+    # image (a warp, a jitter) and recomputed it per tap; the products ran 1.3-2.1x faster from
+    # 32 to 224 px (augment pipeline, 2 cores) and are exact in float32 (HIGHEST)
+    x = jnp.einsum(
+        "ij,jwc,kw->ikc",
+        _reflect_band(h, g),
+        img,
+        _reflect_band(w, g),
+        precision=jax.lax.Precision.HIGHEST,
+    )
     return from_float(jnp.where(u[0] < p, x, img), image.dtype)
 
 

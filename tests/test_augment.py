@@ -104,3 +104,32 @@ def test_shift_and_photometric_ops():
         aug.to_float(jnp.zeros((2, H, W, 3)))
     with pytest.raises(ValueError, match="labels"):
         aug.warp(image, jnp.eye(3), (H, W), labels[:-1])
+
+
+@pytest.mark.parametrize("hw", [(16, 24), (5, 3)])  # (5, 3): the kernel reaches past both edges
+def test_blur_and_hue_match_their_numpy_definitions(hw):
+    rng = np.random.default_rng(0)
+    image = rng.random((*hw, 3)).astype(np.float32)
+    sigma, u = (0.1, 2.0), 0.6
+    s = sigma[0] + (sigma[1] - sigma[0]) * u
+    size = 2 * int(np.ceil(3 * sigma[1])) + 1
+    g = np.exp(-0.5 * ((np.arange(size) - size // 2) / s) ** 2)
+    g /= g.sum()
+    r = size // 2
+    ref = image
+    for axis in (0, 1):  # a separable Gaussian over numpy's reflected borders
+        pad = [(0, 0)] * 3
+        pad[axis] = (r, r)
+        x = np.pad(ref, pad, mode="reflect")
+        n = ref.shape[axis]
+        ref = sum(g[i] * np.take(x, np.arange(i, i + n), axis=axis) for i in range(size))
+    out = aug.blur(jnp.asarray(image), jnp.array([0.0, u]), sigma)
+    np.testing.assert_allclose(np.asarray(out), np.clip(ref, 0, 1), atol=1e-6)
+    # hue: the YIQ rotation as a 3 x 3 matrix on every pixel
+    a = 2 * np.pi * 0.07
+    m = sum(c * b for c, b in zip((1.0, np.cos(a), np.sin(a)), aug._HUE_BASIS, strict=True))
+    np.testing.assert_allclose(
+        np.asarray(aug.adjust_hue(jnp.asarray(image), 0.07)),
+        np.clip(image @ m.T, 0, 1),
+        atol=1e-6,
+    )
