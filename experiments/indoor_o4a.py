@@ -9,7 +9,9 @@ networks resume from their orbax checkpoints under ``--out``.
 
 Stages (``--stage``): ``local`` trains h and f-dagger; ``heads`` builds the graphs and trains f
 and every scene's p+; ``eval`` navigates (``--methods``) and writes the table; ``all`` does
-everything. Each resumes from what the ones before left in ``--out``.
+everything. Each resumes from what the ones before left in ``--out``. ``probe`` (after
+``heads``) measures h, the graphs and p+ against the simulator's poses and geodesics
+(:mod:`experiments.indoor_probe`) and writes ``probe.json`` / ``probe.md``.
 
 ``heads`` (and ``all``) export what navigation needs to ``seed_S/model/`` (safetensors files of
 at most 16 MiB); an ``eval`` call that finds it navigates O4A, its ablations and Random without
@@ -46,6 +48,7 @@ import numpy as np
 
 from experiments import baseline_methods, configs, progress
 from experiments.duckieformer import load_params, save_params
+from experiments.indoor_probe import probe_model, probe_table
 from experiments.maze import use_compile_cache
 from experiments.provenance import device_name, git_commit
 from o4a_jax import data as data_lib
@@ -55,8 +58,8 @@ from o4a_jax.checkpoint import write_json_atomic, write_text_atomic
 from sims.indoor import STOP, FloorPlanError, Scene, explore, load_scene, make_indoor
 
 METRIC_KEYS = ("sr", "ssr", "spl", "soft_spl", "cft", "dtg", "mean_steps", "stop_rate")
-STAGES = ("local", "heads", "eval", "all")
-_UNTIL = {"local": "local", "heads": "geodesic", "eval": "geodesic", "all": "geodesic"}
+STAGES = ("local", "heads", "eval", "all", "probe")
+_UNTIL = {s: "local" if s == "local" else "geodesic" for s in STAGES}
 VALIDATION_FOLD = 7_000  # fold_in(eval key, this): the baselines' validation episodes
 
 
@@ -364,7 +367,7 @@ def run_seed(
     timings = {}
 
     exported = out / "model"
-    learned = any(m != "random" for m in methods) or stage in ("local", "heads")
+    learned = any(m != "random" for m in methods) or stage in ("local", "heads", "probe")
     from_export = learned and stage == "eval" and (exported / "model.json").is_file()
     dataset = None
     if (learned and not from_export) or learned_baselines:
@@ -387,6 +390,11 @@ def run_seed(
             until=_UNTIL[stage],
         )
         bar.close()
+        if stage == "probe":
+            rows = probe_model(model, dataset, scenes, exp.seed)
+            record = {"rows": rows, "device": device_name(), "git_commit": git_commit()}
+            write_json_atomic(out / "probe.json", record)
+            return {"timings_s": timings, "rows": {}, "probe": rows}
         if not learned_baselines:
             dataset = None  # the paper preset's is gigabytes
         timings.update(model.timings)
@@ -548,7 +556,7 @@ def run(
     load_scenes(train_scenes, test_scenes, exp.map_resolution)  # fail early on bad maps
     t_start = time.perf_counter()
     use_compile_cache(out / ".xla_cache")
-    timings, rows = {}, []
+    timings, rows, probes = {}, [], []
     for seed in seeds:
         result = run_seed(
             dataclasses.replace(exp, seed=seed),
@@ -561,11 +569,31 @@ def run(
             baselines,
         )
         timings[f"seed_{seed}"] = result["timings_s"]
+        if stage == "probe":
+            probes += result["probe"]
+            write_probe(out, probes, preset, seeds, timings)
+            continue
         # rewritten after every seed: a run cut short keeps the table of the seeds it finished
         rows = write_results(
             exp, train_scenes, test_scenes, out, preset, stage, methods, seeds, timings, t_start
         )
     return rows
+
+
+def write_probe(out: Path, rows: list[dict], preset: str, seeds, timings) -> None:
+    """``out/probe.json`` / ``probe.md``: :mod:`experiments.indoor_probe`'s rows of the seeds
+    probed so far."""
+    command = f"o4a indoor-nav --preset {preset} --stage probe --seeds {' '.join(map(str, seeds))}"
+    record = {
+        "command": command,
+        "device": device_name(),
+        "git_commit": git_commit(),
+        "timings": timings,
+        "rows": rows,
+    }
+    write_json_atomic(out / "probe.json", record)
+    md = f"# Indoor O4A probe ({preset} preset)\n\n`{command}`, {device_name()}.\n\n"
+    write_text_atomic(out / "probe.md", md + probe_table(rows))
 
 
 def write_results(
@@ -658,7 +686,9 @@ def main(args: argparse.Namespace) -> int:
         seeds=args.seeds,
         show_progress=not args.no_progress,
     )
-    if rows:
+    if args.stage == "probe":
+        print((args.out / "probe.md").read_text())
+    elif rows:
         print(results_table(rows, [b for b, _, _ in exp.bins], f"O4A indoors ({args.preset})"))
         print(f"results in {args.out}/results.json, results.md")
     else:

@@ -15,6 +15,7 @@ import pytest
 
 from experiments import baseline_methods, cli, configs
 from experiments import indoor_o4a as nav
+from experiments import indoor_probe as probe
 from o4a_jax import pipeline, train
 from o4a_jax.augment import AugmentConfig
 from o4a_jax.nets import HeadsConfig, ResNetConfig, make_backbone, make_locomotion_head
@@ -66,6 +67,45 @@ def test_tiny_preset_end_to_end_and_eval_from_the_export(tmp_path):
     ]
     rows = json.loads((out / "results.json").read_text())["rows"]
     assert {r["method"] for r in rows} == {"o4a", "random"}  # random's rows were kept
+    # the probe resumes the finished run (nothing retrains) and measures every scene
+    assert cli.main(base + ["--stage", "probe"]) == 0
+    probe = json.loads((out / "probe.json").read_text())
+    assert probe["timings"]["seed_0"].get("local_s", 0) < 5  # restored, not trained
+    assert [r["scene"] for r in probe["rows"]] == list(exp.scenes)
+    for r in probe["rows"]:
+        assert r["vertices"] > 0 and 0 <= r["graph_unreachable"] <= 1
+        assert r["dh_consecutive_median"] > 0 and r["geodesic_moves"] > 0
+        assert -1 <= r["geodesic_spearman"] <= 1 and 0 <= r["geodesic_local_sign"] <= 1
+    assert "| 0 | office_3 |" in (out / "probe.md").read_text()
+
+
+def test_probe_metrics_tell_truth_from_noise():
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=500)
+    assert probe.spearman(x, 3 * x + 1) == pytest.approx(1.0)
+    assert probe.spearman(x, -np.exp(x)) == pytest.approx(-1.0)
+    assert abs(probe.spearman(x, rng.normal(size=500))) < 0.15
+    assert probe.spearman([1, 1, 2], [1, 2, 3]) == pytest.approx(
+        np.corrcoef([1.5, 1.5, 3], [1, 2, 3])[0, 1]
+    )
+    # a walk along a line: a predictor that follows it agrees on every move, noise on half
+    true = np.abs(np.cumsum(rng.choice([-0.3, 0.3], 400)))
+    traj = np.repeat([0, 1], 200)
+    share, n = probe.local_sign_agreement(2 * true + 5, true, traj)
+    assert share == 1.0 and 0 < n <= 398  # the move between the trajectories is not counted
+    share, _ = probe.local_sign_agreement(rng.normal(size=400), true, traj)
+    assert 0.35 < share < 0.65
+    # codes are the poses: revisits sit at d_h ~0, far below consecutive steps of 1 m
+    pose = np.zeros((400, 3))
+    pose[:200, 0] = np.arange(200.0)
+    pose[200:, 0] = np.arange(200.0) + 0.01  # the second trajectory retraces the first
+    codes = pose[:, :2] * 4.0
+    rows = probe.probe_codes(codes, pose, traj, rng, pairs=200_000)
+    assert rows["dh_consecutive_median"] == pytest.approx(4.0)
+    assert rows["revisit_pairs"] > 0 and rows["revisit_ratio"] < 0.1
+    assert rows["dh_euclid_spearman"] > 0.99
+    with pytest.raises(ValueError, match="values"):
+        probe.spearman([1, 2], [1, 2, 3])
 
 
 def untrained_export(folder, exp: configs.IndoorNavExperiment) -> None:

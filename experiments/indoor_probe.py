@@ -1,0 +1,202 @@
+"""Where a trained indoor O4A loses the building: h, the graph and p+ against the simulator's truth.
+
+``o4a indoor-nav --stage probe`` runs this after ``heads`` (resumed from ``--out``: nothing
+retrains when the run is complete) and writes ``seed_S/probe.json``; minutes on CPU instead of
+an evaluation's, and each number points at one stage of the pipeline:
+
+- h: d_h of consecutive observations (what the siamese loss pulls within m+), of revisits
+  (two trajectories within ``REVISIT_M`` metres and ``REVISIT_DEG`` degrees of heading) and of
+  random pairs of a scene. Loop closures need revisits near consecutive pairs and far from
+  random ones: ``revisit_ratio`` = median revisit d_h / median consecutive d_h (1 is ideal).
+- the graph: loop closures, their precision (the share joining poses within ``REVISIT_M`` /
+  45 degrees), the rank correlation of graph distances d_G with the true geodesic distance from
+  random vertices, and the share of vertex pairs d_G cannot join.
+- p+: its rank correlation with the true geodesic distance to random goals, and its local sign
+  agreement: on recorded moves that change the true distance by more than 0.1 m, how often
+  p+ moves the same way (0.5 is chance). Greedy navigation needs the latter near 1.
+
+Ground truth (poses, the scene's free cells) is read here only; nothing of it reaches training.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from o4a_jax import graph as graph_lib
+from o4a_jax import pipeline
+from sims.indoor import Scene, geodesic_fields
+
+REVISIT_M = 0.5
+REVISIT_DEG = 30.0
+CLOSURE_DEG = 45.0
+
+
+def spearman(a: np.ndarray, b: np.ndarray) -> float:
+    """Spearman's rank correlation (average ranks for ties); nan for fewer than 2 values."""
+    a, b = np.asarray(a, float).ravel(), np.asarray(b, float).ravel()
+    if a.size != b.size:
+        raise ValueError(f"spearman: {a.size} values against {b.size}")
+    if a.size < 2:
+        return float("nan")
+
+    def ranks(x):
+        order = np.argsort(x, kind="stable")
+        r = np.empty(x.size)
+        r[order] = np.arange(x.size)
+        _, inverse, counts = np.unique(x, return_inverse=True, return_counts=True)
+        sums = np.bincount(inverse, weights=r)
+        return (sums / counts)[inverse]
+
+    ra, rb = ranks(a), ranks(b)
+    ra, rb = ra - ra.mean(), rb - rb.mean()
+    denom = np.sqrt((ra**2).sum() * (rb**2).sum())
+    return float((ra * rb).sum() / denom) if denom > 0 else float("nan")
+
+
+def yaw_gap(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """|a - b| wrapped to [0, pi]."""
+    return np.abs((a - b + np.pi) % (2 * np.pi) - np.pi)
+
+
+def local_sign_agreement(pred: np.ndarray, true: np.ndarray, traj: np.ndarray, min_change=0.1):
+    """Share of consecutive samples of one trajectory where ``pred`` changes the way ``true``
+    does, over the moves changing ``true`` by more than ``min_change``; (share, moves)."""
+    a, b = np.arange(len(true) - 1), np.arange(1, len(true))
+    ok = (traj[a] == traj[b]) & np.isfinite(true[a]) & np.isfinite(true[b])
+    ok &= np.abs(true[b] - true[a]) > min_change
+    agree = np.sign(pred[b] - pred[a]) == np.sign(true[b] - true[a])
+    n = int(ok.sum())
+    return (float(agree[ok].mean()) if n else float("nan")), n
+
+
+def scene_cells(scene: Scene, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 2) grid cells (row, col) of world points and whether each is a free cell."""
+    plan = scene.plan
+    col_row = np.floor((xy - np.asarray(plan.origin)) / plan.resolution).astype(int)
+    rc = col_row[:, ::-1]
+    h, w = scene.occupied.shape
+    inside = (rc[:, 0] >= 0) & (rc[:, 0] < h) & (rc[:, 1] >= 0) & (rc[:, 1] < w)
+    rc = np.clip(rc, 0, [h - 1, w - 1])
+    return rc, inside & ~scene.occupied[rc[:, 0], rc[:, 1]]
+
+
+def probe_codes(codes, pose, traj, rng, pairs: int = 100_000) -> dict:
+    """The h rows: d_h of consecutive samples, revisits and random pairs of one scene."""
+    nxt = np.flatnonzero(traj[:-1] == traj[1:])
+    consecutive = np.linalg.norm(codes[nxt] - codes[nxt + 1], axis=1)
+    i, j = rng.integers(0, len(codes), (2, pairs))
+    d_h = np.linalg.norm(codes[i] - codes[j], axis=1)
+    apart = np.linalg.norm(pose[i, :2] - pose[j, :2], axis=1)
+    revisit = (apart < REVISIT_M) & (yaw_gap(pose[i, 2], pose[j, 2]) < np.radians(REVISIT_DEG))
+    revisit &= traj[i] != traj[j]
+    med = float(np.median(consecutive)) if consecutive.size else float("nan")
+    rev = float(np.median(d_h[revisit])) if revisit.any() else float("nan")
+    return {
+        "dh_consecutive_median": med,
+        "dh_revisit_median": rev,
+        "dh_random_median": float(np.median(d_h)),
+        "revisit_ratio": rev / med if med > 0 else float("nan"),
+        "revisit_pairs": int(revisit.sum()),
+        "dh_euclid_spearman": spearman(d_h, apart),
+    }
+
+
+def probe_graph(g: graph_lib.Graph, pose, scene: Scene, rng, sources: int = 16) -> dict:
+    """The graph rows for a scene's graph whose vertex v shows ``pose[g.first_sample[v]]``."""
+    vpose = pose[g.first_sample]
+    closure = ~g.is_chain
+    apart = np.linalg.norm(vpose[g.src, :2] - vpose[g.dst, :2], axis=1)
+    good = (apart < REVISIT_M) & (
+        yaw_gap(vpose[g.src, 2], vpose[g.dst, 2]) < np.radians(CLOSURE_DEG)
+    )
+    rc, free = scene_cells(scene, vpose[:, :2])
+    cand = np.flatnonzero(free)
+    src = rng.choice(cand, min(sources, cand.size), replace=False)
+    d_graph = graph_lib.shortest_paths(g, src)
+    fields = geodesic_fields(~scene.occupied, rc[src], scene.plan.resolution)
+    d_true = fields[:, rc[:, 0], rc[:, 1]]
+    ok = np.isfinite(d_graph) & np.isfinite(d_true) & free[None]
+    return {
+        "vertices": int(g.num_nodes),
+        "closures": int(closure.sum()),
+        "closure_precision": float(good[closure].mean()) if closure.any() else float("nan"),
+        "graph_geodesic_spearman": spearman(d_graph[ok], d_true[ok]),
+        "graph_unreachable": float((~np.isfinite(d_graph)).mean()),
+    }
+
+
+def probe_geodesic(p_plus, codes, pose, traj, scene: Scene, rng, goals: int = 16) -> dict:
+    """The p+ rows; ``p_plus(codes (N, n), goal (n,)) -> (N,)`` is the scene's regressor."""
+    rc, free = scene_cells(scene, pose[:, :2])
+    cand = np.flatnonzero(free)
+    goal_idx = rng.choice(cand, min(goals, cand.size), replace=False)
+    fields = geodesic_fields(~scene.occupied, rc[goal_idx], scene.plan.resolution)
+    preds, trues, signs, moves = [], [], [], 0
+    for field, goal in zip(fields, goal_idx, strict=True):
+        true = np.where(free, field[rc[:, 0], rc[:, 1]], np.inf)
+        pred = np.asarray(p_plus(codes, codes[goal])).ravel()
+        ok = np.isfinite(true)
+        preds.append(pred[ok])
+        trues.append(true[ok])
+        share, n = local_sign_agreement(pred, true, traj)
+        if n:
+            signs.append(share * n)
+            moves += n
+    return {
+        "geodesic_spearman": spearman(np.concatenate(preds), np.concatenate(trues)),
+        "geodesic_local_sign": float(sum(signs) / moves) if moves else float("nan"),
+        "geodesic_moves": moves,
+    }
+
+
+def probe_model(model, dataset, scenes: list[Scene], seed: int, pairs: int = 100_000) -> list:
+    """One row per scene: :func:`probe_codes`, :func:`probe_graph` and :func:`probe_geodesic`
+    of a trained ``pipeline.O4AModel`` on its own exploration ``dataset`` (grouped by world)."""
+    backbone, _, _, geodesic = model.networks()
+    codes_all = pipeline.encode(backbone, model.backbone, dataset.obs, model.config.encode_batch)
+    p_plus = jax.jit(jax.vmap(geodesic.apply, in_axes=(None, 0, None)))
+    rows = []
+    for w, scene in enumerate(scenes):
+        name = scene.plan.name
+        sel = np.flatnonzero(dataset.world == w)
+        codes, pose, traj = codes_all[sel], dataset.pose[sel], dataset.traj[sel]
+        rng = np.random.default_rng([seed, w])
+        variables = {"params": model.geodesic[name]}
+        row = {"scene": name, "seed": seed, **probe_codes(codes, pose, traj, rng, pairs)}
+        if name in model.graphs:
+            row.update(probe_graph(model.graphs[name], pose, scene, rng))
+
+        def scene_p_plus(x, g, variables=variables):
+            return np.asarray(p_plus(variables, jnp.asarray(x), jnp.asarray(g)))
+
+        row.update(probe_geodesic(scene_p_plus, codes, pose, traj, scene, rng))
+        rows.append(row)
+    return rows
+
+
+COLUMNS = (
+    ("revisit_ratio", "revisit / consecutive d_h"),
+    ("closures", "closures"),
+    ("closure_precision", "closure precision"),
+    ("graph_geodesic_spearman", "d_G vs geodesic (Spearman)"),
+    ("geodesic_spearman", "p+ vs geodesic (Spearman)"),
+    ("geodesic_local_sign", "p+ local sign"),
+)
+
+
+def probe_table(rows: list[dict]) -> str:
+    """Markdown: one line per (seed, scene)."""
+    head = "| seed | scene | " + " | ".join(t for _, t in COLUMNS) + " |\n"
+    head += "|---|---|" + "---:|" * len(COLUMNS) + "\n"
+
+    def fmt(v):
+        return f"{v:.3f}" if isinstance(v, float) else str(v)
+
+    return head + "".join(
+        f"| {r['seed']} | {r['scene']} | "
+        + " | ".join(fmt(r.get(k, "")) for k, _ in COLUMNS)
+        + " |\n"
+        for r in rows
+    )
