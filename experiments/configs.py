@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 
 from experiments.duckieformer_world import DriveSpec, PoseSampling
 from o4a_jax.augment import AugmentConfig
@@ -19,6 +20,43 @@ from sims.indoor import DIFFICULTY_BINS, IndoorConfig
 from sims.indoor import ExploreConfig as IndoorExploreConfig
 from sims.maze.explore import ExploreConfig
 from sims.render import RenderConfig
+
+
+def override(config, assignment: str):
+    """``config`` with one nested field replaced: ``"o4a.local.margin_neg=2.0"``.
+
+    The value is read as JSON (``null``, numbers, ``true``, lists, quoted strings), else taken
+    as a plain string (``o4a.closure_max_distance=margin``); a list replaces a tuple field as a
+    tuple. Each level is rebuilt with ``dataclasses.replace``, so the configs' own checks run.
+
+    Raises:
+      ValueError: malformed assignment, or a name that is not a field (the known ones listed).
+    """
+    path, sep, text = assignment.partition("=")
+    if not sep or not path:
+        raise ValueError(f"override {assignment!r}: expected FIELD.PATH=VALUE")
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError:
+        value = text
+
+    def apply(obj, names, where):
+        if not dataclasses.is_dataclass(obj):
+            raise ValueError(f"override {assignment!r}: {where or 'the config'} is not a config")
+        fields = [f.name for f in dataclasses.fields(obj)]
+        if names[0] not in fields:
+            raise ValueError(
+                f"override {assignment!r}: {type(obj).__name__} has no field {names[0]!r} "
+                f"(fields: {', '.join(fields)})"
+            )
+        current = getattr(obj, names[0])
+        if len(names) > 1:
+            new = apply(current, names[1:], f"{where}.{names[0]}".lstrip("."))
+        else:
+            new = tuple(value) if isinstance(current, tuple) and isinstance(value, list) else value
+        return dataclasses.replace(obj, **{names[0]: new})
+
+    return apply(config, path.split("."), "")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -527,11 +527,13 @@ def run(
     seeds: list[int] | None = None,
     show_progress: bool = True,
     baselines: configs.BaselinesConfig | None = None,
+    overrides: tuple[str, ...] = (),
 ) -> list[dict]:
     """Runs ``stage`` for each seed, then rewrites the table from every evaluated row in ``out``.
 
     ``baselines`` sets GC-BC, SPTM and ViNG (default: ``configs.INDOOR_BASELINE_PRESETS[
-    preset]()``).
+    preset]()``); ``overrides``: the ``--set`` assignments ``exp`` already carries, named in the
+    recorded command.
 
     Returns:
       The aggregated rows (empty when nothing has been evaluated yet).
@@ -571,19 +573,34 @@ def run(
         timings[f"seed_{seed}"] = result["timings_s"]
         if stage == "probe":
             probes += result["probe"]
-            write_probe(out, probes, preset, seeds, timings)
+            write_probe(out, probes, preset, seeds, timings, overrides)
             continue
         # rewritten after every seed: a run cut short keeps the table of the seeds it finished
         rows = write_results(
-            exp, train_scenes, test_scenes, out, preset, stage, methods, seeds, timings, t_start
+            exp,
+            train_scenes,
+            test_scenes,
+            out,
+            preset,
+            stage,
+            methods,
+            seeds,
+            timings,
+            t_start,
+            overrides,
         )
     return rows
 
 
-def write_probe(out: Path, rows: list[dict], preset: str, seeds, timings) -> None:
+def _set_flags(overrides) -> str:
+    return f" --set {' '.join(overrides)}" if overrides else ""
+
+
+def write_probe(out: Path, rows: list[dict], preset: str, seeds, timings, overrides=()) -> None:
     """``out/probe.json`` / ``probe.md``: :mod:`experiments.indoor_probe`'s rows of the seeds
     probed so far."""
     command = f"o4a indoor-nav --preset {preset} --stage probe --seeds {' '.join(map(str, seeds))}"
+    command += _set_flags(overrides)
     record = {
         "command": command,
         "device": device_name(),
@@ -597,7 +614,17 @@ def write_probe(out: Path, rows: list[dict], preset: str, seeds, timings) -> Non
 
 
 def write_results(
-    exp, train_scenes, test_scenes, out: Path, preset, stage, methods, seeds, timings, t_start
+    exp,
+    train_scenes,
+    test_scenes,
+    out: Path,
+    preset,
+    stage,
+    methods,
+    seeds,
+    timings,
+    t_start,
+    overrides=(),
 ) -> list[dict]:
     """Aggregates every evaluated row of ``seeds`` in ``out`` into results.json / results.md."""
     rows = collect_rows(out, seeds)
@@ -607,7 +634,7 @@ def write_results(
     wall = time.perf_counter() - t_start
     command = (
         f"o4a indoor-nav --preset {preset} --stage {stage} --methods {' '.join(methods)} "
-        f"--seeds {' '.join(map(str, seeds))}"
+        f"--seeds {' '.join(map(str, seeds))}" + _set_flags(overrides)
     )
     record = {
         "experiment": "indoor navigation (thesis Table 4.3)",
@@ -667,12 +694,21 @@ def add_parser(subparsers) -> None:
     p.add_argument("--methods", nargs="+", choices=configs.INDOOR_METHODS, help="rows to evaluate")
     p.add_argument("--episodes", type=int, help="episodes per bin per scene (preset's default)")
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    p.add_argument(
+        "--set",
+        nargs="+",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="override preset fields, e.g. o4a.local.margin_neg=2.0 o4a.local.augment=null",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=main)
 
 
 def main(args: argparse.Namespace) -> int:
     exp = configs.INDOOR_PRESETS[args.preset]()
+    for assignment in args.set:
+        exp = configs.override(exp, assignment)
     if args.episodes is not None:
         exp = dataclasses.replace(exp, episodes=args.episodes)
     rows = run(
@@ -685,6 +721,7 @@ def main(args: argparse.Namespace) -> int:
         methods=tuple(args.methods) if args.methods else None,
         seeds=args.seeds,
         show_progress=not args.no_progress,
+        overrides=tuple(args.set),
     )
     if args.stage == "probe":
         print((args.out / "probe.md").read_text())

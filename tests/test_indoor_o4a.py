@@ -330,3 +330,26 @@ def test_augmentations_act_in_the_local_step_only_when_asked():
     augmented = dataclasses.replace(plain, augment=configs.INDOOR_AUGMENT)
     assert loss(augmented, False) == loss(plain, False)  # evaluation never augments
     assert loss(augmented, True) != loss(plain, True)
+
+
+def test_set_overrides_preset_fields_and_names_bad_ones(tmp_path, capsys):
+    exp = configs.override(configs.indoor_tiny(), "o4a.local.margin_neg=2.5")
+    exp = configs.override(exp, "o4a.closure_max_distance=margin")
+    exp = configs.override(exp, "o4a.local.temporal_offsets=[3, 4]")
+    assert exp.o4a.local.margin_neg == 2.5 and exp.o4a.closure_max_distance == "margin"
+    assert exp.o4a.local.temporal_offsets == (3, 4)
+    assert configs.override(exp, "o4a.local.augment=null").o4a.local.augment is None
+    with pytest.raises(ValueError, match="no field 'margin_nag'.*margin_neg"):
+        configs.override(exp, "o4a.local.margin_nag=2")
+    with pytest.raises(ValueError, match="margin_pos < margin_neg"):  # the config's own check
+        configs.override(exp, "o4a.local.margin_neg=0.5")
+    with pytest.raises(ValueError, match="FIELD.PATH=VALUE"):
+        configs.override(exp, "o4a.local.margin_neg")
+    # on the command line: the local stage runs the overridden step count
+    out = tmp_path / "run"
+    base = ["indoor-nav", "--preset", "tiny", "--out", str(out), "--seeds", "0", "--no-progress"]
+    assert cli.main(base + ["--stage", "local", "--set", "o4a.local_fit.num_steps=4"]) == 0
+    steps = [json.loads(line)["step"] for line in open(out / "seed_0" / "metrics.jsonl")]
+    assert max(steps) == 4  # the preset's own is 2
+    assert cli.main(base + ["--stage", "local", "--set", "o4a.nope=1"]) == 2
+    assert "has no field 'nope'" in capsys.readouterr().err
