@@ -10,7 +10,7 @@ an evaluation's, and each number points at one stage of the pipeline:
   random ones: ``revisit_ratio`` = median revisit d_h / median consecutive d_h (1 is ideal).
 - the graph: loop closures, their precision (the share joining poses within ``REVISIT_M`` /
   45 degrees), the rank correlation of graph distances d_G with the true geodesic distance from
-  random vertices, and the share of vertex pairs d_G cannot join.
+  random vertices, the share of vertex pairs d_G cannot join, and d_G's local sign (below).
 - p+: its rank correlation with the true geodesic distance to random goals, and its local sign
   agreement: on recorded moves that change the true distance by more than 0.1 m, how often
   p+ moves the same way (0.5 is chance). Greedy navigation needs the latter near 1.
@@ -103,8 +103,10 @@ def probe_codes(codes, pose, traj, rng, pairs: int = 100_000) -> dict:
     }
 
 
-def probe_graph(g: graph_lib.Graph, pose, scene: Scene, rng, sources: int = 16) -> dict:
-    """The graph rows for a scene's graph whose vertex v shows ``pose[g.first_sample[v]]``."""
+def probe_graph(g: graph_lib.Graph, pose, traj, scene: Scene, rng, sources: int = 16) -> dict:
+    """The graph rows for a scene's graph over its samples (``pose``, ``traj`` per sample;
+    vertex v shows sample ``g.first_sample[v]``). ``graph_local_sign`` is p+'s local sign
+    test applied to the graph distances p+ is fitted to (from the sources to each sample)."""
     vpose = pose[g.first_sample]
     closure = ~g.is_chain
     apart = np.linalg.norm(vpose[g.src, :2] - vpose[g.dst, :2], axis=1)
@@ -118,12 +120,20 @@ def probe_graph(g: graph_lib.Graph, pose, scene: Scene, rng, sources: int = 16) 
     fields = geodesic_fields(~scene.occupied, rc[src], scene.plan.resolution)
     d_true = fields[:, rc[:, 0], rc[:, 1]]
     ok = np.isfinite(d_graph) & np.isfinite(d_true) & free[None]
+    s_rc, s_free = scene_cells(scene, pose[:, :2])
+    signs, moves = 0.0, 0
+    for d_g, field in zip(d_graph, fields, strict=True):
+        true = np.where(s_free, field[s_rc[:, 0], s_rc[:, 1]], np.inf)
+        share, n = local_sign_agreement(d_g[g.node_of_sample], true, traj)
+        if n:
+            signs, moves = signs + share * n, moves + n
     return {
         "vertices": int(g.num_nodes),
         "closures": int(closure.sum()),
         "closure_precision": float(good[closure].mean()) if closure.any() else float("nan"),
         "graph_geodesic_spearman": spearman(d_graph[ok], d_true[ok]),
         "graph_unreachable": float((~np.isfinite(d_graph)).mean()),
+        "graph_local_sign": signs / moves if moves else float("nan"),
     }
 
 
@@ -166,7 +176,7 @@ def probe_model(model, dataset, scenes: list[Scene], seed: int, pairs: int = 100
         variables = {"params": model.geodesic[name]}
         row = {"scene": name, "seed": seed, **probe_codes(codes, pose, traj, rng, pairs)}
         if name in model.graphs:
-            row.update(probe_graph(model.graphs[name], pose, scene, rng))
+            row.update(probe_graph(model.graphs[name], pose, traj, scene, rng))
 
         def scene_p_plus(x, g, variables=variables):
             return np.asarray(p_plus(variables, jnp.asarray(x), jnp.asarray(g)))
@@ -181,6 +191,7 @@ COLUMNS = (
     ("closures", "closures"),
     ("closure_precision", "closure precision"),
     ("graph_geodesic_spearman", "d_G vs geodesic (Spearman)"),
+    ("graph_local_sign", "d_G local sign"),
     ("geodesic_spearman", "p+ vs geodesic (Spearman)"),
     ("geodesic_local_sign", "p+ local sign"),
 )

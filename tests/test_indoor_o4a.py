@@ -74,6 +74,7 @@ def test_tiny_preset_end_to_end_and_eval_from_the_export(tmp_path):
     assert [r["scene"] for r in probe["rows"]] == list(exp.scenes)
     for r in probe["rows"]:
         assert r["vertices"] > 0 and 0 <= r["graph_unreachable"] <= 1
+        assert 0 <= r["graph_local_sign"] <= 1
         assert r["dh_consecutive_median"] > 0 and r["geodesic_moves"] > 0
         assert -1 <= r["geodesic_spearman"] <= 1 and 0 <= r["geodesic_local_sign"] <= 1
     assert "| 0 | office_3 |" in (out / "probe.md").read_text()
