@@ -390,6 +390,7 @@ def run_seed(
             until=_UNTIL[stage],
         )
         bar.close()
+        timings.update(model.timings)
         if stage == "probe":
             rows = probe_model(model, dataset, scenes, exp.seed)
             record = {"rows": rows, "device": device_name(), "git_commit": git_commit()}
@@ -397,7 +398,6 @@ def run_seed(
             return {"timings_s": timings, "rows": {}, "probe": rows}
         if not learned_baselines:
             dataset = None  # the paper preset's is gigabytes
-        timings.update(model.timings)
         graphs = {n: [g.num_nodes, g.num_edges] for n, g in model.graphs.items()}
         write_json_atomic(out / f"train_{stage}.json", {"timings_s": timings, "graphs": graphs})
         if stage != "local":

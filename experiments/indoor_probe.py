@@ -71,6 +71,17 @@ def local_sign_agreement(pred: np.ndarray, true: np.ndarray, traj: np.ndarray, m
     return (float(agree[ok].mean()) if n else float("nan")), n
 
 
+def pooled_local_sign(preds, trues, traj) -> tuple[float, int]:
+    """:func:`local_sign_agreement` of several (pred, true) pairs over the same samples, pooled
+    by move count; (share, moves)."""
+    signs, moves = 0.0, 0
+    for pred, true in zip(preds, trues, strict=True):
+        share, n = local_sign_agreement(pred, true, traj)
+        if n:
+            signs, moves = signs + share * n, moves + n
+    return (signs / moves if moves else float("nan")), moves
+
+
 def scene_cells(scene: Scene, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(N, 2) grid cells (row, col) of world points and whether each is a free cell."""
     plan = scene.plan
@@ -121,19 +132,15 @@ def probe_graph(g: graph_lib.Graph, pose, traj, scene: Scene, rng, sources: int 
     d_true = fields[:, rc[:, 0], rc[:, 1]]
     ok = np.isfinite(d_graph) & np.isfinite(d_true) & free[None]
     s_rc, s_free = scene_cells(scene, pose[:, :2])
-    signs, moves = 0.0, 0
-    for d_g, field in zip(d_graph, fields, strict=True):
-        true = np.where(s_free, field[s_rc[:, 0], s_rc[:, 1]], np.inf)
-        share, n = local_sign_agreement(d_g[g.node_of_sample], true, traj)
-        if n:
-            signs, moves = signs + share * n, moves + n
+    sample_true = np.where(s_free[None], fields[:, s_rc[:, 0], s_rc[:, 1]], np.inf)
+    local_sign, _ = pooled_local_sign(d_graph[:, g.node_of_sample], sample_true, traj)
     return {
         "vertices": int(g.num_nodes),
         "closures": int(closure.sum()),
         "closure_precision": float(good[closure].mean()) if closure.any() else float("nan"),
         "graph_geodesic_spearman": spearman(d_graph[ok], d_true[ok]),
         "graph_unreachable": float((~np.isfinite(d_graph)).mean()),
-        "graph_local_sign": signs / moves if moves else float("nan"),
+        "graph_local_sign": local_sign,
     }
 
 
@@ -143,20 +150,13 @@ def probe_geodesic(p_plus, codes, pose, traj, scene: Scene, rng, goals: int = 16
     cand = np.flatnonzero(free)
     goal_idx = rng.choice(cand, min(goals, cand.size), replace=False)
     fields = geodesic_fields(~scene.occupied, rc[goal_idx], scene.plan.resolution)
-    preds, trues, signs, moves = [], [], [], 0
-    for field, goal in zip(fields, goal_idx, strict=True):
-        true = np.where(free, field[rc[:, 0], rc[:, 1]], np.inf)
-        pred = np.asarray(p_plus(codes, codes[goal])).ravel()
-        ok = np.isfinite(true)
-        preds.append(pred[ok])
-        trues.append(true[ok])
-        share, n = local_sign_agreement(pred, true, traj)
-        if n:
-            signs.append(share * n)
-            moves += n
+    true = np.where(free[None], fields[:, rc[:, 0], rc[:, 1]], np.inf)
+    pred = np.stack([np.asarray(p_plus(codes, codes[goal])).ravel() for goal in goal_idx])
+    ok = np.isfinite(true)
+    local_sign, moves = pooled_local_sign(pred, true, traj)
     return {
-        "geodesic_spearman": spearman(np.concatenate(preds), np.concatenate(trues)),
-        "geodesic_local_sign": float(sum(signs) / moves) if moves else float("nan"),
+        "geodesic_spearman": spearman(pred[ok], true[ok]),
+        "geodesic_local_sign": local_sign,
         "geodesic_moves": moves,
     }
 

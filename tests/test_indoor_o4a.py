@@ -68,11 +68,19 @@ def test_tiny_preset_end_to_end_and_eval_from_the_export(tmp_path):
     rows = json.loads((out / "results.json").read_text())["rows"]
     assert {r["method"] for r in rows} == {"o4a", "random"}  # random's rows were kept
     # the probe resumes the finished run (nothing retrains) and measures every scene
+    logged = (seed_dir / "metrics.jsonl").read_text().splitlines()
     assert cli.main(base + ["--stage", "probe"]) == 0
-    probe = json.loads((out / "probe.json").read_text())
-    assert probe["timings"]["seed_0"].get("local_s", 0) < 5  # restored, not trained
-    assert [r["scene"] for r in probe["rows"]] == list(exp.scenes)
-    for r in probe["rows"]:
+    probed = json.loads((out / "probe.json").read_text())
+    assert "local_s" in probed["timings"]["seed_0"]
+    new_lines = (seed_dir / "metrics.jsonl").read_text().splitlines()[len(logged) :]
+    keys = {k for line in new_lines for k in json.loads(line) if k != "step"}
+    resumed = {k.split("/")[0] for k in keys if k.endswith("/resumed_from")}
+    assert resumed == {"local", "dynamics", "geodesic"}  # every network restored ...
+    assert all(
+        k.endswith("/resumed_from") or k.startswith("graph/") for k in keys
+    )  # ... none trained
+    assert [r["scene"] for r in probed["rows"]] == list(exp.scenes)
+    for r in probed["rows"]:
         assert r["vertices"] > 0 and 0 <= r["graph_unreachable"] <= 1
         assert 0 <= r["graph_local_sign"] <= 1
         assert r["dh_consecutive_median"] > 0 and r["geodesic_moves"] > 0
