@@ -1,5 +1,7 @@
 """Augmentations: labels move with the image, photometric changes leave them, dtypes survive."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -133,3 +135,22 @@ def test_blur_and_hue_match_their_numpy_definitions(hw):
         np.clip(image @ m.T, 0, 1),
         atol=1e-6,
     )
+
+
+def test_augment_bench_compares_the_same_pipeline_in_both_formulations():
+    from experiments import augment_bench
+    from experiments.configs import INDOOR_AUGMENT
+
+    images = jnp.asarray(np.random.default_rng(1).integers(0, 256, (6, 16, 20, 3), np.uint8))
+    config = dataclasses.replace(INDOOR_AUGMENT, jitter_p=1.0, blur_p=1.0)
+    key = jax.random.key(3)
+    earlier = np.asarray(augment_bench.pipeline(config, earlier=True)(key, images), int)
+    now = np.asarray(augment_bench.pipeline(config, earlier=False)(key, images), int)
+    assert np.abs(earlier - now).max() <= 1  # float reordering, rounded to uint8
+    assert not np.array_equal(now, np.asarray(images, int))  # the pipeline did act
+    # and the earlier one really traced the shifted-copy blur (reflect pads reverse slices)
+    programs = {
+        e: str(jax.make_jaxpr(augment_bench.pipeline(config, earlier=e))(key, images))
+        for e in (True, False)
+    }
+    assert " rev[" in programs[True] and " rev[" not in programs[False]
