@@ -131,6 +131,19 @@ def markdown(record: dict) -> str:
     return md
 
 
+def cpu_model() -> str:
+    """The CPU's model name (Linux), else the platform's processor string."""
+    import platform
+
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown CPU"
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=15)
@@ -138,7 +151,7 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     record = {
         "command": f"python -m experiments.augment_bench --repeats {args.repeats}",
-        "device": device_name(),
+        "device": f"{device_name()}, {cpu_model()}",
         "git_commit": git_commit(),
         "repeats": args.repeats,
         "rows": measure(args.repeats),
