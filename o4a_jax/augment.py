@@ -293,7 +293,7 @@ def adjust_hue(img, shift):
     m0, m1, m2 = (jnp.asarray(b) for b in _HUE_BASIS)
     m = m0 + jnp.cos(a) * m1 + jnp.sin(a) * m2
     # three multiply-adds per output channel rather than a (HW, 3) x (3, 3) dot: XLA's CPU
-    # backend fuses these with the rest of the pipeline (the dot ran 1.6x slower, vmapped)
+    # backend fuses these with the rest of the pipeline (experiments/augment_bench.py)
     out = jnp.stack([sum(m[d, c] * img[..., c] for c in range(3)) for d in range(3)], axis=-1)
     return jnp.clip(out, 0, 1)
 
@@ -371,8 +371,8 @@ def blur(image, u, sigma=(0.1, 2.0), p=0.5, kernel_size: int | None = None) -> j
     h, w = img.shape[:2]
     # both passes as one product with banded (H, H) and (W, W) matrices: more FLOPs than
     # shifted copies, but XLA's CPU backend fused the shifted reads with whatever produced the
-    # image (a warp, a jitter) and recomputed it per tap; the products ran 1.3-2.1x faster from
-    # 32 to 224 px (augment pipeline, 2 cores) and are exact in float32 (HIGHEST)
+    # image (a warp, a jitter) and recomputed it per tap; the pipeline runs 2-3x faster on CPU
+    # (experiments/results/augment_bench_cpu.md), exact in float32 (HIGHEST)
     x = jnp.einsum(
         "ij,jwc,kw->ikc",
         _reflect_band(h, g),
