@@ -6,7 +6,8 @@ h or f-dagger could tell apart. Edges are directed and weighted by d_h.
 
 All-pairs f-dagger scoring runs blockwise on the device: a block of rows against all columns at a
 time, reduced to one int8 class per pair before it leaves the device, so memory stays
-O(block x N) and never holds N^2 logits.
+O(block x N) and never holds N^2 logits. With a d_h radius on loop closures only the pairs
+within it are found (blockwise distances) and scored.
 """
 
 from __future__ import annotations
@@ -151,6 +152,65 @@ def iter_class_blocks(
         yield r0, cls[: min(block_rows, n_src - r0), :n_dst]
 
 
+def pairs_within(
+    codes: np.ndarray, radius: float, block_rows: int = 256
+) -> tuple[np.ndarray, np.ndarray]:
+    """Every ordered pair (s, t), s != t, of rows of ``codes`` with ||x_s - x_t|| <= ``radius``.
+
+    Blockwise squared distances from one matrix product (float64, so memory stays O(block x N));
+    a 1e-6 relative slack keeps every pair the exact norm of :func:`build_graph` keeps, and that
+    norm decides afterwards. Returns (src, dst) int64, sorted by src then dst.
+    """
+    x = np.asarray(codes, np.float64)
+    sq = (x * x).sum(-1)
+    bound = (radius * (1 + 1e-6)) ** 2 + 1e-12
+    srcs, dsts = [], []
+    for r0 in range(0, x.shape[0], block_rows):
+        d2 = sq[r0 : r0 + block_rows, None] + sq[None] - 2.0 * x[r0 : r0 + block_rows] @ x.T
+        r, c = np.nonzero(d2 <= bound)
+        keep = r + r0 != c
+        srcs.append(r[keep] + r0)
+        dsts.append(c[keep])
+    if not srcs:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    return np.concatenate(srcs).astype(np.int64), np.concatenate(dsts).astype(np.int64)
+
+
+@functools.lru_cache(maxsize=64)
+def _pair_classifier(pair_fn: PairFn):
+    @jax.jit
+    def classify(params, x_s, x_t):
+        logits = jax.vmap(functools.partial(pair_fn, params))(x_s, x_t)
+        return jnp.argmax(logits, -1).astype(jnp.int8)
+
+    return classify
+
+
+def classify_pairs(
+    pair_fn: PairFn,
+    params,
+    codes: np.ndarray,
+    src: np.ndarray,
+    dst: np.ndarray,
+    chunk: int = 1 << 16,
+) -> np.ndarray:
+    """f-dagger's class (int32) for the listed pairs ``codes[src] -> codes[dst]``, in device calls
+    of ``chunk`` pairs (the last one padded: one compile per chunk size)."""
+    out = np.empty(len(src), np.int32)
+    if not len(src):
+        return out
+    chunk = min(chunk, max(_COLUMN_BUCKET, -(-len(src) // _COLUMN_BUCKET) * _COLUMN_BUCKET))
+    classify = _pair_classifier(pair_fn)
+    codes = jnp.asarray(codes, jnp.float32)
+    for i in range(0, len(src), chunk):
+        s, t = src[i : i + chunk], dst[i : i + chunk]
+        pad = chunk - len(s)
+        s, t = np.pad(s, (0, pad)), np.pad(t, (0, pad))
+        cls = np.asarray(classify(params, codes[s], codes[t]))
+        out[i : i + chunk - pad] = cls[: chunk - pad]
+    return out
+
+
 def build_graph(
     pair_fn: PairFn,
     params,
@@ -179,7 +239,8 @@ def build_graph(
       block_rows: rows per device call when scoring all pairs.
       closure_max_distance: keep a loop closure only if its codes are at most this far apart
         (d_h); None keeps every pair f-dagger calls traversable (the thesis). Recorded
-        transitions are always kept.
+        transitions are always kept. With a radius only the pairs within it are scored
+        (:func:`pairs_within`), so a graph costs its candidates instead of all N^2 pairs.
       closures_per_action: keep, for each vertex and each action f-dagger predicts from it,
         only this many loop closures, those with the smallest d_h (an action taken in one
         place leads to one place: in a deterministic world with one vertex per view, 1).
@@ -196,16 +257,23 @@ def build_graph(
     chain_src, chain_dst = node_of_sample[i], node_of_sample[i + 1]
     keep = chain_src != chain_dst
     chain_src, chain_dst, chain_act = chain_src[keep], chain_dst[keep], observed_action[i][keep]
-    # E_p: every pair f-dagger calls traversable.
-    srcs, dsts, acts = [], [], []
-    for r0, cls in iter_class_blocks(pair_fn, params, codes, codes, block_rows):
-        r, c = np.nonzero(cls < not_connected)
-        srcs.append(r + r0)
-        dsts.append(c)
-        acts.append(cls[r, c].astype(np.int32))
-    pred_src = np.concatenate(srcs).astype(np.int64)
-    pred_dst = np.concatenate(dsts).astype(np.int64)
-    pred_act = np.concatenate(acts)
+    # E_p: every pair f-dagger calls traversable (within closure_max_distance, if given: then
+    # only the pairs that near are scored, so the cost follows the candidates, not N^2).
+    if closure_max_distance is None:
+        srcs, dsts, acts = [], [], []
+        for r0, cls in iter_class_blocks(pair_fn, params, codes, codes, block_rows):
+            r, c = np.nonzero(cls < not_connected)
+            srcs.append(r + r0)
+            dsts.append(c)
+            acts.append(cls[r, c].astype(np.int32))
+        pred_src = np.concatenate(srcs).astype(np.int64)
+        pred_dst = np.concatenate(dsts).astype(np.int64)
+        pred_act = np.concatenate(acts)
+    else:
+        pred_src, pred_dst = pairs_within(codes, closure_max_distance, block_rows)
+        pred_act = classify_pairs(pair_fn, params, codes, pred_src, pred_dst)
+        keep = pred_act < not_connected
+        pred_src, pred_dst, pred_act = pred_src[keep], pred_dst[keep], pred_act[keep]
     keep = pred_src != pred_dst
     d_h = np.linalg.norm(codes[pred_src] - codes[pred_dst], axis=-1)
     if closure_max_distance is not None:

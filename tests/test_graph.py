@@ -74,12 +74,41 @@ def test_closure_max_distance_drops_far_closures_only(pair_fn):
     kept = graph.build_graph(*args, block_rows=4, closure_max_distance=radius)
     closures = ~kept.is_chain
     assert closures.sum() < (~full.is_chain).sum()  # the filter removed some: not vacuous
+    # Scoring only the pairs within the radius gives the closures of scoring all and filtering.
+    near = ~full.is_chain & (np.linalg.norm(codes[full.src] - codes[full.dst], axis=1) <= radius)
+
+    def triples(g, m):
+        return set(zip(g.src[m].tolist(), g.dst[m].tolist(), g.action[m].tolist(), strict=True))
+
+    assert triples(kept, closures) == triples(full, near)
     assert closures.any() and (kept.weight[closures] <= radius + 1e-6).all()
     # Every recorded transition stays, however far apart its codes are.
     far_chain = full.is_chain & (full.weight > radius)
     assert far_chain.any() and kept.is_chain.sum() == full.is_chain.sum()
     with pytest.raises(ValueError, match="closure_max_distance"):
         graph.build_graph(*args, closure_max_distance=0.0)
+
+
+def test_pairs_within_matches_brute_force():
+    codes = np.asarray(jax.random.normal(jax.random.key(4), (37, 3)))
+    radius = 1.2
+    src, dst = graph.pairs_within(codes, radius, block_rows=8)
+    d = np.linalg.norm(codes[:, None] - codes[None], axis=-1)
+    want = {(s, t) for s, t in zip(*np.nonzero(d <= radius), strict=True) if s != t}
+    assert set(zip(src.tolist(), dst.tolist(), strict=True)) == want and len(src) == len(want)
+    assert 0 < len(want) < 37 * 36  # some pairs in, some out
+    empty = graph.pairs_within(codes, 1e-9)
+    assert empty[0].size == 0 and empty[0].dtype == np.int64
+
+
+def test_classify_pairs_matches_blockwise(pair_fn):
+    fn, params = pair_fn
+    codes = np.asarray(jax.random.normal(jax.random.key(5), (19, 4)))
+    full = graph.predict_classes_blockwise(fn, params, codes, codes, block_rows=4)
+    src, dst = np.nonzero(np.ones((19, 19), bool))
+    got = graph.classify_pairs(fn, params, codes, src, dst, chunk=256)
+    np.testing.assert_array_equal(got, full[src, dst])
+    assert len(np.unique(got)) > 1
 
 
 def test_closures_per_action_keeps_the_nearest_per_source_and_action(pair_fn):
