@@ -9,20 +9,28 @@ an evaluation's, and each number points at one stage of the pipeline:
   random pairs of a scene. Loop closures need revisits near consecutive pairs and far from
   random ones: ``revisit_ratio`` = median revisit d_h / median consecutive d_h (1 is ideal).
 - the graph: loop closures, their precision (the share joining poses within ``REVISIT_M`` /
-  45 degrees), the rank correlation of graph distances d_G with the true geodesic distance from
-  random vertices, the share of vertex pairs d_G cannot join, and d_G's local sign (below).
+  45 degrees), the rank correlation of graph distances d_G(v -> goal) with the true geodesic
+  distance to random goal vertices, the share of vertex pairs d_G cannot join, and d_G's
+  local sign (below).
+- the oracle graph (:func:`oracle_graph`): the same samples joined where one action really
+  leads from one pose to the other, one unit per edge. Its d_G local sign is what a perfect
+  f-dagger could give on this much data: with too few samples per scene even it is near
+  chance, and no h or f-dagger can make up for the data.
 - p+: its rank correlation with the true geodesic distance to random goals, and its local sign
   agreement: on recorded moves that change the true distance by more than 0.1 m, how often
-  p+ moves the same way (0.5 is chance). Greedy navigation needs the latter near 1.
+  p+ moves the same way (ties count half: 0.5 is chance). Greedy navigation needs it near 1.
 
 Ground truth (poses, the scene's free cells) is read here only; nothing of it reaches training.
 """
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
+from scipy.spatial import cKDTree
 
 from o4a_jax import graph as graph_lib
 from o4a_jax import pipeline
@@ -31,6 +39,12 @@ from sims.indoor import Scene, geodesic_fields
 REVISIT_M = 0.5
 REVISIT_DEG = 30.0
 CLOSURE_DEG = 45.0
+# The oracle graph joins s -> t where an action from s's pose lands this near t's.
+ORACLE_M = 0.2
+ORACLE_DEG = 10.0
+# The thesis's robot (sims.indoor.robot.default_robot_params): FORWARD 0.25 m, ROTATE 15 deg.
+FORWARD_M = 0.25
+TURN_DEG = 15.0
 
 
 def spearman(a: np.ndarray, b: np.ndarray) -> float:
@@ -62,13 +76,18 @@ def yaw_gap(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def local_sign_agreement(pred: np.ndarray, true: np.ndarray, traj: np.ndarray, min_change=0.1):
     """Share of consecutive samples of one trajectory where ``pred`` changes the way ``true``
-    does, over the moves changing ``true`` by more than ``min_change``; (share, moves)."""
+    does, over the moves changing ``true`` by more than ``min_change`` and where ``pred`` is
+    finite at both ends; a move ``pred`` does not change at all counts half (a greedy choice
+    between the two is a coin toss). (share, moves)."""
     a, b = np.arange(len(true) - 1), np.arange(1, len(true))
     ok = (traj[a] == traj[b]) & np.isfinite(true[a]) & np.isfinite(true[b])
+    ok &= np.isfinite(pred[a]) & np.isfinite(pred[b])
     ok &= np.abs(true[b] - true[a]) > min_change
-    agree = np.sign(pred[b] - pred[a]) == np.sign(true[b] - true[a])
+    with np.errstate(invalid="ignore"):
+        dp, dt = np.sign(pred[b] - pred[a]), np.sign(true[b] - true[a])
+    score = np.where(dp == 0, 0.5, (dp == dt).astype(float))
     n = int(ok.sum())
-    return (float(agree[ok].mean()) if n else float("nan")), n
+    return (float(score[ok].mean()) if n else float("nan")), n
 
 
 def pooled_local_sign(preds, trues, traj) -> tuple[float, int]:
@@ -114,10 +133,65 @@ def probe_codes(codes, pose, traj, rng, pairs: int = 100_000) -> dict:
     }
 
 
+def reversed_graph(g: graph_lib.Graph) -> graph_lib.Graph:
+    """``g`` with every edge turned around: its d_G from s is the original's d_G to s."""
+    return dataclasses.replace(g, src=g.dst, dst=g.src)
+
+
+def oracle_graph(
+    pose: np.ndarray,
+    traj: np.ndarray,
+    forward_m: float = FORWARD_M,
+    turn_deg: float = TURN_DEG,
+    tol_m: float = ORACLE_M,
+    tol_deg: float = ORACLE_DEG,
+) -> graph_lib.Graph:
+    """The graph a perfect f-dagger would build on these samples: the recorded transitions
+    plus s -> t wherever FORWARD or a rotation from pose s lands within ``tol_m`` and
+    ``tol_deg`` of pose t; one vertex per sample, one unit per edge (d_h of one action)."""
+    n = len(pose)
+    link = np.flatnonzero(traj[:-1] == traj[1:])
+    srcs, dsts = [link], [link + 1]
+
+    def feature(p):  # position and heading, scaled so the heading tolerance fits the radius
+        scale = tol_m / np.radians(tol_deg)
+        return np.c_[p[:, :2], scale * np.cos(p[:, 2]), scale * np.sin(p[:, 2])]
+
+    tree = cKDTree(feature(pose))
+    for dx, dyaw in ((forward_m, 0.0), (0.0, np.radians(turn_deg)), (0.0, -np.radians(turn_deg))):
+        q = pose.astype(np.float64).copy()
+        q[:, 0] += dx * np.cos(q[:, 2])
+        q[:, 1] += dx * np.sin(q[:, 2])
+        q[:, 2] += dyaw
+        hits = tree.query_ball_point(feature(q), np.sqrt(2.0) * tol_m)
+        s = np.repeat(np.arange(n), [len(h) for h in hits])
+        t = np.concatenate([np.asarray(h, np.int64) for h in hits]) if n else s
+        ok = (s != t) & (np.linalg.norm(pose[t, :2] - q[s, :2], axis=1) < tol_m)
+        ok &= yaw_gap(pose[t, 2], q[s, 2]) < np.radians(tol_deg)
+        srcs.append(s[ok])
+        dsts.append(t[ok])
+    key = np.unique(np.concatenate(srcs).astype(np.int64) * n + np.concatenate(dsts))
+    src, dst = key // n, key % n
+    chain = np.isin(key, link.astype(np.int64) * n + link + 1)
+    index = np.arange(n, dtype=np.int32)
+    return graph_lib.Graph(
+        codes=np.zeros((n, 1), np.float32),
+        node_of_sample=index,
+        first_sample=index,
+        src=src.astype(np.int32),
+        dst=dst.astype(np.int32),
+        weight=np.ones(len(key), np.float32),
+        action=np.zeros(len(key), np.int32),
+        is_chain=chain,
+        observed_action=np.zeros(len(key), np.int32),
+    )
+
+
 def probe_graph(g: graph_lib.Graph, pose, traj, scene: Scene, rng, sources: int = 16) -> dict:
     """The graph rows for a scene's graph over its samples (``pose``, ``traj`` per sample;
     vertex v shows sample ``g.first_sample[v]``). ``graph_local_sign`` is p+'s local sign
-    test applied to the graph distances p+ is fitted to (from the sources to each sample)."""
+    test applied to the graph distances p+ is fitted to, d_G(sample -> goal), toward random
+    goal vertices."""
     vpose = pose[g.first_sample]
     closure = ~g.is_chain
     apart = np.linalg.norm(vpose[g.src, :2] - vpose[g.dst, :2], axis=1)
@@ -127,7 +201,7 @@ def probe_graph(g: graph_lib.Graph, pose, traj, scene: Scene, rng, sources: int 
     rc, free = scene_cells(scene, vpose[:, :2])
     cand = np.flatnonzero(free)
     src = rng.choice(cand, min(sources, cand.size), replace=False)
-    d_graph = graph_lib.shortest_paths(g, src)
+    d_graph = graph_lib.shortest_paths(reversed_graph(g), src)  # (goal, v): d_G(v -> goal)
     fields = geodesic_fields(~scene.occupied, rc[src], scene.plan.resolution)
     d_true = fields[:, rc[:, 0], rc[:, 1]]
     ok = np.isfinite(d_graph) & np.isfinite(d_true) & free[None]
@@ -177,6 +251,11 @@ def probe_model(model, dataset, scenes: list[Scene], seed: int, pairs: int = 100
         row = {"scene": name, "seed": seed, **probe_codes(codes, pose, traj, rng, pairs)}
         if name in model.graphs:
             row.update(probe_graph(model.graphs[name], pose, traj, scene, rng))
+        oracle_rng = np.random.default_rng([seed, w, 1])  # leaves the rows above as they were
+        oracle = probe_graph(oracle_graph(pose, traj), pose, traj, scene, oracle_rng)
+        row["oracle_closures"] = oracle["closures"]
+        row["oracle_graph_geodesic_spearman"] = oracle["graph_geodesic_spearman"]
+        row["oracle_graph_local_sign"] = oracle["graph_local_sign"]
 
         def scene_p_plus(x, g, variables=variables):
             return np.asarray(p_plus(variables, jnp.asarray(x), jnp.asarray(g)))
@@ -192,6 +271,7 @@ COLUMNS = (
     ("closure_precision", "closure precision"),
     ("graph_geodesic_spearman", "d_G vs geodesic (Spearman)"),
     ("graph_local_sign", "d_G local sign"),
+    ("oracle_graph_local_sign", "oracle d_G local sign"),
     ("geodesic_spearman", "p+ vs geodesic (Spearman)"),
     ("geodesic_local_sign", "p+ local sign"),
 )

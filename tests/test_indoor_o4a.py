@@ -16,6 +16,7 @@ import pytest
 from experiments import baseline_methods, cli, configs
 from experiments import indoor_o4a as nav
 from experiments import indoor_probe as probe
+from o4a_jax import graph as graph_lib
 from o4a_jax import pipeline, train
 from o4a_jax.augment import AugmentConfig
 from o4a_jax.nets import HeadsConfig, ResNetConfig, make_backbone, make_locomotion_head
@@ -115,6 +116,27 @@ def test_probe_metrics_tell_truth_from_noise():
     assert rows["dh_euclid_spearman"] > 0.99
     with pytest.raises(ValueError, match="values"):
         probe.spearman([1, 2], [1, 2, 3])
+    # a predictor that never moves is a coin toss on every move, not a miss
+    share, _ = probe.local_sign_agreement(np.zeros(400), true, traj)
+    assert share == 0.5
+
+
+def test_oracle_graph_joins_what_one_action_reaches():
+    # two passes along a corridor, the second 0.05 m and 3 degrees off the first
+    steps = np.arange(9) * 0.25
+    a = np.c_[steps, np.zeros(9), np.zeros(9)]
+    b = np.c_[steps, np.full(9, 0.05), np.full(9, np.radians(3.0))]
+    pose, traj = np.r_[a, b], np.repeat([0, 1], 9)
+    g = probe.oracle_graph(pose, traj)
+    edges = set(zip(g.src.tolist(), g.dst.tolist(), strict=True))
+    chain = {(i, i + 1) for i in range(8)} | {(9 + i, 10 + i) for i in range(8)}
+    across = {(i, 10 + i) for i in range(8)} | {(9 + i, i + 1) for i in range(8)}
+    assert edges == chain | across  # FORWARD lands on the other pass's next pose; no rotation
+    assert g.is_chain.sum() == len(chain) and (g.weight == 1).all()
+    # d_G toward the corridor's end: the reversed graph's distances from it
+    d = graph_lib.shortest_paths(probe.reversed_graph(g), np.array([8]))[0]
+    np.testing.assert_array_equal(d[:9], 8 - np.arange(9))
+    assert d[9] == 8 and np.isinf(d[17])  # b's last pose leads nowhere
 
 
 def untrained_export(folder, exp: configs.IndoorNavExperiment) -> None:
