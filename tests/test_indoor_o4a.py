@@ -384,3 +384,22 @@ def test_set_overrides_preset_fields_and_names_bad_ones(tmp_path, capsys):
     assert max(steps) == 4  # the preset's own is 2
     assert cli.main(base + ["--stage", "local", "--set", "o4a.nope=1"]) == 2
     assert "has no field 'nope'" in capsys.readouterr().err
+
+
+def test_oracle_density_rows_on_the_tiny_preset(tmp_path):
+    from experiments import indoor_density
+
+    out = tmp_path / "density"
+    assert (
+        indoor_density.main(["--preset", "tiny", "--trajectories", "2", "4", "--out", str(out)])
+        == 0
+    )
+    rows = json.loads(out.with_suffix(".json").read_text())["rows"]
+    assert [(r["trajectories"], r["scene"]) for r in rows] == [
+        (n, s) for n in (2, 4) for s in configs.indoor_tiny().scenes
+    ]
+    # twice the trajectories, twice the samples of each scene (12 steps each)
+    assert [r["samples"] for r in rows] == [12, 12, 24, 24]
+    assert "| 4 | apartment_3 | 24 |" in out.with_suffix(".md").read_text()
+    with pytest.raises(ValueError, match="empty"):
+        indoor_density.main(["--preset", "tiny", "--trajectories", "1", "--out", str(out)])
