@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import sys
 from pathlib import Path
 
 import jax
@@ -77,10 +78,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--preset", choices=sorted(configs.INDOOR_PRESETS), default="quick")
     p.add_argument("--trajectories", type=int, nargs="+", default=[12, 48, 120])
     p.add_argument("--out", type=Path, required=True, help="writes OUT.json and OUT.md")
+    argv = sys.argv[1:] if argv is None else argv
     args = p.parse_args(argv)
     exp = configs.INDOOR_PRESETS[args.preset]()
     rows = density_rows(exp, args.trajectories)
-    command = "python -m experiments.indoor_density " + " ".join(argv or [])
+    command = "python -m experiments.indoor_density " + " ".join(argv)
     record = {
         "rows": rows,
         "preset": args.preset,
