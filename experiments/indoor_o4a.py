@@ -48,7 +48,7 @@ import numpy as np
 
 from experiments import baseline_methods, configs, progress
 from experiments.duckieformer import load_params, save_params
-from experiments.indoor_probe import probe_model, probe_table
+from experiments.indoor_probe import probe_model, probe_table, radius_table
 from experiments.maze import use_compile_cache
 from experiments.provenance import device_name, git_commit
 from o4a_jax import data as data_lib
@@ -610,7 +610,10 @@ def write_probe(out: Path, rows: list[dict], preset: str, seeds, timings, overri
     }
     write_json_atomic(out / "probe.json", record)
     md = f"# Indoor O4A probe ({preset} preset)\n\n`{command}`, {device_name()}.\n\n"
-    write_text_atomic(out / "probe.md", md + probe_table(rows))
+    sweep = radius_table(rows)
+    if sweep:
+        sweep = "\nThe graph with a tighter loop-closure radius (d_h units):\n\n" + sweep
+    write_text_atomic(out / "probe.md", md + probe_table(rows) + sweep)
 
 
 def write_results(

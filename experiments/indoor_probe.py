@@ -218,6 +218,42 @@ def probe_graph(g: graph_lib.Graph, pose, traj, scene: Scene, rng, sources: int 
     }
 
 
+def radius_sweep(
+    g: graph_lib.Graph, pose, traj, scene: Scene, seed: int, radii=(0.5, 0.7)
+) -> list[dict]:
+    """The learned graph with only its loop closures of d_h <= r (each of ``radii``, in the
+    graph's own d_h units): closures, precision, wrong closures joining poses over 2 m apart,
+    d_G's Spearman and local sign. Tells whether a tighter radius (fewer wormholes) or more
+    closures (a sparser graph loses its local order too) is what the graph lacks."""
+    rows = []
+    for r in radii:
+        keep = g.is_chain | (g.weight <= r)
+        sub = dataclasses.replace(
+            g,
+            src=g.src[keep],
+            dst=g.dst[keep],
+            weight=g.weight[keep],
+            action=g.action[keep],
+            is_chain=g.is_chain[keep],
+            observed_action=g.observed_action[keep],
+        )
+        row = probe_graph(sub, pose, traj, scene, np.random.default_rng([seed, 2]))
+        vpose = pose[g.first_sample]
+        closure = ~sub.is_chain
+        apart = np.linalg.norm(vpose[sub.src[closure], :2] - vpose[sub.dst[closure], :2], axis=1)
+        rows.append(
+            {
+                "radius": float(r),
+                "closures": row["closures"],
+                "closure_precision": row["closure_precision"],
+                "closures_over_2m": float((apart > 2.0).mean()) if apart.size else float("nan"),
+                "graph_geodesic_spearman": row["graph_geodesic_spearman"],
+                "graph_local_sign": row["graph_local_sign"],
+            }
+        )
+    return rows
+
+
 def probe_geodesic(p_plus, codes, pose, traj, scene: Scene, rng, goals: int = 16) -> dict:
     """The p+ rows; ``p_plus(codes (N, n), goal (n,)) -> (N,)`` is the scene's regressor."""
     rc, free = scene_cells(scene, pose[:, :2])
@@ -250,7 +286,12 @@ def probe_model(model, dataset, scenes: list[Scene], seed: int, pairs: int = 100
         variables = {"params": model.geodesic[name]}
         row = {"scene": name, "seed": seed, **probe_codes(codes, pose, traj, rng, pairs)}
         if name in model.graphs:
-            row.update(probe_graph(model.graphs[name], pose, traj, scene, rng))
+            g = model.graphs[name]
+            row.update(probe_graph(g, pose, traj, scene, rng))
+            radius = model.config.closure_radius()
+            if radius is not None:
+                radii = tuple(q * radius for q in (0.5, 0.7))
+                row["radius_sweep"] = radius_sweep(g, pose, traj, scene, seed, radii)
         oracle_rng = np.random.default_rng([seed, w, 1])  # leaves the rows above as they were
         oracle = probe_graph(oracle_graph(pose, traj), pose, traj, scene, oracle_rng)
         row["oracle_closures"] = oracle["closures"]
@@ -275,6 +316,24 @@ COLUMNS = (
     ("geodesic_spearman", "p+ vs geodesic (Spearman)"),
     ("geodesic_local_sign", "p+ local sign"),
 )
+
+
+def radius_table(rows: list[dict]) -> str:
+    """Markdown: the :func:`radius_sweep` of every (seed, scene) that has one ("" if none)."""
+    lines = [
+        f"| {r['seed']} | {r['scene']} | {s['radius']:.2f} | {s['closures']:,} "
+        f"| {s['closure_precision']:.3f} | {s['closures_over_2m']:.3f} "
+        f"| {s['graph_geodesic_spearman']:.3f} | {s['graph_local_sign']:.3f} |\n"
+        for r in rows
+        for s in r.get("radius_sweep", ())
+    ]
+    if not lines:
+        return ""
+    head = (
+        "| seed | scene | closures with d_h <= | closures | precision | over 2 m apart "
+        "| d_G vs geodesic (Spearman) | d_G local sign |\n|---|---|---:|---:|---:|---:|---:|---:|\n"
+    )
+    return head + "".join(lines)
 
 
 def probe_table(rows: list[dict]) -> str:

@@ -403,3 +403,37 @@ def test_oracle_density_rows_on_the_tiny_preset(tmp_path):
     assert "| 4 | apartment_3 | 24 |" in out.with_suffix(".md").read_text()
     with pytest.raises(ValueError, match="empty"):
         indoor_density.main(["--preset", "tiny", "--trajectories", "1", "--out", str(out)])
+
+
+def test_radius_sweep_drops_the_wormholes_a_tighter_radius_excludes():
+    scene = load_scene("office_3")
+    # two passes along the longest free row of the scene, the second 0.05 m off the first
+    rows = (~scene.occupied).sum(1)
+    r = int(np.argmax(rows))
+    cols = np.flatnonzero(~scene.occupied[r])
+    plan = scene.plan
+    xs = plan.origin[0] + (cols[: len(cols) // 3 * 3 : 3] + 0.5) * plan.resolution  # 0.3 m apart
+    y = plan.origin[1] + (r + 0.5) * plan.resolution
+    a = np.c_[xs, np.full(len(xs), y), np.zeros(len(xs))]
+    b = a + [0.0, 0.01, 0.0]
+    pose, traj = np.r_[a, b], np.repeat([0, 1], len(xs))
+    n = len(xs)
+    g = probe.oracle_graph(pose, traj, forward_m=0.3)
+    assert (~g.is_chain).any()
+    g = dataclasses.replace(g, weight=np.where(g.is_chain, 1.0, 0.3).astype(np.float32))
+    # wormholes from the first pass's start to the second pass's far end, at d_h 0.9
+    worm_src, worm_dst = np.arange(3), 2 * n - 1 - np.arange(3)
+    g = dataclasses.replace(
+        g,
+        src=np.r_[g.src, worm_src].astype(np.int32),
+        dst=np.r_[g.dst, worm_dst].astype(np.int32),
+        weight=np.r_[g.weight, np.full(3, 0.9)].astype(np.float32),
+        action=np.r_[g.action, np.zeros(3)].astype(np.int32),
+        is_chain=np.r_[g.is_chain, np.zeros(3, bool)],
+        observed_action=np.r_[g.observed_action, np.zeros(3)].astype(np.int32),
+    )
+    tight, loose = probe.radius_sweep(g, pose, traj, scene, seed=0, radii=(0.5, 1.0))
+    assert tight["closures_over_2m"] == 0 and tight["closure_precision"] == 1.0
+    assert loose["closures"] == tight["closures"] + 3 and loose["closures_over_2m"] > 0
+    table = probe.radius_table([{"seed": 0, "scene": "office_3", "radius_sweep": [tight, loose]}])
+    assert table.count("| 0 | office_3 |") == 2 and probe.radius_table([{"seed": 0}]) == ""
