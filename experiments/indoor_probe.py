@@ -288,7 +288,7 @@ def probe_model(model, dataset, scenes: list[Scene], seed: int, pairs: int = 100
         if name in model.graphs:
             g = model.graphs[name]
             row.update(probe_graph(g, pose, traj, scene, rng))
-            radius = model.config.closure_radius()
+            radius = model.config.closure_radius
             if radius is not None:
                 radii = tuple(q * radius for q in (0.5, 0.7))
                 row["radius_sweep"] = radius_sweep(g, pose, traj, scene, seed, radii)

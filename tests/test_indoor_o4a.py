@@ -70,7 +70,9 @@ def test_tiny_preset_end_to_end_and_eval_from_the_export(tmp_path):
     assert {r["method"] for r in rows} == {"o4a", "random"}  # random's rows were kept
     # the probe resumes the finished run (nothing retrains) and measures every scene
     logged = (seed_dir / "metrics.jsonl").read_text().splitlines()
-    assert cli.main(base + ["--stage", "probe"]) == 0
+    # (a loop-closure radius for the probe's graphs adds its radius sweep)
+    radius = ["--set", "o4a.closure_max_distance=margin"]
+    assert cli.main(base + ["--stage", "probe", *radius]) == 0
     probed = json.loads((out / "probe.json").read_text())
     assert "local_s" in probed["timings"]["seed_0"]
     new_lines = (seed_dir / "metrics.jsonl").read_text().splitlines()[len(logged) :]
@@ -86,7 +88,9 @@ def test_tiny_preset_end_to_end_and_eval_from_the_export(tmp_path):
         assert 0 <= r["graph_local_sign"] <= 1
         assert r["dh_consecutive_median"] > 0 and r["geodesic_moves"] > 0
         assert -1 <= r["geodesic_spearman"] <= 1 and 0 <= r["geodesic_local_sign"] <= 1
+        assert [s["radius"] for s in r["radius_sweep"]] == [0.5, 0.7]  # m+ is 1
     assert "| 0 | office_3 |" in (out / "probe.md").read_text()
+    assert "| 0 | office_3 | 0.50 |" in (out / "probe.md").read_text()
 
 
 def test_probe_metrics_tell_truth_from_noise():
