@@ -105,3 +105,21 @@ def test_import_authors_sample(shared_data):
     assert ds.obs.shape == (75, 1, 256, 256, 3)
     assert sorted(set(ds.traj.tolist())) == [0, 1, 2]
     assert ds.transitions().sum() == 72
+
+
+def test_atomic_writes_keep_plain_permissions_and_leave_nothing_on_failure(tmp_path):
+    import os
+    import stat
+
+    from o4a_jax.checkpoint import FILE_MODE, atomic_path, write_json_atomic
+
+    target = tmp_path / "results.json"
+    write_json_atomic(target, {"sr": 1.0})
+    assert json.loads(target.read_text()) == {"sr": 1.0}
+    assert stat.S_IMODE(os.stat(target).st_mode) == FILE_MODE  # not mkstemp's 0o600
+    with pytest.raises(RuntimeError, match="half-written"):
+        with atomic_path(target) as tmp:
+            tmp.write_text('{"sr": 0.')
+            raise RuntimeError("half-written")
+    assert json.loads(target.read_text()) == {"sr": 1.0}
+    assert [p.name for p in tmp_path.iterdir()] == ["results.json"]

@@ -67,18 +67,11 @@ def compose(
 
 def save_png(path: str | os.PathLike, image: np.ndarray) -> Path:
     """Writes an RGB uint8 image atomically."""
-    import tempfile
-
     from PIL import Image
 
+    from o4a_jax.checkpoint import atomic_path
+
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".png", dir=path.parent)
-    os.close(fd)
-    try:
+    with atomic_path(path) as tmp:
         Image.fromarray(np.asarray(image, np.uint8)).save(tmp, format="PNG")
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
     return path
