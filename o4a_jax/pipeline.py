@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import hashlib
 import json
 import time
 from collections.abc import Callable, Sequence
@@ -23,6 +24,7 @@ import numpy as np
 from o4a_jax import data as data_lib
 from o4a_jax import graph as graph_lib
 from o4a_jax import train
+from o4a_jax.checkpoint import write_json_atomic
 from o4a_jax.navigate import NavigationConfig, O4AAgent, O4AParams
 from o4a_jax.nets import (
     BackboneConfig,
@@ -256,6 +258,44 @@ def _pair_fn(head):
     return pair_fn
 
 
+class StaleCheckpointError(RuntimeError):
+    """A stage's checkpoints were trained from other inputs than the run now gives it."""
+
+
+def inputs_fingerprint(*trees, **settings) -> str:
+    """sha256 of parameter trees (shapes, dtypes, bytes) and JSON-able settings: what a
+    stage's checkpoints were trained from. Parameters restored from a checkpoint are
+    bit-identical on any machine, so a run resumed elsewhere gets the same fingerprint."""
+    digest = hashlib.sha256()
+    for tree in trees:
+        for leaf in jax.tree.leaves(jax.device_get(tree)):
+            a = np.asarray(leaf)
+            digest.update(f"{a.shape}{a.dtype}".encode())
+            digest.update(np.ascontiguousarray(a).tobytes())
+    digest.update(json.dumps(settings, sort_keys=True, default=str).encode())
+    return digest.hexdigest()
+
+
+def check_stage_inputs(stage_dir: Path, fingerprint: str) -> None:
+    """Records ``fingerprint`` as what ``stage_dir``'s checkpoints are trained from, or raises
+    StaleCheckpointError if they exist and were trained from something else (h trained on,
+    the graph settings changed): resuming them would pair new codes with heads fitted to old
+    ones. Checkpoints written before fingerprints existed are accepted as they are."""
+    record = stage_dir / "inputs.json"
+    has_checkpoints = stage_dir.is_dir() and any(p.name[0].isdigit() for p in stage_dir.iterdir())
+    if record.is_file():
+        before = json.loads(record.read_text()).get("fingerprint")
+        if has_checkpoints and before != fingerprint:
+            raise StaleCheckpointError(
+                f"{stage_dir}: its checkpoints were trained from another h or graph than this "
+                "run's (the local stage trained further, or the graph settings changed); "
+                f"delete {stage_dir} (and the stages after it) to retrain, or use a new workdir"
+            )
+    elif has_checkpoints:
+        return
+    write_json_atomic(record, {"fingerprint": fingerprint})
+
+
 def _edge_data(graphs: Sequence[graph_lib.Graph], which: str = "all") -> train.EdgeData:
     keep = [np.ones(g.num_edges, bool) if which == "all" else g.is_chain for g in graphs]
     src = np.concatenate([g.codes[g.src[k]] for g, k in zip(graphs, keep, strict=True)])
@@ -427,10 +467,25 @@ def run(
     if until == "local":
         return partial_model(None, {})
 
+    graph_worlds = list(dict.fromkeys(by_role["train"] + by_role["val"] + geodesic_worlds))
+    # What f and p+ are trained from: h, f-dagger and everything that shapes the graphs.
+    graph_inputs = inputs_fingerprint(
+        backbone_vars,
+        head_params,
+        closure_radius=cfg.closure_radius,
+        closures_per_action=cfg.closures_per_action,
+        dynamics_edges=cfg.dynamics_edges,
+        worlds={w: int((dataset.world == names.index(w)).sum()) for w in graph_worlds},
+    )
+
+    if workdir is not None:  # before the graphs: a stale run fails in seconds, not minutes
+        check_stage_inputs(workdir / "dynamics", graph_inputs)
+        check_stage_inputs(workdir / "geodesic", graph_inputs)
+
     # --- Graphs ------------------------------------------------------------------------
     t0 = time.perf_counter()
     graphs = {}
-    for w in dict.fromkeys(by_role["train"] + by_role["val"] + geodesic_worlds):
+    for w in graph_worlds:
         graphs[w] = world_graph(
             world_ds(w),
             backbone,
@@ -507,5 +562,5 @@ def run(
     }
     timings["geodesic_s"] = time.perf_counter() - t0
     if workdir is not None:
-        (workdir / "timings.json").write_text(json.dumps(timings, indent=1))
+        write_json_atomic(workdir / "timings.json", timings)
     return partial_model(dynamics_params, graphs, geodesic)

@@ -254,6 +254,18 @@ def test_pipeline_stops_after_the_requested_stage_and_resumes(tmp_path):
     chex.assert_trees_all_equal(full.backbone, local.backbone)
     with pytest.raises(ValueError, match="until"):
         run(until="graphs")
+    assert len(list((tmp_path / "geodesic").glob("*"))) > 1  # checkpoints + inputs.json
+    # other graph settings, then h trained further: f and p+ fitted to the old graphs or codes
+    # are refused by name, not resumed beside the new ones
+    for o4a in (
+        dataclasses.replace(exp.o4a, closures_per_action=1),
+        dataclasses.replace(exp.o4a, local_fit=dataclasses.replace(exp.o4a.local_fit, num_steps=6)),
+    ):
+        with pytest.raises(pipeline.StaleCheckpointError, match="dynamics"):
+            pipeline.run(ds, {"m": "train"}, o4a, key, tmp_path, ["m"])
+    assert pipeline.inputs_fingerprint({"a": np.ones(2)}, k=1) != pipeline.inputs_fingerprint(
+        {"a": np.ones(2)}, k=2
+    )
 
 
 def test_bad_maps_give_clear_errors(tmp_path, capsys):
