@@ -271,12 +271,44 @@ def probe_geodesic(p_plus, codes, pose, traj, scene: Scene, rng, goals: int = 16
     }
 
 
+def probe_dynamics(f, codes, action, traj, moves=(1, 2, 3)) -> dict:
+    """f on the recorded transitions x_t -a_t-> x_t+1 whose action is one of ``moves``
+    (FORWARD, ROTATE_LEFT, ROTATE_RIGHT); ``f(codes (N, n), actions (N,)) -> (N, n)``.
+
+    ``dynamics_residual_ratio``: median ||f(x_t, a_t) - x_t+1|| over median ||x_t - x_t+1||
+    (1: no better than predicting no move). ``dynamics_action_accuracy``: the share where
+    f(x_t, a_t) lands strictly nearer x_t+1 than f(x_t, a) of every other move a; Algorithm 1 tells
+    actions apart only through f, so this bounds how often its choice can be right.
+    """
+    i = np.flatnonzero((traj[:-1] == traj[1:]) & np.isin(action[:-1], moves))
+    if not i.size:
+        return {"dynamics_residual_ratio": float("nan"), "dynamics_action_accuracy": float("nan")}
+    x, y = codes[i], codes[i + 1]
+    dist = np.stack(
+        [np.linalg.norm(np.asarray(f(x, np.full(i.size, a, np.int32))) - y, axis=1) for a in moves]
+    )
+    row = np.searchsorted(moves, action[i])
+    own = dist[row, np.arange(i.size)]
+    others = dist.copy()
+    others[row, np.arange(i.size)] = np.inf
+    return {
+        "dynamics_residual_ratio": float(np.median(own) / np.median(np.linalg.norm(x - y, axis=1))),
+        "dynamics_action_accuracy": float(np.mean(own < others.min(0))),  # ties are misses
+    }
+
+
 def probe_model(model, dataset, scenes: list[Scene], seed: int, pairs: int = 100_000) -> list:
-    """One row per scene: :func:`probe_codes`, :func:`probe_graph` and :func:`probe_geodesic`
-    of a trained ``pipeline.O4AModel`` on its own exploration ``dataset`` (grouped by world)."""
-    backbone, _, _, geodesic = model.networks()
+    """One row per scene: :func:`probe_codes`, :func:`probe_graph`, :func:`probe_dynamics` and
+    :func:`probe_geodesic` of a trained ``pipeline.O4AModel`` on its own exploration
+    ``dataset`` (grouped by world)."""
+    backbone, _, dynamics, geodesic = model.networks()
     codes_all = pipeline.encode(backbone, model.backbone, dataset.obs, model.config.encode_batch)
     p_plus = jax.jit(jax.vmap(geodesic.apply, in_axes=(None, 0, None)))
+    f_batch = jax.jit(jax.vmap(dynamics.apply, in_axes=(None, 0, 0)))
+
+    def f(x, a):
+        return f_batch({"params": model.dynamics}, jnp.asarray(x), jnp.asarray(a))
+
     rows = []
     for w, scene in enumerate(scenes):
         name = scene.plan.name
@@ -301,6 +333,7 @@ def probe_model(model, dataset, scenes: list[Scene], seed: int, pairs: int = 100
         def scene_p_plus(x, g, variables=variables):
             return np.asarray(p_plus(variables, jnp.asarray(x), jnp.asarray(g)))
 
+        row.update(probe_dynamics(f, codes, dataset.action[sel], traj))
         row.update(probe_geodesic(scene_p_plus, codes, pose, traj, scene, rng))
         rows.append(row)
     return rows
@@ -315,6 +348,7 @@ COLUMNS = (
     ("oracle_graph_local_sign", "oracle d_G local sign"),
     ("geodesic_spearman", "p+ vs geodesic (Spearman)"),
     ("geodesic_local_sign", "p+ local sign"),
+    ("dynamics_action_accuracy", "f action accuracy"),
 )
 
 

@@ -70,9 +70,7 @@ def test_tiny_preset_end_to_end_and_eval_from_the_export(tmp_path):
     assert {r["method"] for r in rows} == {"o4a", "random"}  # random's rows were kept
     # the probe resumes the finished run (nothing retrains) and measures every scene
     logged = (seed_dir / "metrics.jsonl").read_text().splitlines()
-    # (a loop-closure radius for the probe's graphs adds its radius sweep)
-    radius = ["--set", "o4a.closure_max_distance=margin"]
-    assert cli.main(base + ["--stage", "probe", *radius]) == 0
+    assert cli.main(base + ["--stage", "probe"]) == 0
     probed = json.loads((out / "probe.json").read_text())
     assert "local_s" in probed["timings"]["seed_0"]
     new_lines = (seed_dir / "metrics.jsonl").read_text().splitlines()[len(logged) :]
@@ -88,9 +86,9 @@ def test_tiny_preset_end_to_end_and_eval_from_the_export(tmp_path):
         assert 0 <= r["graph_local_sign"] <= 1
         assert r["dh_consecutive_median"] > 0 and r["geodesic_moves"] > 0
         assert -1 <= r["geodesic_spearman"] <= 1 and 0 <= r["geodesic_local_sign"] <= 1
-        assert [s["radius"] for s in r["radius_sweep"]] == [0.5, 0.7]  # m+ is 1
+        assert 0 <= r["dynamics_action_accuracy"] <= 1 and r["dynamics_residual_ratio"] >= 0
+        assert "radius_sweep" not in r  # the preset keeps every closure: nothing to sweep
     assert "| 0 | office_3 |" in (out / "probe.md").read_text()
-    assert "| 0 | office_3 | 0.50 |" in (out / "probe.md").read_text()
 
 
 def test_probe_metrics_tell_truth_from_noise():
@@ -123,6 +121,24 @@ def test_probe_metrics_tell_truth_from_noise():
     # a predictor that never moves is a coin toss on every move, not a miss
     share, _ = probe.local_sign_agreement(np.zeros(400), true, traj)
     assert share == 0.5
+
+
+def test_probe_dynamics_tells_a_model_of_the_moves_from_none():
+    rng = np.random.default_rng(0)
+    step = {1: np.array([1.0, 0.0]), 2: np.array([0.0, 1.0]), 3: np.array([0.0, -1.0])}
+    action = rng.choice([1, 2, 3], 200).astype(np.int32)
+    codes = np.cumsum([step[int(a)] for a in action], axis=0)
+    codes = np.r_[np.zeros((1, 2)), codes[:-1]]  # codes[t + 1] = codes[t] + step[action[t]]
+    traj = np.zeros(200, np.int32)
+    table = np.stack([np.zeros(2), step[1], step[2], step[3]])
+
+    def exact(x, a):
+        return x + table[a]
+
+    right = probe.probe_dynamics(exact, codes, action, traj)
+    assert right == {"dynamics_residual_ratio": 0.0, "dynamics_action_accuracy": 1.0}
+    still = probe.probe_dynamics(lambda x, a: x, codes, action, traj)
+    assert still["dynamics_residual_ratio"] == 1.0 and still["dynamics_action_accuracy"] == 0.0
 
 
 def test_oracle_graph_joins_what_one_action_reaches():
