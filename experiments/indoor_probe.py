@@ -271,6 +271,23 @@ def probe_geodesic(p_plus, codes, pose, traj, scene: Scene, rng, goals: int = 16
     }
 
 
+def probe_fit(p_plus, g: graph_lib.Graph, traj, rng, goals: int = 16) -> dict:
+    """p+ against the targets it is fitted to: d_G(v -> goal) toward random goal vertices, on
+    every sample (``traj`` per sample; codes are the graph's). ``p_plus_graph_spearman``: rank
+    correlation; ``p_plus_graph_local_sign``: :func:`local_sign_agreement` with d_G as the
+    truth. Far below the graph's own local sign: the regressor loses what the graph has."""
+    goal = rng.choice(g.num_nodes, min(goals, g.num_nodes), replace=False)
+    d_graph = graph_lib.shortest_paths(reversed_graph(g), goal)[:, g.node_of_sample]
+    codes = g.codes[g.node_of_sample]
+    pred = np.stack([np.asarray(p_plus(codes, g.codes[v])).ravel() for v in goal])
+    ok = np.isfinite(d_graph)
+    share, _ = pooled_local_sign(pred, d_graph, traj)
+    return {
+        "p_plus_graph_spearman": spearman(pred[ok], d_graph[ok]),
+        "p_plus_graph_local_sign": share,
+    }
+
+
 def probe_dynamics(f, codes, action, traj, moves=(1, 2, 3)) -> dict:
     """f on the recorded transitions x_t -a_t-> x_t+1 whose action is one of ``moves``
     (FORWARD, ROTATE_LEFT, ROTATE_RIGHT); ``f(codes (N, n), actions (N,)) -> (N, n)``.
@@ -333,6 +350,9 @@ def probe_model(model, dataset, scenes: list[Scene], seed: int, pairs: int = 100
         def scene_p_plus(x, g, variables=variables):
             return np.asarray(p_plus(variables, jnp.asarray(x), jnp.asarray(g)))
 
+        if name in model.graphs:
+            fit_rng = np.random.default_rng([seed, w, 3])
+            row.update(probe_fit(scene_p_plus, model.graphs[name], traj, fit_rng))
         row.update(probe_dynamics(f, codes, dataset.action[sel], traj))
         row.update(probe_geodesic(scene_p_plus, codes, pose, traj, scene, rng))
         rows.append(row)
@@ -347,6 +367,7 @@ COLUMNS = (
     ("graph_local_sign", "d_G local sign"),
     ("oracle_graph_local_sign", "oracle d_G local sign"),
     ("geodesic_spearman", "p+ vs geodesic (Spearman)"),
+    ("p_plus_graph_local_sign", "p+ local sign vs d_G"),
     ("geodesic_local_sign", "p+ local sign"),
     ("dynamics_action_accuracy", "f action accuracy"),
 )

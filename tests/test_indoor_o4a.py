@@ -87,6 +87,9 @@ def test_tiny_preset_end_to_end_and_eval_from_the_export(tmp_path):
         assert r["dh_consecutive_median"] > 0 and r["geodesic_moves"] > 0
         assert -1 <= r["geodesic_spearman"] <= 1 and 0 <= r["geodesic_local_sign"] <= 1
         assert 0 <= r["dynamics_action_accuracy"] <= 1 and r["dynamics_residual_ratio"] >= 0
+        fit = r["p_plus_graph_local_sign"]  # nan where a tiny graph joins no recorded move
+        assert np.isnan(fit) or 0 <= fit <= 1
+        assert -1 <= r["p_plus_graph_spearman"] <= 1
         assert "radius_sweep" not in r  # the preset keeps every closure: nothing to sweep
     assert "| 0 | office_3 |" in (out / "probe.md").read_text()
 
@@ -121,6 +124,24 @@ def test_probe_metrics_tell_truth_from_noise():
     # a predictor that never moves is a coin toss on every move, not a miss
     share, _ = probe.local_sign_agreement(np.zeros(400), true, traj)
     assert share == 0.5
+
+
+def test_probe_fit_scores_p_plus_against_its_own_targets():
+    # one corridor, walked forward: codes name the vertices, d_G is 8 - position
+    pose = np.c_[np.arange(9) * 0.25, np.zeros(9), np.zeros(9)]
+    g = probe.oracle_graph(pose, np.zeros(9, np.int32))
+    g = dataclasses.replace(g, codes=np.arange(9, dtype=np.float32)[:, None])
+    table = graph_lib.shortest_paths(probe.reversed_graph(g))  # (goal, v): d_G(v -> goal)
+
+    def exact(x, goal):
+        return table[int(goal[0]), x[:, 0].astype(int)]
+
+    rng = np.random.default_rng(0)
+    row = probe.probe_fit(exact, g, np.zeros(9, np.int32), rng, goals=9)
+    assert row["p_plus_graph_spearman"] == pytest.approx(1.0)
+    assert row["p_plus_graph_local_sign"] == 1.0
+    wrong = probe.probe_fit(lambda x, goal: x[:, 0], g, np.zeros(9, np.int32), rng, goals=9)
+    assert wrong["p_plus_graph_local_sign"] == 0.0  # rises where d_G falls
 
 
 def test_probe_dynamics_tells_a_model_of_the_moves_from_none():
