@@ -816,7 +816,7 @@ def indoor_paper() -> IndoorNavExperiment:
         explore=IndoorExploreConfig(
             num_trajectories=len(scenes) * 60, steps=500, val_fraction=0.3, batch=120
         ),
-        o4a=dataclasses.replace(o4a, graph_max_sources=256),
+        o4a=dataclasses.replace(o4a, graph_max_goals=256),
         episodes=1000,
         max_steps=500,
     )

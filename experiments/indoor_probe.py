@@ -133,11 +133,6 @@ def probe_codes(codes, pose, traj, rng, pairs: int = 100_000) -> dict:
     }
 
 
-def reversed_graph(g: graph_lib.Graph) -> graph_lib.Graph:
-    """``g`` with every edge turned around: its d_G from s is the original's d_G to s."""
-    return dataclasses.replace(g, src=g.dst, dst=g.src)
-
-
 def oracle_graph(
     pose: np.ndarray,
     traj: np.ndarray,
@@ -201,7 +196,7 @@ def probe_graph(g: graph_lib.Graph, pose, traj, scene: Scene, rng, sources: int 
     rc, free = scene_cells(scene, vpose[:, :2])
     cand = np.flatnonzero(free)
     src = rng.choice(cand, min(sources, cand.size), replace=False)
-    d_graph = graph_lib.shortest_paths(reversed_graph(g), src)  # (goal, v): d_G(v -> goal)
+    d_graph = graph_lib.shortest_paths_to(g, src)  # (goal, v): d_G(v -> goal)
     fields = geodesic_fields(~scene.occupied, rc[src], scene.plan.resolution)
     d_true = fields[:, rc[:, 0], rc[:, 1]]
     ok = np.isfinite(d_graph) & np.isfinite(d_true) & free[None]
@@ -277,7 +272,7 @@ def probe_fit(p_plus, g: graph_lib.Graph, traj, rng, goals: int = 16) -> dict:
     correlation; ``p_plus_graph_local_sign``: :func:`local_sign_agreement` with d_G as the
     truth. Far below the graph's own local sign: the regressor loses what the graph has."""
     goal = rng.choice(g.num_nodes, min(goals, g.num_nodes), replace=False)
-    d_graph = graph_lib.shortest_paths(reversed_graph(g), goal)[:, g.node_of_sample]
+    d_graph = graph_lib.shortest_paths_to(g, goal)[:, g.node_of_sample]
     codes = g.codes[g.node_of_sample]
     pred = np.stack([np.asarray(p_plus(codes, g.codes[v])).ravel() for v in goal])
     ok = np.isfinite(d_graph)

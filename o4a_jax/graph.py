@@ -340,3 +340,16 @@ def shortest_paths(graph: Graph, sources: np.ndarray | None = None) -> np.ndarra
         raise ValueError("the graph has no edge: no shortest path to learn")
     d = dijkstra(graph.adjacency(), directed=True, indices=sources)
     return np.asarray(d, np.float32).reshape(-1, graph.num_nodes)
+
+
+def shortest_paths_to(graph: Graph, goals: np.ndarray) -> np.ndarray:
+    """Directed shortest-path lengths toward ``goals``: row g holds d_G(v -> goals[g]) for every
+    vertex v (Dijkstra from each goal over the reversed edges), what p+(x_v, x_goal) fits.
+
+    Returns:
+      (G, U) float32; inf where a vertex cannot reach the goal.
+    """
+    if graph.num_edges == 0:
+        raise ValueError("the graph has no edge: no shortest path to learn")
+    d = dijkstra(graph.adjacency().T.tocsr(), directed=True, indices=goals)
+    return np.asarray(d, np.float32).reshape(-1, graph.num_nodes)

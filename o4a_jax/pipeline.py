@@ -74,7 +74,8 @@ class O4AConfig:
         radius h is trained to keep one-step transitions in); None: every predicted closure
         (the thesis, 4.2.2.4). Short schedules leave f-dagger a few false closures between
         distant places ("wormholes"), which the metric h already puts far apart.
-      graph_max_sources: Dijkstra sources per world for p+ targets (all vertices if fewer).
+      graph_max_goals: goal vertices per world whose d_G tables p+ is fitted to (all vertices if
+        fewer); every vertex is a first argument of p+ either way.
       encode_batch: images per device call when encoding datasets.
     """
 
@@ -95,7 +96,7 @@ class O4AConfig:
     local_restarts: int = 1
     local_restart_steps: int = 500
     dynamics_on_navigated: bool = False
-    graph_max_sources: int = 4096
+    graph_max_goals: int = 4096
     encode_batch: int = 1024
 
     def __post_init__(self):
@@ -311,34 +312,34 @@ def _edge_data(graphs: Sequence[graph_lib.Graph], which: str = "all") -> train.E
     return train.EdgeData(jnp.asarray(src), jnp.asarray(act, jnp.int32), jnp.asarray(dst))
 
 
-def _geodesic_data(graphs: Sequence[graph_lib.Graph], max_sources: int, key) -> train.GeodesicData:
-    """Stacks worlds' distance tables, padded to common sizes, for vmapped p+ training."""
+def _geodesic_data(graphs: Sequence[graph_lib.Graph], max_goals: int, key) -> train.GeodesicData:
+    """Stacks worlds' distance tables toward goal vertices (all vertices, or ``max_goals`` of
+    them drawn from ``key``) and their edges, padded to common sizes, for vmapped p+ training.
+    Every vertex is a first argument of p+ whatever the cap: the cap only thins the goals."""
     u_max = max(g.num_nodes for g in graphs)
+    e_max = max(g.num_edges for g in graphs)
     per_world = []
     for i, g in enumerate(graphs):
-        if g.num_nodes > max_sources:
+        if g.num_nodes > max_goals:
             rng = np.random.default_rng(np.asarray(jax.random.key_data(key))[-1] + i)
-            sources = np.sort(rng.choice(g.num_nodes, max_sources, replace=False))
+            goals = np.sort(rng.choice(g.num_nodes, max_goals, replace=False))
         else:
-            sources = np.arange(g.num_nodes)
-        per_world.append((g, sources.astype(np.int32), graph_lib.shortest_paths(g, sources)))
-    s_max = max(len(s) for _, s, _ in per_world)
-    codes, sources, dists, n_nodes, n_sources = [], [], [], [], []
-    for g, src, d in per_world:
-        codes.append(np.pad(g.codes, ((0, u_max - g.num_nodes), (0, 0))))
-        sources.append(np.pad(src, (0, s_max - len(src))))
-        dists.append(
-            np.pad(d, ((0, s_max - len(src)), (0, u_max - g.num_nodes)), constant_values=np.inf)
+            goals = np.arange(g.num_nodes)
+        per_world.append((g, goals.astype(np.int32), graph_lib.shortest_paths_to(g, goals)))
+    g_max = max(len(s) for _, s, _ in per_world)
+    fields = {k: [] for k in train.GeodesicData.__dataclass_fields__}
+    for g, goals, d in per_world:
+        fields["codes"].append(np.pad(g.codes, ((0, u_max - g.num_nodes), (0, 0))))
+        fields["num_nodes"].append(g.num_nodes)
+        fields["goals"].append(np.pad(goals, (0, g_max - len(goals))))
+        fields["num_goals"].append(len(goals))
+        fields["dist"].append(
+            np.pad(d, ((0, g_max - len(goals)), (0, u_max - g.num_nodes)), constant_values=np.inf)
         )
-        n_nodes.append(g.num_nodes)
-        n_sources.append(len(src))
-    return train.GeodesicData(
-        codes=jnp.asarray(np.stack(codes)),
-        num_nodes=jnp.asarray(n_nodes, jnp.int32),
-        sources=jnp.asarray(np.stack(sources)),
-        num_sources=jnp.asarray(n_sources, jnp.int32),
-        dist=jnp.asarray(np.stack(dists)),
-    )
+        fields["edge_src"].append(np.pad(g.src, (0, e_max - g.num_edges)))
+        fields["edge_dst"].append(np.pad(g.dst, (0, e_max - g.num_edges)))
+        fields["num_edges"].append(g.num_edges)
+    return train.GeodesicData(**{k: jnp.asarray(np.stack(v)) for k, v in fields.items()})
 
 
 def run(
@@ -535,7 +536,7 @@ def run(
 
     # --- Stage 3: one p+ per navigated world, trained together by vmap ------------------------
     t0 = time.perf_counter()
-    geo_data = _geodesic_data([graphs[w] for w in geodesic_worlds], cfg.graph_max_sources, k_geo)
+    geo_data = _geodesic_data([graphs[w] for w in geodesic_worlds], cfg.graph_max_goals, k_geo)
     opt = cfg.optim.make(cfg.geodesic_fit.num_steps)
     geo_step = train.make_geodesic_step(regressor, cfg.geodesic, opt)
     num_geo = len(geodesic_worlds)

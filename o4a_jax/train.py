@@ -579,21 +579,40 @@ def init_params_state(network: Network, optimizer, key) -> TrainState:
 
 @struct.dataclass
 class GeodesicData:
-    """One world's graph distances; vmapped stages stack worlds on a leading axis."""
+    """One world's graph distances toward sampled goal vertices, and its edges; vmapped stages
+    stack worlds on a leading axis (padding marked by the counts)."""
 
     codes: jax.Array  # (U, n) codes of the graph's nodes, real nodes first
     num_nodes: jax.Array  # () int32, real nodes (the rest is padding)
-    sources: jax.Array  # (S, ) int32 node index of each row of ``dist``
-    num_sources: jax.Array  # () int32, real sources
-    dist: jax.Array  # (S, U) float32 shortest-path lengths; inf where unreachable or padded
+    goals: jax.Array  # (G, ) int32 node index of each row of ``dist``
+    num_goals: jax.Array  # () int32, real goals
+    dist: jax.Array  # (G, U) float32 d_G(v -> goal); inf where unreachable or padded
+    edge_src: jax.Array  # (E, ) int32 the graph's edges, for the edge term
+    edge_dst: jax.Array  # (E, ) int32
+    num_edges: jax.Array  # () int32, real edges
 
 
 @dataclasses.dataclass(frozen=True)
 class GeodesicConfig:
-    """p+ training: batch size and the Gaussian noise added to input codes (authors' code)."""
+    """p+ training.
+
+    Attributes:
+      batch_size: (vertex, goal) pairs per step for Eq. 4.2.3 (and edges for the edge term).
+      input_noise: std of the Gaussian noise added to input codes (authors' code).
+      edge_weight: weight of an edge term beside Eq. 4.2.3: for a graph edge u -> v and a goal
+        g, the squared error of p+(x_u, x_g) - p+(x_v, x_g) against d_G(u -> g) - d_G(v -> g),
+        on the graph's own codes. Algorithm 1 compares p+ between a state's next states, so
+        what it needs is this local order; squared error on raw d_G (tens of units) is met by
+        fits whose errors exceed one move's change. 0: Eq. 4.2.3 alone (the thesis).
+    """
 
     batch_size: int = 256
     input_noise: float = 0.1
+    edge_weight: float = 0.0
+
+    def __post_init__(self):
+        if self.edge_weight < 0:
+            raise ValueError(f"GeodesicConfig.edge_weight must be >= 0, got {self.edge_weight}")
 
 
 def make_geodesic_step(
@@ -602,22 +621,36 @@ def make_geodesic_step(
     """The step for ONE world; ``jax.vmap`` it (and its state) over worlds."""
 
     def loss_fn(params, data: GeodesicData, key):
-        k_s, k_t, k_n1, k_n2 = jax.random.split(key, 4)
+        k_g, k_v, k_n1, k_n2, k_e, k_eg = jax.random.split(key, 6)
         b = config.batch_size
-        row = jax.random.randint(k_s, (b,), 0, data.num_sources)
-        col = jax.random.randint(k_t, (b,), 0, data.num_nodes)
+        p_plus = jax.vmap(lambda x, g: regressor.apply({"params": params}, x, g))
+        row = jax.random.randint(k_g, (b,), 0, data.num_goals)
+        col = jax.random.randint(k_v, (b,), 0, data.num_nodes)
         target = data.dist[row, col]
         valid = jnp.isfinite(target)
-        x_s = data.codes[data.sources[row]]
-        x_t = data.codes[col]
-        x_s = x_s + config.input_noise * jax.random.normal(k_n1, x_s.shape)
-        x_t = x_t + config.input_noise * jax.random.normal(k_n2, x_t.shape)
-        pred = jax.vmap(lambda s, t: regressor.apply({"params": params}, s, t))(x_s, x_t)
-        err = losses.geodesic_loss(pred, jnp.where(valid, target, 0.0))
-        return jnp.sum(jnp.where(valid, err, 0.0)) / jnp.maximum(valid.sum(), 1)
+        x_v = data.codes[col]
+        x_g = data.codes[data.goals[row]]
+        x_v = x_v + config.input_noise * jax.random.normal(k_n1, x_v.shape)
+        x_g = x_g + config.input_noise * jax.random.normal(k_n2, x_g.shape)
+        err = losses.geodesic_loss(p_plus(x_v, x_g), jnp.where(valid, target, 0.0))
+        loss = jnp.sum(jnp.where(valid, err, 0.0)) / jnp.maximum(valid.sum(), 1)
+        metrics = {"point_loss": loss}
+        if config.edge_weight > 0:
+            e = jax.random.randint(k_e, (b,), 0, data.num_edges)
+            row = jax.random.randint(k_eg, (b,), 0, data.num_goals)
+            u, v = data.edge_src[e], data.edge_dst[e]
+            d_u, d_v = data.dist[row, u], data.dist[row, v]
+            valid = jnp.isfinite(d_u) & jnp.isfinite(d_v)
+            x_g = data.codes[data.goals[row]]
+            pred = p_plus(data.codes[u], x_g) - p_plus(data.codes[v], x_g)
+            err = losses.geodesic_loss(pred, jnp.where(valid, d_u - d_v, 0.0))
+            edge = jnp.sum(jnp.where(valid, err, 0.0)) / jnp.maximum(valid.sum(), 1)
+            metrics["edge_loss"] = edge
+            loss = loss + config.edge_weight * edge
+        return loss, metrics
 
     def step(state: TrainState, data: GeodesicData, key):
-        loss, grads = jax.value_and_grad(loss_fn)(state.params, data, key)
-        return _apply_gradients(state, grads, optimizer), {"loss": loss}
+        (loss, metrics), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params, data, key)
+        return _apply_gradients(state, grads, optimizer), {"loss": loss, **metrics}
 
     return step

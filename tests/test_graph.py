@@ -157,6 +157,29 @@ def test_shortest_paths_directed():
     np.testing.assert_allclose(graph.shortest_paths(g, np.array([1])), [[np.inf, 0.0, 2.5]])
 
 
+def test_shortest_paths_to_is_the_transposed_table():
+    rng = np.random.default_rng(0)
+    n, e = 30, 90
+    src, dst = rng.integers(0, n, e), rng.integers(0, n, e)
+    keep = src != dst
+    pairs = np.unique(np.c_[src[keep], dst[keep]], axis=0)
+    g = graph.Graph(
+        codes=np.zeros((n, 2), np.float32),
+        node_of_sample=np.arange(n, dtype=np.int32),
+        first_sample=np.arange(n, dtype=np.int32),
+        src=pairs[:, 0].astype(np.int32),
+        dst=pairs[:, 1].astype(np.int32),
+        weight=rng.uniform(0.5, 2.0, len(pairs)).astype(np.float32),
+        action=np.zeros(len(pairs), np.int32),
+        is_chain=np.zeros(len(pairs), bool),
+        observed_action=np.full(len(pairs), -1, np.int32),
+    )
+    goals = np.array([3, 17, 29])
+    np.testing.assert_array_equal(
+        graph.shortest_paths_to(g, goals), graph.shortest_paths(g)[:, goals].T
+    )
+
+
 def test_blockwise_scales_without_quadratic_logits(pair_fn):
     # 3,000 nodes: 9M pairs would be 144 MB of float32 logits; blocks keep device memory small.
     fn, params = pair_fn

@@ -131,7 +131,7 @@ def test_probe_fit_scores_p_plus_against_its_own_targets():
     pose = np.c_[np.arange(9) * 0.25, np.zeros(9), np.zeros(9)]
     g = probe.oracle_graph(pose, np.zeros(9, np.int32))
     g = dataclasses.replace(g, codes=np.arange(9, dtype=np.float32)[:, None])
-    table = graph_lib.shortest_paths(probe.reversed_graph(g))  # (goal, v): d_G(v -> goal)
+    table = graph_lib.shortest_paths_to(g, np.arange(9))  # (goal, v): d_G(v -> goal)
 
     def exact(x, goal):
         return table[int(goal[0]), x[:, 0].astype(int)]
@@ -174,8 +174,8 @@ def test_oracle_graph_joins_what_one_action_reaches():
     across = {(i, 10 + i) for i in range(8)} | {(9 + i, i + 1) for i in range(8)}
     assert edges == chain | across  # FORWARD lands on the other pass's next pose; no rotation
     assert g.is_chain.sum() == len(chain) and (g.weight == 1).all()
-    # d_G toward the corridor's end: the reversed graph's distances from it
-    d = graph_lib.shortest_paths(probe.reversed_graph(g), np.array([8]))[0]
+    # d_G toward the corridor's end
+    d = graph_lib.shortest_paths_to(g, np.array([8]))[0]
     np.testing.assert_array_equal(d[:9], 8 - np.arange(9))
     assert d[9] == 8 and np.isinf(d[17])  # b's last pose leads nowhere
 

@@ -158,11 +158,70 @@ def test_dynamics_shift_noise_and_geodesic_input_noise_act():
     assert out[0] != out[1]
 
 
-def test_graph_max_sources_caps_the_dijkstra_sources():
+def test_graph_max_goals_caps_the_goals_not_the_vertices():
     g = _two_node_graph()
-    assert pipeline._geodesic_data([g], 8, jax.random.key(0)).dist.shape == (1, 3, 3)
+    full = pipeline._geodesic_data([g], 8, jax.random.key(0))
+    assert full.dist.shape == (1, 3, 3)
+    np.testing.assert_array_equal(full.dist[0], graph_lib.shortest_paths(g).T)  # d_G(v -> goal)
     capped = pipeline._geodesic_data([g], 2, jax.random.key(0))
-    assert capped.dist.shape == (1, 2, 3) and int(capped.num_sources[0]) == 2
+    assert capped.dist.shape == (1, 2, 3) and int(capped.num_goals[0]) == 2
+    assert int(capped.num_nodes[0]) == 3  # every vertex is still a first argument
+
+
+class _ScaledDistance:
+    """A stand-in regressor p+(x, g) = w (g - x) on 1-D codes: exact on a corridor when w = 1."""
+
+    def apply(self, variables, x, g):
+        return variables["params"]["w"] * (g[0] - x[0])
+
+
+def _corridor_data():
+    # 0 -> 1 -> ... -> 5 with unit codes: d_G(u -> g) - d_G(u + 1 -> g) = 1 wherever both exist
+    codes = np.arange(6, dtype=np.float32)[:, None]
+    g = dataclasses.replace(
+        _two_node_graph(),
+        codes=codes,
+        node_of_sample=np.arange(6, dtype=np.int32),
+        first_sample=np.arange(6, dtype=np.int32),
+        src=np.arange(5, dtype=np.int32),
+        dst=np.arange(1, 6, dtype=np.int32),
+        weight=np.ones(5, np.float32),
+        action=np.ones(5, np.int32),
+        is_chain=np.ones(5, bool),
+        observed_action=np.ones(5, np.int32),
+    )
+    return jax.tree.map(lambda x: x[0], pipeline._geodesic_data([g], 8, jax.random.key(0)))
+
+
+def test_geodesic_edge_weight_adds_the_edge_term():
+    data = _corridor_data()
+    state = train.TrainState(jnp.int32(0), {"w": jnp.float32(3.0)}, optax.sgd(0.0).init({}), {})
+    metrics = {}
+    for weight in (0.0, 0.5):
+        cfg = train.GeodesicConfig(batch_size=64, input_noise=0.0, edge_weight=weight)
+        step = train.make_geodesic_step(_ScaledDistance(), cfg, optax.sgd(0.0))
+        metrics[weight] = step(state, data, jax.random.key(1))[1]
+    assert "edge_loss" not in metrics[0.0]
+    # every sampled pair with both ends reaching the goal: predicted difference w = 3, true 1
+    assert float(metrics[0.5]["edge_loss"]) == 4.0
+    np.testing.assert_allclose(
+        metrics[0.5]["loss"], metrics[0.5]["point_loss"] + 0.5 * 4.0, rtol=1e-6
+    )
+    exact = train.TrainState(jnp.int32(0), {"w": jnp.float32(1.0)}, optax.sgd(0.0).init({}), {})
+    cfg = train.GeodesicConfig(batch_size=64, input_noise=0.0, edge_weight=1.0)
+    out = train.make_geodesic_step(_ScaledDistance(), cfg, optax.sgd(0.0))(
+        exact, data, jax.random.key(1)
+    )[1]
+    assert float(out["edge_loss"]) == 0.0 and float(out["point_loss"]) == 0.0
+
+
+def test_geodesic_config_rejects_a_negative_edge_weight():
+    try:
+        train.GeodesicConfig(edge_weight=-1.0)
+    except ValueError as e:
+        assert "edge_weight" in str(e)
+    else:
+        raise AssertionError("a negative edge weight must be refused")
 
 
 def test_o4a_config_rejects_unknown_edges():
