@@ -82,8 +82,8 @@ def local_sign_agreement(pred: np.ndarray, true: np.ndarray, traj: np.ndarray, m
     a, b = np.arange(len(true) - 1), np.arange(1, len(true))
     ok = (traj[a] == traj[b]) & np.isfinite(true[a]) & np.isfinite(true[b])
     ok &= np.isfinite(pred[a]) & np.isfinite(pred[b])
-    ok &= np.abs(true[b] - true[a]) > min_change
-    with np.errstate(invalid="ignore"):
+    with np.errstate(invalid="ignore"):  # inf - inf where ok is already False
+        ok &= np.abs(true[b] - true[a]) > min_change
         dp, dt = np.sign(pred[b] - pred[a]), np.sign(true[b] - true[a])
     score = np.where(dp == 0, 0.5, (dp == dt).astype(float))
     n = int(ok.sum())

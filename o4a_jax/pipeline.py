@@ -277,6 +277,17 @@ def inputs_fingerprint(*trees, **settings) -> str:
     return digest.hexdigest()
 
 
+def geodesic_inputs(config: O4AConfig, graph_fingerprint: str) -> str:
+    """What p+'s checkpoints are trained from: the graph (``graph_fingerprint``) and p+'s own
+    objective (batch, input noise, edge weight, goal cap); not its step count, so a longer
+    schedule still resumes."""
+    return inputs_fingerprint(
+        graph=graph_fingerprint,
+        geodesic=dataclasses.asdict(config.geodesic),
+        graph_max_goals=config.graph_max_goals,
+    )
+
+
 def check_stage_inputs(stage_dir: Path, fingerprint: str) -> None:
     """Records ``fingerprint`` as what ``stage_dir``'s checkpoints are trained from, or raises
     StaleCheckpointError if they exist and were trained from something else (h trained on,
@@ -288,8 +299,9 @@ def check_stage_inputs(stage_dir: Path, fingerprint: str) -> None:
         before = json.loads(record.read_text()).get("fingerprint")
         if has_checkpoints and before != fingerprint:
             raise StaleCheckpointError(
-                f"{stage_dir}: its checkpoints were trained from another h or graph than this "
-                "run's (the local stage trained further, or the graph settings changed); "
+                f"{stage_dir}: its checkpoints were trained from other inputs than this run's "
+                "(the local stage trained further, the graph settings or this stage's own "
+                "objective changed); "
                 f"delete {stage_dir} (and the stages after it) to retrain, or use a new workdir"
             )
     elif has_checkpoints:
@@ -340,6 +352,42 @@ def _geodesic_data(graphs: Sequence[graph_lib.Graph], max_goals: int, key) -> tr
         fields["edge_dst"].append(np.pad(g.dst, (0, e_max - g.num_edges)))
         fields["num_edges"].append(g.num_edges)
     return train.GeodesicData(**{k: jnp.asarray(np.stack(v)) for k, v in fields.items()})
+
+
+def fit_geodesic(
+    config: O4AConfig,
+    graphs: dict[str, graph_lib.Graph],
+    key: jax.Array,
+    checkpoint_dir: str | Path | None = None,
+    progress_fn: ProgressFn | None = None,
+) -> dict[str, Any]:
+    """Stage 3: one p+ per graph (Eq. 4.2.3, plus ``config.geodesic.edge_weight``'s edge term),
+    all trained at once by vmap over worlds; world name -> p+'s params. Any graph over codes
+    of ``config``'s size will do: :func:`run`'s learned graphs, or another graph over the same
+    codes (e.g. a simulator's oracle graph, to measure what a perfect f-dagger would give)."""
+    names = list(graphs)
+    regressor = make_geodesic_regressor(config.heads, config.backbone.code_dim)
+    data = _geodesic_data([graphs[w] for w in names], config.graph_max_goals, key)
+    opt = config.optim.make(config.geodesic_fit.num_steps)
+    step = train.make_geodesic_step(regressor, config.geodesic, opt)
+
+    def vstep(state, data, key):
+        return jax.vmap(step)(state, data, jax.random.split(key, len(names)))
+
+    state = jax.vmap(lambda k: train.init_params_state(regressor, opt, k))(
+        jax.random.split(key, len(names))
+    )
+    result = train.fit(
+        "geodesic",
+        state,
+        vstep,
+        data,
+        key,
+        config.geodesic_fit,
+        checkpoint_dir=str(checkpoint_dir) if checkpoint_dir else None,
+        progress_fn=progress_fn,
+    )
+    return {w: jax.tree.map(lambda x, i=i: x[i], result.state.params) for i, w in enumerate(names)}
 
 
 def run(
@@ -404,7 +452,6 @@ def run(
     backbone = make_backbone(cfg.backbone, obs_shape)
     head = make_locomotion_head(cfg.heads, cfg.backbone.code_dim, num_actions + 1)
     dynamics = make_forward_dynamics(cfg.heads, cfg.backbone.code_dim, num_actions)
-    regressor = make_geodesic_regressor(cfg.heads, cfg.backbone.code_dim)
 
     # --- Stage 1: h and f-dagger ----------------------------------------------------------
     t0 = time.perf_counter()
@@ -481,7 +528,7 @@ def run(
 
     if workdir is not None:  # before the graphs: a stale run fails in seconds, not minutes
         check_stage_inputs(workdir / "dynamics", graph_inputs)
-        check_stage_inputs(workdir / "geodesic", graph_inputs)
+        check_stage_inputs(workdir / "geodesic", geodesic_inputs(cfg, graph_inputs))
 
     # --- Graphs ------------------------------------------------------------------------
     t0 = time.perf_counter()
@@ -536,31 +583,13 @@ def run(
 
     # --- Stage 3: one p+ per navigated world, trained together by vmap ------------------------
     t0 = time.perf_counter()
-    geo_data = _geodesic_data([graphs[w] for w in geodesic_worlds], cfg.graph_max_goals, k_geo)
-    opt = cfg.optim.make(cfg.geodesic_fit.num_steps)
-    geo_step = train.make_geodesic_step(regressor, cfg.geodesic, opt)
-    num_geo = len(geodesic_worlds)
-
-    def vstep(state, data, key):
-        return jax.vmap(geo_step)(state, data, jax.random.split(key, num_geo))
-
-    geo_state = jax.vmap(lambda k: train.init_params_state(regressor, opt, k))(
-        jax.random.split(k_geo, num_geo)
-    )
-    result = train.fit(
-        "geodesic",
-        geo_state,
-        vstep,
-        geo_data,
+    geodesic = fit_geodesic(
+        cfg,
+        {w: graphs[w] for w in geodesic_worlds},
         k_geo,
-        cfg.geodesic_fit,
-        checkpoint_dir=str(workdir / "geodesic") if workdir else None,
+        checkpoint_dir=workdir / "geodesic" if workdir else None,
         progress_fn=report,
     )
-    geodesic = {
-        w: jax.tree.map(lambda x, i=i: x[i], result.state.params)
-        for i, w in enumerate(geodesic_worlds)
-    }
     timings["geodesic_s"] = time.perf_counter() - t0
     if workdir is not None:
         write_json_atomic(workdir / "timings.json", timings)

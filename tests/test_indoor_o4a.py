@@ -13,7 +13,7 @@ import numpy as np
 import optax
 import pytest
 
-from experiments import baseline_methods, cli, configs
+from experiments import baseline_methods, cli, configs, indoor_oracle
 from experiments import indoor_o4a as nav
 from experiments import indoor_probe as probe
 from o4a_jax import graph as graph_lib
@@ -92,6 +92,19 @@ def test_tiny_preset_end_to_end_and_eval_from_the_export(tmp_path):
         assert -1 <= r["p_plus_graph_spearman"] <= 1
         assert "radius_sweep" not in r  # the preset keeps every closure: nothing to sweep
     assert "| 0 | office_3 |" in (out / "probe.md").read_text()
+    # the oracle graph's p+ beside the run's own, on the same episodes: only p+ trains
+    assert indoor_oracle.main(["--preset", "tiny", "--out", str(out), "--seeds", "0"]) == 0
+    oracle = json.loads((out / "oracle.json").read_text())
+    own = [r for r in oracle["rows"] if r["method"] == "o4a"]
+    assert [(r["sr"], r["spl"], r["dtg"]) for r in own] == [
+        (r["sr"], r["spl"], r["dtg"]) for r in after
+    ]  # the run's own O4A, as its eval stage measured it
+    assert len(oracle["rows"]) == len(indoor_oracle.METHODS) * len(own)
+    assert [r["scene"] for r in oracle["scenes"]] == list(exp.scenes)
+    for r in oracle["scenes"]:
+        assert r["oracle_closures"] > 0 and 0 <= r["oracle_graph_local_sign"] <= 1
+        assert 0 <= r["geodesic_local_sign"] <= 1
+    assert (seed_dir / "checkpoints" / "geodesic_oracle").is_dir()
 
 
 def test_probe_metrics_tell_truth_from_noise():
@@ -303,6 +316,24 @@ def test_pipeline_stops_after_the_requested_stage_and_resumes(tmp_path):
     assert pipeline.inputs_fingerprint({"a": np.ones(2)}, k=1) != pipeline.inputs_fingerprint(
         {"a": np.ones(2)}, k=2
     )
+    # p+ with another objective is refused too; a longer p+ schedule resumes
+    edge = dataclasses.replace(
+        exp.o4a, geodesic=dataclasses.replace(exp.o4a.geodesic, edge_weight=1.0)
+    )
+    with pytest.raises(pipeline.StaleCheckpointError, match="geodesic"):
+        pipeline.run(ds, {"m": "train"}, edge, key, tmp_path, ["m"])
+    longer = dataclasses.replace(exp.o4a.geodesic_fit, num_steps=exp.o4a.geodesic_fit.num_steps + 2)
+    history = []
+    pipeline.run(
+        ds,
+        {"m": "train"},
+        dataclasses.replace(exp.o4a, geodesic_fit=longer),
+        key,
+        tmp_path,
+        ["m"],
+        progress_fn=lambda step, m: history.append(m),
+    )
+    assert any("geodesic/resumed_from" in m for m in history)
 
 
 def test_bad_maps_give_clear_errors(tmp_path, capsys):
@@ -490,3 +521,21 @@ def test_radius_sweep_drops_the_wormholes_a_tighter_radius_excludes():
     assert loose["closures"] == tight["closures"] + 3 and loose["closures_over_2m"] > 0
     table = probe.radius_table([{"seed": 0, "scene": "office_3", "radius_sweep": [tight, loose]}])
     assert table.count("| 0 | office_3 |") == 2 and probe.radius_table([{"seed": 0}]) == ""
+
+
+def test_lookup_geodesic_reads_the_table_at_the_nearest_vertices():
+    # corridor 0 -> 1 -> ... -> 8, codes on a line: the table is d_G(u -> v) = v - u (v >= u)
+    pose = np.c_[np.arange(9) * 0.25, np.zeros(9), np.zeros(9)]
+    g = probe.oracle_graph(pose, np.zeros(9, np.int32))
+    g = dataclasses.replace(g, codes=np.arange(9, dtype=np.float32)[:, None])
+    params = indoor_oracle.lookup_params(g, np.random.default_rng(0))
+    lookup = indoor_oracle.LookupGeodesic()
+
+    def p_plus(x_s, x_t):
+        return float(lookup.apply({"params": params}, jnp.array([x_s]), jnp.array([x_t])))
+
+    assert p_plus(2.2, 6.9) == 5.0  # nearest vertices 2 and 7
+    assert p_plus(0.0, 8.0) == 8.0
+    assert p_plus(5.0, 1.0) == 17.0  # no way back: twice the longest path, plus one
+    few = indoor_oracle.lookup_params(g, np.random.default_rng(0), max_vertices=4)
+    assert few["codes"].shape == (4, 1) and few["table"].shape == (4, 4)

@@ -1,0 +1,272 @@
+"""O4A on an oracle graph: what a perfect f-dagger would give a trained h, f and p+.
+
+For a trained run in ``--out`` (``o4a indoor-nav ... --stage all`` or ``heads``, same preset and
+``--set``), every scene's learned graph is replaced by the oracle graph over the same samples
+(``indoor_probe.oracle_graph``: the recorded transitions plus every pair one action apart by the
+simulator's poses, one unit per edge), with h's codes of those samples as its vertices. p+ is
+refitted to that graph's d_G with the run's p+ settings and key, and O4A navigates the run's
+test episodes (same episodes, same keys) with its own p+ and with the oracle graph's.
+
+Two more rows replace p+ by a table (``LookupGeodesic``): d_G between the graph vertices nearest
+(in d_h) to p+'s two arguments, for the learned and for the oracle graph. The oracle table is the
+potential a perfect regressor of a perfect graph gives wherever h's codes localise.
+
+If O4A on the oracle graph navigates, the learned graph is the link to mend; if only the oracle
+table does, p+'s fit is; if neither does, h's codes, f or Algorithm 1 are, whatever f-dagger
+does. Minutes on CPU for the quick preset.
+
+    python -m experiments.indoor_oracle --preset quick --out runs/indoor_quick --seeds 0 \\
+        --set ...   # the run's own overrides
+
+Writes ``OUT/oracle.json`` and ``OUT/oracle.md``; p+'s checkpoints under
+``OUT/seed_S/checkpoints/geodesic_oracle`` (resumed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from experiments import configs
+from experiments import indoor_probe as probe
+from experiments.indoor_o4a import bin_rows, evaluate_method, group_by_world, load_scenes
+from experiments.provenance import cpu_model, device_name, git_commit
+from o4a_jax import data as data_lib
+from o4a_jax import graph as graph_lib
+from o4a_jax import navigate, pipeline
+from o4a_jax.checkpoint import write_json_atomic, write_text_atomic
+from sims.indoor import STOP, explore, make_indoor
+
+METHODS = ("o4a", "o4a_oracle_graph", "o4a_lookup_graph", "o4a_lookup_oracle_graph")
+LOOKUP_VERTICES = 6144  # vertices of a lookup table (V x V float32: 151 MB at this size)
+
+
+@dataclasses.dataclass(frozen=True)
+class LookupGeodesic:
+    """p+ as a table instead of a network: d_G(nearest vertex of x_s -> nearest vertex of x_t)
+    over a subset of a graph's vertices, nearest in d_h. It has p+'s interface
+    (``apply({"params": ...}, x_s, x_t)``), so Algorithm 1 runs unchanged: with the oracle
+    graph's table it is the potential a perfect regressor of a perfect graph would give at
+    the vertex h's codes localise to, and what is left to fail is h's codes, f and the
+    descent itself."""
+
+    def apply(self, variables, x_s: jax.Array, x_t: jax.Array) -> jax.Array:
+        p = variables["params"]
+
+        def nearest(x):
+            return jnp.argmin(jnp.sum(jnp.square(p["codes"] - x), axis=-1))
+
+        return p["table"][nearest(x_s), nearest(x_t)]
+
+
+def lookup_params(g: graph_lib.Graph, rng: np.random.Generator, max_vertices=LOOKUP_VERTICES):
+    """``LookupGeodesic``'s params for graph ``g``: up to ``max_vertices`` vertices drawn by
+    ``rng``, their codes and d_G between them (unreachable pairs: twice the largest finite
+    distance, so the descent prefers any reachable vertex)."""
+    keep = np.arange(g.num_nodes)
+    if g.num_nodes > max_vertices:
+        keep = np.sort(rng.choice(g.num_nodes, max_vertices, replace=False))
+    table = graph_lib.shortest_paths_to(g, keep)[:, keep].T  # (from, to)
+    finite = np.isfinite(table)
+    table = np.where(finite, table, 2.0 * table[finite].max() + 1.0).astype(np.float32)
+    return {"codes": jnp.asarray(g.codes[keep]), "table": jnp.asarray(table)}
+
+
+def lookup_rows(method, model, tables, world, params, names, exp, key) -> list[dict]:
+    """Rows of O4A with ``LookupGeodesic`` as p+ (``tables``: scene -> its params)."""
+    agent = dataclasses.replace(model.agent(stop_action=STOP), geodesic=LookupGeodesic())
+    evaluate = navigate.make_evaluate(world, agent, exp.max_steps)
+
+    def params_for(name):
+        return dataclasses.replace(model.agent_params(name), geodesic=tables[name])
+
+    return bin_rows(method, evaluate, params_for, world, params, names, exp, key)
+
+
+def oracle_graphs(
+    model: pipeline.O4AModel, dataset: data_lib.Dataset, names: list[str]
+) -> dict[str, graph_lib.Graph]:
+    """Scene name -> the oracle graph over that scene's samples (``dataset`` grouped by world),
+    its vertices carrying h's codes."""
+    backbone = model.networks()[0]
+    graphs = {}
+    for w, name in enumerate(names):
+        sel = np.flatnonzero(dataset.world == w)
+        g = probe.oracle_graph(dataset.pose[sel], dataset.traj[sel])
+        codes = pipeline.encode(
+            backbone, model.backbone, dataset.obs[sel], model.config.encode_batch
+        )
+        graphs[name] = dataclasses.replace(g, codes=codes)
+    return graphs
+
+
+def oracle_run(exp: configs.IndoorNavExperiment, out: Path, episodes: int | None = None) -> dict:
+    """One seed (``exp.seed``) of a trained run in ``out`` (its ``seed_S`` folder): the rows of
+    both methods per (scene, bin) and per-scene p+ columns for the oracle graph's p+."""
+    checkpoints = out / "checkpoints"
+    if not (checkpoints / "geodesic").is_dir():
+        raise FileNotFoundError(
+            f"{checkpoints}/geodesic: no trained run here; train it first with "
+            "`o4a indoor-nav --stage all` (or heads) and the same preset and --set"
+        )
+    timings = {}
+    scenes, roles = load_scenes(list(exp.scenes), [], exp.map_resolution, exp.seed)
+    names = [s.name for s in scenes]
+    world, params = make_indoor(scenes, exp.world)
+    k_data, k_train, k_eval = jax.random.split(jax.random.key(exp.seed), 3)
+    t0 = time.perf_counter()
+    dataset = group_by_world(explore(k_data, world, params, exp.explore, tuple(names)))
+    timings["data_s"] = time.perf_counter() - t0
+    model = pipeline.run(
+        dataset, roles, exp.o4a, k_train, workdir=checkpoints, geodesic_worlds=names
+    )  # resumes every stage: nothing trains
+    t0 = time.perf_counter()
+    graphs = oracle_graphs(model, dataset, names)
+    timings["oracle_graphs_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    k_geo = jax.random.split(k_train, 4)[2]  # the run's own p+ key (pipeline.run's split)
+    graph_inputs = pipeline.inputs_fingerprint(
+        model.backbone,
+        oracle={"tol_m": probe.ORACLE_M, "tol_deg": probe.ORACLE_DEG},
+        samples={n: graphs[n].num_nodes for n in names},
+    )
+    pipeline.check_stage_inputs(
+        checkpoints / "geodesic_oracle", pipeline.geodesic_inputs(exp.o4a, graph_inputs)
+    )
+    geodesic = pipeline.fit_geodesic(exp.o4a, graphs, k_geo, checkpoints / "geodesic_oracle")
+    timings["oracle_geodesic_s"] = time.perf_counter() - t0
+    oracle_model = dataclasses.replace(model, geodesic=geodesic)
+    if episodes is not None:
+        exp = dataclasses.replace(exp, episodes=episodes)
+    rows = []
+    for method, m in zip(METHODS[:2], (model, oracle_model), strict=True):
+        t0 = time.perf_counter()
+        for r in evaluate_method("o4a", m, world, params, names, exp, k_eval):
+            rows.append(dict(r, method=method))
+        timings[f"eval_{method}_s"] = time.perf_counter() - t0
+    for method, source in zip(METHODS[2:], (model.graphs, graphs), strict=True):
+        t0 = time.perf_counter()
+        tables = {
+            n: lookup_params(source[n], np.random.default_rng([exp.seed, w, 5]))
+            for w, n in enumerate(names)
+        }
+        rows += lookup_rows(method, model, tables, world, params, names, exp, k_eval)
+        timings[f"eval_{method}_s"] = time.perf_counter() - t0
+        del tables
+    _, _, _, regressor = model.networks()
+    p_plus = jax.jit(jax.vmap(regressor.apply, in_axes=(None, 0, None)))
+    scene_rows = []
+    for w, scene in enumerate(scenes):
+        name = scene.plan.name
+        sel = np.flatnonzero(dataset.world == w)
+        g, pose, traj = graphs[name], dataset.pose[sel], dataset.traj[sel]
+        row = {"scene": name, "seed": exp.seed, "oracle_closures": int((~g.is_chain).sum())}
+        row.update(
+            {
+                f"oracle_{k}": v
+                for k, v in probe.probe_graph(
+                    g, pose, traj, scene, np.random.default_rng([exp.seed, w, 1])
+                ).items()
+                if k in ("graph_geodesic_spearman", "graph_local_sign")
+            }
+        )
+
+        def scene_p_plus(x, goal, variables={"params": geodesic[name]}):  # noqa: B006
+            return np.asarray(p_plus(variables, x, goal))
+
+        rng = np.random.default_rng([exp.seed, w, 3])
+        row.update(probe.probe_fit(scene_p_plus, g, traj, rng))
+        row.update(probe.probe_geodesic(scene_p_plus, g.codes, pose, traj, scene, rng))
+        scene_rows.append(row)
+    return {"rows": rows, "scenes": scene_rows, "timings_s": timings}
+
+
+def oracle_table(rows: list[dict], bins: list[str]) -> str:
+    """Markdown: SR / SSR / SPL per bin of both methods, averaged over scenes and seeds."""
+    head = "| method | " + " | ".join(f"{b} SR / SSR / SPL" for b in bins) + " | CFT |\n"
+    head += "|---|" + "---|" * len(bins) + "---:|\n"
+    lines = []
+    for method in METHODS:
+        mine = [r for r in rows if r["method"] == method]
+        cells = []
+        for b in bins:
+            sel = [r for r in mine if r["difficulty"] == b]
+            cells.append(
+                " / ".join(f"{np.mean([r[k] for r in sel]):.2f}" for k in ("sr", "ssr", "spl"))
+            )
+        cft = np.mean([r["cft"] for r in mine])
+        lines.append(f"| {method} | " + " | ".join(cells) + f" | {cft:.2f} |\n")
+    return head + "".join(lines)
+
+
+def scene_table(rows: list[dict]) -> str:
+    head = (
+        "| seed | scene | oracle closures | oracle d_G local sign | p+ vs oracle d_G (Spearman) "
+        "| p+ local sign vs oracle d_G | p+ vs geodesic (Spearman) | p+ local sign |\n"
+        "|---|---|---:|---:|---:|---:|---:|---:|\n"
+    )
+    return head + "".join(
+        f"| {r['seed']} | {r['scene']} | {r['oracle_closures']:,} "
+        f"| {r['oracle_graph_local_sign']:.3f} | {r['p_plus_graph_spearman']:.3f} "
+        f"| {r['p_plus_graph_local_sign']:.3f} | {r['geodesic_spearman']:.3f} "
+        f"| {r['geodesic_local_sign']:.3f} |\n"
+        for r in rows
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--preset", choices=sorted(configs.INDOOR_PRESETS), default="quick")
+    p.add_argument("--out", type=Path, required=True, help="the trained run's --out")
+    p.add_argument("--seeds", type=int, nargs="+", default=[0])
+    p.add_argument("--episodes", type=int, help="episodes per bin per scene (preset's default)")
+    p.add_argument("--set", nargs="+", default=[], metavar="FIELD=VALUE", help="the run's --set")
+    argv = sys.argv[1:] if argv is None else argv
+    args = p.parse_args(argv)
+    exp = configs.INDOOR_PRESETS[args.preset]()
+    for assignment in args.set:
+        exp = configs.override(exp, assignment)
+    rows, scene_rows, timings = [], [], {}
+    for seed in args.seeds:
+        result = oracle_run(
+            dataclasses.replace(exp, seed=seed), args.out / f"seed_{seed}", args.episodes
+        )
+        rows += result["rows"]
+        scene_rows += result["scenes"]
+        timings[f"seed_{seed}"] = result["timings_s"]
+    command = "python -m experiments.indoor_oracle " + " ".join(argv)
+    record = {
+        "rows": rows,
+        "scenes": scene_rows,
+        "timings": timings,
+        "preset": args.preset,
+        "command": command,
+        "device": device_name(),
+        "cpu": cpu_model(),
+        "git_commit": git_commit(),
+    }
+    write_json_atomic(args.out / "oracle.json", record)
+    bins = [b for b, _, _ in exp.bins]
+    text = (
+        f"# O4A on the oracle graph ({args.preset} preset)\n\n`{command}` at commit "
+        f"{record['git_commit']}, {record['device']} ({record['cpu']}).\n\n"
+        "`o4a`: the run's own p+ (fitted to the learned graph); `o4a_oracle_graph`: p+ refitted "
+        "to the oracle graph over the same samples and codes; `o4a_lookup_graph` / "
+        "`o4a_lookup_oracle_graph`: p+ replaced by a table of d_G between the nearest vertices "
+        f"(in d_h, up to {LOOKUP_VERTICES:,} of them) of the learned / the oracle graph. Same h, "
+        "f, episodes and keys.\n\n" + oracle_table(rows, bins) + "\n" + scene_table(scene_rows)
+    )
+    write_text_atomic(args.out / "oracle.md", text)
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
