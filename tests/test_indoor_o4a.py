@@ -305,17 +305,6 @@ def test_pipeline_stops_after_the_requested_stage_and_resumes(tmp_path):
     with pytest.raises(ValueError, match="until"):
         run(until="graphs")
     assert len(list((tmp_path / "geodesic").glob("*"))) > 1  # checkpoints + inputs.json
-    # other graph settings, then h trained further: f and p+ fitted to the old graphs or codes
-    # are refused by name, not resumed beside the new ones
-    for o4a in (
-        dataclasses.replace(exp.o4a, closures_per_action=1),
-        dataclasses.replace(exp.o4a, local_fit=dataclasses.replace(exp.o4a.local_fit, num_steps=6)),
-    ):
-        with pytest.raises(pipeline.StaleCheckpointError, match="dynamics"):
-            pipeline.run(ds, {"m": "train"}, o4a, key, tmp_path, ["m"])
-    assert pipeline.inputs_fingerprint({"a": np.ones(2)}, k=1) != pipeline.inputs_fingerprint(
-        {"a": np.ones(2)}, k=2
-    )
     # p+ with another objective is refused too; a longer p+ schedule resumes
     edge = dataclasses.replace(
         exp.o4a, geodesic=dataclasses.replace(exp.o4a.geodesic, edge_weight=1.0)
@@ -334,6 +323,17 @@ def test_pipeline_stops_after_the_requested_stage_and_resumes(tmp_path):
         progress_fn=lambda step, m: history.append(m),
     )
     assert any("geodesic/resumed_from" in m for m in history)
+    # other graph settings, then h trained further: f and p+ fitted to the old graphs or codes
+    # are refused by name, not resumed beside the new ones
+    for o4a in (
+        dataclasses.replace(exp.o4a, closures_per_action=1),
+        dataclasses.replace(exp.o4a, local_fit=dataclasses.replace(exp.o4a.local_fit, num_steps=6)),
+    ):
+        with pytest.raises(pipeline.StaleCheckpointError, match="dynamics"):
+            pipeline.run(ds, {"m": "train"}, o4a, key, tmp_path, ["m"])
+    assert pipeline.inputs_fingerprint({"a": np.ones(2)}, k=1) != pipeline.inputs_fingerprint(
+        {"a": np.ones(2)}, k=2
+    )
 
 
 def test_bad_maps_give_clear_errors(tmp_path, capsys):
