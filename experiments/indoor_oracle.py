@@ -7,9 +7,13 @@ simulator's poses, one unit per edge), with h's codes of those samples as its ve
 refitted to that graph's d_G with the run's p+ settings and key, and O4A navigates the run's
 test episodes (same episodes, same keys) with its own p+ and with the oracle graph's.
 
-Two more rows replace p+ by a table (``LookupGeodesic``): d_G between the graph vertices nearest
+Two rows replace p+ by a table (``LookupGeodesic``): d_G between the graph vertices nearest
 (in d_h) to p+'s two arguments, for the learned and for the oracle graph. The oracle table is the
-potential a perfect regressor of a perfect graph gives wherever h's codes localise.
+potential a perfect regressor of a perfect graph gives wherever h's codes localise. Two more
+need no network: greedy descent of the simulator's true geodesic distance after each action
+(``GeodesicLookahead``, oracle STOP), without and with repulsors of the visited positions: the
+bound on Algorithm 1 itself with these actions and A_free. And two rows replace f by h of the
+views the simulator renders after each action (``RenderedLookahead``: a perfect forward model).
 
 If O4A on the oracle graph navigates, the learned graph is the link to mend; if only the oracle
 table does, p+'s fit is; if neither does, h's codes, f or Algorithm 1 are, whatever f-dagger
@@ -29,10 +33,12 @@ import dataclasses
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from flax import struct
 
 from experiments import configs
 from experiments import indoor_probe as probe
@@ -41,10 +47,21 @@ from experiments.provenance import cpu_model, device_name, git_commit
 from o4a_jax import data as data_lib
 from o4a_jax import graph as graph_lib
 from o4a_jax import navigate, pipeline
+from o4a_jax import potential as pot
 from o4a_jax.checkpoint import write_json_atomic, write_text_atomic
 from sims.indoor import STOP, explore, make_indoor
 
-METHODS = ("o4a", "o4a_oracle_graph", "o4a_lookup_graph", "o4a_lookup_oracle_graph")
+METHODS = (
+    "o4a",
+    "o4a_oracle_graph",
+    "o4a_lookup_graph",
+    "o4a_lookup_oracle_graph",
+    "o4a_rendered_next",
+    "o4a_lookup_oracle_graph_rendered_next",
+    "geodesic_descent",
+    "geodesic_descent_repulsors",
+)
+DESCENT_REPULSOR_M = 0.5  # m_r in metres for geodesic_descent_repulsors (about 2 actions)
 LOOKUP_VERTICES = 6144  # vertices of a lookup table (V x V float32: 151 MB at this size)
 
 
@@ -79,10 +96,167 @@ def lookup_params(g: graph_lib.Graph, rng: np.random.Generator, max_vertices=LOO
     return {"codes": jnp.asarray(g.codes[keep]), "table": jnp.asarray(table)}
 
 
-def lookup_rows(method, model, tables, world, params, names, exp, key) -> list[dict]:
-    """Rows of O4A with ``LookupGeodesic`` as p+ (``tables``: scene -> its params)."""
+@struct.dataclass
+class _WithGoal:
+    env: Any  # the world's state
+    goal: Any  # the episode's goal
+
+
+@dataclasses.dataclass(frozen=True)
+class GeodesicLookahead:
+    """An indoor world whose observation is, for each action, the true geodesic distance to
+    the goal after it and the position it leads to (the state carries the episode's goal):
+    what Algorithm 1 would see with a perfect h, f and p+. Evaluation only."""
+
+    world: Any
+
+    @property
+    def stop_action(self):
+        return self.world.stop_action
+
+    def reset_to(self, start, params):
+        return _WithGoal(self.world.reset_to(start, params), start.goal)
+
+    def goal_observation(self, goal, params):
+        return jnp.zeros((len(self.world.action_names), 3), jnp.float32)
+
+    def observe(self, s: _WithGoal, params):
+        def after(a):
+            nxt = self.world.physics_step(None, s.env, a, params)
+            return jnp.r_[self.world.geodesic(nxt, s.goal, params), nxt.data.qpos[:2]]
+
+        return jax.vmap(after)(jnp.arange(len(self.world.action_names)))
+
+    def free_actions(self, s, params):
+        return self.world.free_actions(s.env, params)
+
+    def step(self, key, s, action, params):
+        return s.replace(env=self.world.step(key, s.env, action, params))
+
+    def collisions(self, s):
+        return self.world.collisions(s.env)
+
+    def at_goal(self, s, goal, params):
+        return self.world.at_goal(s.env, goal, params)
+
+    def geodesic(self, s, goal, params):
+        return self.world.geodesic(s.env, goal, params)
+
+    def travelled(self, s, s_next, params):
+        return self.world.travelled(s.env, s_next.env, params)
+
+
+@dataclasses.dataclass(frozen=True)
+class RenderedLookahead(GeodesicLookahead):
+    """An indoor world whose observation is the camera images after each action (STOP's: the
+    current ones), rendered by the simulator: a perfect forward model in image space, so that
+    ``RenderedO4A`` compares h's codes of the true next views where O4A compares f's guesses."""
+
+    def goal_observation(self, goal, params):
+        return self.world.goal_observation(goal, params)
+
+    def observe(self, s: _WithGoal, params):
+        def after(a):
+            nxt = self.world.physics_step(None, s.env, a, params)
+            return self.world.render_pose(nxt.data.qpos, nxt.scene, params)
+
+        return jax.vmap(after)(jnp.arange(len(self.world.action_names)))
+
+
+@dataclasses.dataclass(frozen=True)
+class RenderedO4A:
+    """Algorithm 1 with f replaced by h of the rendered next views (``RenderedLookahead``):
+    P(h(o_a), x_goal, B) for each action a; everything else as ``navigate.O4AAgent``."""
+
+    agent: navigate.O4AAgent
+
+    def init(self, params, goal_obs, key):
+        return self.agent.init(params, goal_obs, key)
+
+    def act(self, params, state, obs, free_actions):
+        a = self.agent
+        codes = a.backbone.apply(params.backbone, obs)  # (A, n): one image set per action
+        x = codes[a.stop_action]
+        state = state.replace(buffer=pot.push(state.buffer, x), x_last=x)
+
+        def p_plus(x_s, x_t):
+            return a.geodesic.apply({"params": params.geodesic}, x_s, x_t)
+
+        cfg = a.config
+        p = jax.vmap(
+            lambda x_next: pot.potential(
+                p_plus,
+                x_next,
+                state.x_goal,
+                state.buffer,
+                cfg.repulsor_radius,
+                cfg.use_attractor,
+                cfg.use_repulsors,
+            )
+        )(codes)
+        moves = jnp.arange(a.num_actions) != a.stop_action
+        p = p + jnp.where(free_actions, 0.0, cfg.blocked_penalty)
+        p = jnp.where(moves, p, jnp.inf)
+        at_goal = jnp.linalg.norm(x - state.x_goal) < cfg.stop_threshold
+        return jnp.where(at_goal, jnp.int32(a.stop_action), jnp.argmin(p).astype(jnp.int32)), state
+
+
+@dataclasses.dataclass(frozen=True)
+class GeodesicDescent:
+    """Algorithm 1 on :class:`GeodesicLookahead`'s observations: the action whose next
+    position has the least true geodesic distance plus repulsors (Eq. 4.2.4 in metres, of the
+    last ``buffer_size`` positions), blocked actions penalised; STOP left to the oracle."""
+
+    config: navigate.NavigationConfig
+    stop_action: int = STOP
+
+    def init(self, params, goal_obs, key):
+        del params, key
+        return pot.empty_buffer(self.config.buffer_size, 2)
+
+    def act(self, params, buffer, obs, free_actions):
+        del params
+        geodesic, position = obs[:, 0], obs[:, 1:]
+        here = obs[self.stop_action, 1:]  # STOP leaves the robot where it is
+        buffer = pot.push(buffer, here)
+        p = geodesic
+        if self.config.use_repulsors:
+            rep = pot.repulsor(position[:, None], buffer.codes[None], self.config.repulsor_radius)
+            p = p + jnp.sum(jnp.where(buffer.valid[None], rep, 0.0), axis=1)
+        p = p + jnp.where(free_actions, 0.0, self.config.blocked_penalty)
+        p = jnp.where(jnp.arange(p.shape[0]) == self.stop_action, jnp.inf, p)
+        return jnp.argmin(p).astype(jnp.int32), buffer
+
+
+def descent_rows(world, params, names, exp, key, repulsor_radius: float | None = None):
+    """Rows of :class:`GeodesicDescent` (oracle STOP) on the run's test episodes: whether
+    greedy descent with these actions and A_free reaches the goals at all, without repulsors
+    (``repulsor_radius`` None: method ``geodesic_descent``) or with them (radius in metres:
+    ``geodesic_descent_repulsors``)."""
+    nav = dataclasses.replace(
+        exp.o4a.navigation,
+        repulsor_radius=repulsor_radius or 0.0,
+        use_repulsors=repulsor_radius is not None,
+    )
+    method = "geodesic_descent" if repulsor_radius is None else "geodesic_descent_repulsors"
+    evaluate = navigate.make_evaluate(
+        GeodesicLookahead(world), GeodesicDescent(nav), exp.max_steps, oracle_stop=True
+    )
+    return bin_rows(method, evaluate, lambda n: None, world, params, names, exp, key)
+
+
+def lookup_rows(
+    method, model, tables, world, params, names, exp, key, rendered: bool = False
+) -> list[dict]:
+    """Rows of O4A with ``LookupGeodesic`` as p+ (``tables``: scene -> its params); with
+    ``rendered``, f replaced by h of the rendered next views (``RenderedO4A``)."""
     agent = dataclasses.replace(model.agent(stop_action=STOP), geodesic=LookupGeodesic())
-    evaluate = navigate.make_evaluate(world, agent, exp.max_steps)
+    if rendered:
+        evaluate = navigate.make_evaluate(
+            RenderedLookahead(world), RenderedO4A(agent), exp.max_steps
+        )
+    else:
+        evaluate = navigate.make_evaluate(world, agent, exp.max_steps)
 
     def params_for(name):
         return dataclasses.replace(model.agent_params(name), geodesic=tables[name])
@@ -107,9 +281,17 @@ def oracle_graphs(
     return graphs
 
 
-def oracle_run(exp: configs.IndoorNavExperiment, out: Path, episodes: int | None = None) -> dict:
+def oracle_run(
+    exp: configs.IndoorNavExperiment,
+    out: Path,
+    episodes: int | None = None,
+    methods: tuple[str, ...] = METHODS,
+) -> dict:
     """One seed (``exp.seed``) of a trained run in ``out`` (its ``seed_S`` folder): the rows of
-    both methods per (scene, bin) and per-scene p+ columns for the oracle graph's p+."""
+    ``methods`` (of METHODS) per (scene, bin) and per-scene columns of the oracle graph's p+."""
+    bad = sorted(set(methods) - set(METHODS))
+    if bad:
+        raise ValueError(f"unknown methods {bad}; choose among {METHODS}")
     checkpoints = out / "checkpoints"
     if not (checkpoints / "geodesic").is_dir():
         raise FileNotFoundError(
@@ -145,21 +327,32 @@ def oracle_run(exp: configs.IndoorNavExperiment, out: Path, episodes: int | None
     oracle_model = dataclasses.replace(model, geodesic=geodesic)
     if episodes is not None:
         exp = dataclasses.replace(exp, episodes=episodes)
+
+    def agent_rows(method):
+        if method in ("o4a", "o4a_oracle_graph"):
+            m = model if method == "o4a" else oracle_model
+            rows = evaluate_method("o4a", m, world, params, names, exp, k_eval)
+            return [dict(r, method=method) for r in rows]
+        if method == "o4a_rendered_next":
+            agent = RenderedO4A(model.agent(stop_action=STOP))
+            evaluate = navigate.make_evaluate(RenderedLookahead(world), agent, exp.max_steps)
+            return bin_rows(method, evaluate, model.agent_params, world, params, names, exp, k_eval)
+        if method.startswith("o4a_lookup"):
+            source = model.graphs if method == "o4a_lookup_graph" else graphs
+            tables = {
+                n: lookup_params(source[n], np.random.default_rng([exp.seed, w, 5]))
+                for w, n in enumerate(names)
+            }
+            render = method.endswith("rendered_next")
+            return lookup_rows(method, model, tables, world, params, names, exp, k_eval, render)
+        radius = DESCENT_REPULSOR_M if method == "geodesic_descent_repulsors" else None
+        return descent_rows(world, params, names, exp, k_eval, radius)
+
     rows = []
-    for method, m in zip(METHODS[:2], (model, oracle_model), strict=True):
+    for method in methods:
         t0 = time.perf_counter()
-        for r in evaluate_method("o4a", m, world, params, names, exp, k_eval):
-            rows.append(dict(r, method=method))
+        rows += agent_rows(method)
         timings[f"eval_{method}_s"] = time.perf_counter() - t0
-    for method, source in zip(METHODS[2:], (model.graphs, graphs), strict=True):
-        t0 = time.perf_counter()
-        tables = {
-            n: lookup_params(source[n], np.random.default_rng([exp.seed, w, 5]))
-            for w, n in enumerate(names)
-        }
-        rows += lookup_rows(method, model, tables, world, params, names, exp, k_eval)
-        timings[f"eval_{method}_s"] = time.perf_counter() - t0
-        del tables
     _, _, _, regressor = model.networks()
     p_plus = jax.jit(jax.vmap(regressor.apply, in_axes=(None, 0, None)))
     scene_rows = []
@@ -193,7 +386,7 @@ def oracle_table(rows: list[dict], bins: list[str]) -> str:
     head = "| method | " + " | ".join(f"{b} SR / SSR / SPL" for b in bins) + " | CFT |\n"
     head += "|---|" + "---|" * len(bins) + "---:|\n"
     lines = []
-    for method in METHODS:
+    for method in dict.fromkeys(r["method"] for r in rows):
         mine = [r for r in rows if r["method"] == method]
         cells = []
         for b in bins:
@@ -227,6 +420,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, required=True, help="the trained run's --out")
     p.add_argument("--seeds", type=int, nargs="+", default=[0])
     p.add_argument("--episodes", type=int, help="episodes per bin per scene (preset's default)")
+    p.add_argument("--methods", nargs="+", choices=METHODS, default=list(METHODS))
     p.add_argument("--set", nargs="+", default=[], metavar="FIELD=VALUE", help="the run's --set")
     argv = sys.argv[1:] if argv is None else argv
     args = p.parse_args(argv)
@@ -236,7 +430,10 @@ def main(argv: list[str] | None = None) -> int:
     rows, scene_rows, timings = [], [], {}
     for seed in args.seeds:
         result = oracle_run(
-            dataclasses.replace(exp, seed=seed), args.out / f"seed_{seed}", args.episodes
+            dataclasses.replace(exp, seed=seed),
+            args.out / f"seed_{seed}",
+            args.episodes,
+            tuple(args.methods),
         )
         rows += result["rows"]
         scene_rows += result["scenes"]
@@ -260,8 +457,12 @@ def main(argv: list[str] | None = None) -> int:
         "`o4a`: the run's own p+ (fitted to the learned graph); `o4a_oracle_graph`: p+ refitted "
         "to the oracle graph over the same samples and codes; `o4a_lookup_graph` / "
         "`o4a_lookup_oracle_graph`: p+ replaced by a table of d_G between the nearest vertices "
-        f"(in d_h, up to {LOOKUP_VERTICES:,} of them) of the learned / the oracle graph. Same h, "
-        "f, episodes and keys.\n\n" + oracle_table(rows, bins) + "\n" + scene_table(scene_rows)
+        f"(in d_h, up to {LOOKUP_VERTICES:,} of them) of the learned / the oracle graph; "
+        "`..._rendered_next`: f replaced by h of the views the simulator renders after each "
+        "action (a perfect forward model); `geodesic_descent` (`_repulsors`): no network, greedy "
+        "descent of the true geodesic distance after each action, oracle STOP (with repulsors "
+        f"of the visited positions, m_r {DESCENT_REPULSOR_M} m). Same h, f, episodes and keys."
+        "\n\n" + oracle_table(rows, bins) + "\n" + scene_table(scene_rows)
     )
     write_text_atomic(args.out / "oracle.md", text)
     print(text)

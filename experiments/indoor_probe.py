@@ -112,6 +112,29 @@ def scene_cells(scene: Scene, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return rc, inside & ~scene.occupied[rc[:, 0], rc[:, 1]]
 
 
+def probe_localisation(codes, pose, traj, rng, queries: int = 1000, block: int = 256) -> dict:
+    """Whether h localises: for random samples, the sample of another trajectory nearest in
+    d_h, and how far its pose is. ``localisation_right``: within REVISIT_M and REVISIT_DEG
+    (the revisit test); ``localisation_over_2m``: more than 2 m away (a wormhole for any
+    nearest-vertex lookup); ``localisation_error_median``: metres."""
+    q = rng.choice(len(codes), min(queries, len(codes)), replace=False)
+    codes = np.asarray(codes, np.float64)
+    sq = np.sum(np.square(codes), axis=1)
+    nearest = np.empty(len(q), np.int64)
+    for start in range(0, len(q), block):
+        rows = q[start : start + block]
+        d = sq[rows][:, None] + sq[None] - 2.0 * codes[rows] @ codes.T  # squared d_h
+        d[traj[rows][:, None] == traj[None]] = np.inf  # other trajectories only
+        nearest[start : start + block] = d.argmin(1)
+    err = np.linalg.norm(pose[q, :2] - pose[nearest, :2], axis=1)
+    right = (err < REVISIT_M) & (yaw_gap(pose[q, 2], pose[nearest, 2]) < np.radians(REVISIT_DEG))
+    return {
+        "localisation_right": float(right.mean()),
+        "localisation_over_2m": float((err > 2.0).mean()),
+        "localisation_error_median": float(np.median(err)),
+    }
+
+
 def probe_codes(codes, pose, traj, rng, pairs: int = 100_000) -> dict:
     """The h rows: d_h of consecutive samples, revisits and random pairs of one scene."""
     nxt = np.flatnonzero(traj[:-1] == traj[1:])
@@ -329,6 +352,8 @@ def probe_model(model, dataset, scenes: list[Scene], seed: int, pairs: int = 100
         rng = np.random.default_rng([seed, w])
         variables = {"params": model.geodesic[name]}
         row = {"scene": name, "seed": seed, **probe_codes(codes, pose, traj, rng, pairs)}
+        loc_rng = np.random.default_rng([seed, w, 4])  # leaves the other rows' draws as they were
+        row.update(probe_localisation(codes, pose, traj, loc_rng))
         if name in model.graphs:
             g = model.graphs[name]
             row.update(probe_graph(g, pose, traj, scene, rng))
@@ -356,6 +381,7 @@ def probe_model(model, dataset, scenes: list[Scene], seed: int, pairs: int = 100
 
 COLUMNS = (
     ("revisit_ratio", "revisit / consecutive d_h"),
+    ("localisation_right", "h localises"),
     ("closures", "closures"),
     ("closure_precision", "closure precision"),
     ("graph_geodesic_spearman", "d_G vs geodesic (Spearman)"),

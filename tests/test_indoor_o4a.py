@@ -93,13 +93,15 @@ def test_tiny_preset_end_to_end_and_eval_from_the_export(tmp_path):
         assert "radius_sweep" not in r  # the preset keeps every closure: nothing to sweep
     assert "| 0 | office_3 |" in (out / "probe.md").read_text()
     # the oracle graph's p+ beside the run's own, on the same episodes: only p+ trains
-    assert indoor_oracle.main(["--preset", "tiny", "--out", str(out), "--seeds", "0"]) == 0
+    methods = ["o4a", "o4a_lookup_oracle_graph_rendered_next"]
+    argv = ["--preset", "tiny", "--out", str(out), "--seeds", "0", "--methods", *methods]
+    assert indoor_oracle.main(argv) == 0
     oracle = json.loads((out / "oracle.json").read_text())
     own = [r for r in oracle["rows"] if r["method"] == "o4a"]
     assert [(r["sr"], r["spl"], r["dtg"]) for r in own] == [
         (r["sr"], r["spl"], r["dtg"]) for r in after
     ]  # the run's own O4A, as its eval stage measured it
-    assert len(oracle["rows"]) == len(indoor_oracle.METHODS) * len(own)
+    assert [r["method"] for r in oracle["rows"]] == [m for m in methods for _ in own]
     assert [r["scene"] for r in oracle["scenes"]] == list(exp.scenes)
     for r in oracle["scenes"]:
         assert r["oracle_closures"] > 0 and 0 <= r["oracle_graph_local_sign"] <= 1
@@ -539,3 +541,29 @@ def test_lookup_geodesic_reads_the_table_at_the_nearest_vertices():
     assert p_plus(5.0, 1.0) == 17.0  # no way back: twice the longest path, plus one
     few = indoor_oracle.lookup_params(g, np.random.default_rng(0), max_vertices=4)
     assert few["codes"].shape == (4, 1) and few["table"].shape == (4, 4)
+
+
+def test_probe_localisation_tells_a_metric_code_from_noise():
+    rng = np.random.default_rng(0)
+    pose = np.c_[rng.uniform(0, 10, (600, 2)), rng.uniform(-np.pi, np.pi, 600)]
+    traj = np.repeat(np.arange(6), 100)
+    exact = np.c_[pose[:, :2], 0.1 * np.cos(pose[:, 2]), 0.1 * np.sin(pose[:, 2])]
+    right = probe.probe_localisation(exact, pose, traj, np.random.default_rng(1), queries=200)
+    noise = probe.probe_localisation(
+        rng.normal(size=(600, 4)), pose, traj, np.random.default_rng(1), queries=200
+    )
+    assert right["localisation_error_median"] < 0.5 < noise["localisation_error_median"]
+    assert right["localisation_over_2m"] == 0.0 < noise["localisation_over_2m"]
+    assert right["localisation_right"] > noise["localisation_right"]
+
+
+def test_geodesic_descent_reaches_the_goals_of_a_tiny_scene():
+    # no network: greedy descent of the true geodesic with the robot's actions and A_free
+    exp = dataclasses.replace(configs.indoor_tiny(), episodes=4, max_steps=100)
+    exp = dataclasses.replace(exp, bins=exp.bins[:2])  # easy, medium
+    scenes, _ = nav.load_scenes(list(exp.scenes)[:1], [], exp.map_resolution)
+    world, params = make_indoor(scenes, exp.world)
+    names = [s.name for s in scenes]
+    rows = indoor_oracle.descent_rows(world, params, names, exp, jax.random.key(0))
+    assert {r["difficulty"] for r in rows} == {"easy", "medium"}
+    assert all(r["method"] == "geodesic_descent" and r["sr"] >= 0.75 for r in rows)
