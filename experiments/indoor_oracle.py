@@ -13,7 +13,9 @@ potential a perfect regressor of a perfect graph gives wherever h's codes locali
 need no network: greedy descent of the simulator's true geodesic distance after each action
 (``GeodesicLookahead``, oracle STOP), without and with repulsors of the visited positions: the
 bound on Algorithm 1 itself with these actions and A_free. And two rows replace f by h of the
-views the simulator renders after each action (``RenderedLookahead``: a perfect forward model).
+views the simulator renders after each action (``RenderedLookahead``: a perfect forward model),
+and one keeps O4A whole but refits f to every move's rendered successor of the exploration
+samples (``o4a_successor_f``: what the simulator could teach f beyond the recorded moves).
 
 If O4A on the oracle graph navigates, the learned graph is the link to mend; if only the oracle
 table does, p+'s fit is; if neither does, h's codes, f or Algorithm 1 are, whatever f-dagger
@@ -22,8 +24,8 @@ does. Minutes on CPU for the quick preset.
     python -m experiments.indoor_oracle --preset quick --out runs/indoor_quick --seeds 0 \\
         --set ...   # the run's own overrides
 
-Writes ``OUT/oracle.json`` and ``OUT/oracle.md``; p+'s checkpoints under
-``OUT/seed_S/checkpoints/geodesic_oracle`` (resumed).
+Writes ``OUT/oracle.json`` and ``OUT/oracle.md``; checkpoints of the refitted p+ and f under
+``OUT/seed_S/checkpoints/geodesic_oracle`` and ``dynamics_successors`` (resumed).
 """
 
 from __future__ import annotations
@@ -46,10 +48,10 @@ from experiments.indoor_o4a import bin_rows, evaluate_method, group_by_world, lo
 from experiments.provenance import cpu_model, device_name, git_commit
 from o4a_jax import data as data_lib
 from o4a_jax import graph as graph_lib
-from o4a_jax import navigate, pipeline
+from o4a_jax import navigate, pipeline, train
 from o4a_jax import potential as pot
 from o4a_jax.checkpoint import write_json_atomic, write_text_atomic
-from sims.indoor import STOP, explore, make_indoor
+from sims.indoor import STOP, Goal, Start, explore, make_indoor
 
 METHODS = (
     "o4a",
@@ -57,11 +59,13 @@ METHODS = (
     "o4a_lookup_graph",
     "o4a_lookup_oracle_graph",
     "o4a_rendered_next",
+    "o4a_successor_f",
     "o4a_lookup_oracle_graph_rendered_next",
     "geodesic_descent",
     "geodesic_descent_repulsors",
 )
 DESCENT_REPULSOR_M = 0.5  # m_r in metres for geodesic_descent_repulsors (about 2 actions)
+SUCCESSOR_SAMPLES = 4096  # samples a scene whose every move is rendered for o4a_successor_f
 LOOKUP_VERTICES = 6144  # vertices of a lookup table (V x V float32: 151 MB at this size)
 
 
@@ -245,6 +249,77 @@ def descent_rows(world, params, names, exp, key, repulsor_radius: float | None =
     return bin_rows(method, evaluate, lambda n: None, world, params, names, exp, key)
 
 
+def successor_views(world, params, pose: np.ndarray, scene: int, batch: int = 256):
+    """(N, A, K, H, W, 3) uint8: the camera images after each action from each pose (STOP's:
+    the pose's own), rendered by the simulator."""
+    actions = jnp.arange(len(world.action_names))
+
+    def one(p):
+        goal = Goal(scene=jnp.int32(scene), index=jnp.int32(0), yaw=jnp.float32(0.0))
+        state = world.reset_to(Start(pose=p, goal=goal), params)
+
+        def after(a):
+            nxt = world.physics_step(None, state, a, params)
+            return world.render_pose(nxt.data.qpos, nxt.scene, params)
+
+        return jax.vmap(after)(actions)
+
+    render = jax.jit(jax.vmap(one))
+    out = []
+    for start in range(0, len(pose), batch):
+        chunk = np.asarray(pose[start : start + batch], np.float32)
+        pad = batch - len(chunk)
+        views = render(jnp.asarray(np.pad(chunk, ((0, pad), (0, 0)), mode="edge")))
+        out.append(np.asarray(views)[: len(chunk)])
+    return np.concatenate(out)
+
+
+def successor_dynamics(model, world, params, dataset, names, exp, key, checkpoint_dir, per_scene):
+    """f refitted (fresh, f's own schedule and batch) to every move's rendered successor of
+    ``per_scene`` random samples a scene: edges x -> h(o_a) for FORWARD and both rotations
+    from each sample's pose, instead of the recorded transitions alone. Returns f's params."""
+    backbone, _, dynamics, _ = model.networks()
+    cfg = model.config
+    moves = np.arange(1, len(world.action_names))  # every action but STOP
+    src, act, dst = [], [], []
+    for w in range(len(names)):
+        rng = np.random.default_rng([exp.seed, w, 6])
+        sel = np.flatnonzero(dataset.world == w)
+        sel = np.sort(rng.choice(sel, min(per_scene, sel.size), replace=False))
+        views = successor_views(world, params, dataset.pose[sel], w)  # (N, A, K, H, W, 3)
+        x = pipeline.encode(backbone, model.backbone, dataset.obs[sel], cfg.encode_batch)
+        for a in moves:
+            src.append(x)
+            act.append(np.full(len(sel), a, np.int32))
+            dst.append(pipeline.encode(backbone, model.backbone, views[:, a], cfg.encode_batch))
+    edges = train.EdgeData(
+        jnp.asarray(np.concatenate(src)),
+        jnp.asarray(np.concatenate(act)),
+        jnp.asarray(np.concatenate(dst)),
+    )
+    inputs = pipeline.inputs_fingerprint(
+        model.backbone,
+        per_scene=per_scene,
+        batch=cfg.dynamics_batch_size,
+        shift_noise=cfg.dynamics_shift_noise,
+    )
+    pipeline.check_stage_inputs(Path(checkpoint_dir), inputs)
+    opt = cfg.optim.make(cfg.dynamics_fit.num_steps)
+    step = train.make_dynamics_step(
+        dynamics, cfg.dynamics_batch_size, opt, cfg.dynamics_shift_noise
+    )
+    result = train.fit(
+        "dynamics_successors",
+        train.init_params_state(dynamics, opt, key),
+        step,
+        edges,
+        key,
+        cfg.dynamics_fit,
+        checkpoint_dir=str(checkpoint_dir),
+    )
+    return result.state.params
+
+
 def lookup_rows(
     method, model, tables, world, params, names, exp, key, rendered: bool = False
 ) -> list[dict]:
@@ -286,6 +361,7 @@ def oracle_run(
     out: Path,
     episodes: int | None = None,
     methods: tuple[str, ...] = METHODS,
+    successor_samples: int = SUCCESSOR_SAMPLES,
 ) -> dict:
     """One seed (``exp.seed``) of a trained run in ``out`` (its ``seed_S`` folder): the rows of
     ``methods`` (of METHODS) per (scene, bin) and per-scene columns of the oracle graph's p+."""
@@ -328,10 +404,28 @@ def oracle_run(
     if episodes is not None:
         exp = dataclasses.replace(exp, episodes=episodes)
 
+    successor_model = {}
+
     def agent_rows(method):
         if method in ("o4a", "o4a_oracle_graph"):
             m = model if method == "o4a" else oracle_model
             rows = evaluate_method("o4a", m, world, params, names, exp, k_eval)
+            return [dict(r, method=method) for r in rows]
+        if method == "o4a_successor_f":
+            k_dyn = jax.random.split(k_train, 4)[1]  # the run's own f key (pipeline.run's split)
+            f_params = successor_dynamics(
+                model,
+                world,
+                params,
+                dataset,
+                names,
+                exp,
+                k_dyn,
+                checkpoints / "dynamics_successors",
+                successor_samples,
+            )
+            successor_model["f"] = dataclasses.replace(model, dynamics=f_params)
+            rows = evaluate_method("o4a", successor_model["f"], world, params, names, exp, k_eval)
             return [dict(r, method=method) for r in rows]
         if method == "o4a_rendered_next":
             agent = RenderedO4A(model.agent(stop_action=STOP))
@@ -353,7 +447,7 @@ def oracle_run(
         t0 = time.perf_counter()
         rows += agent_rows(method)
         timings[f"eval_{method}_s"] = time.perf_counter() - t0
-    _, _, _, regressor = model.networks()
+    _, _, dynamics, regressor = model.networks()
     p_plus = jax.jit(jax.vmap(regressor.apply, in_axes=(None, 0, None)))
     scene_rows = []
     for w, scene in enumerate(scenes):
@@ -377,6 +471,16 @@ def oracle_run(
         rng = np.random.default_rng([exp.seed, w, 3])
         row.update(probe.probe_fit(scene_p_plus, g, traj, rng))
         row.update(probe.probe_geodesic(scene_p_plus, g.codes, pose, traj, scene, rng))
+        for tag, m in (("", model), ("successor_", successor_model.get("f"))):
+            if m is None:
+                continue
+            f_batch = jax.jit(jax.vmap(dynamics.apply, in_axes=(None, 0, 0)))
+
+            def f(x, a, variables={"params": m.dynamics}, f_batch=f_batch):  # noqa: B006
+                return f_batch(variables, jnp.asarray(x), jnp.asarray(a))
+
+            fit = probe.probe_dynamics(f, g.codes, dataset.action[sel], traj)
+            row.update({f"{tag}{k}": v for k, v in fit.items()})
         scene_rows.append(row)
     return {"rows": rows, "scenes": scene_rows, "timings_s": timings}
 
@@ -459,7 +563,9 @@ def main(argv: list[str] | None = None) -> int:
         "`o4a_lookup_oracle_graph`: p+ replaced by a table of d_G between the nearest vertices "
         f"(in d_h, up to {LOOKUP_VERTICES:,} of them) of the learned / the oracle graph; "
         "`..._rendered_next`: f replaced by h of the views the simulator renders after each "
-        "action (a perfect forward model); `geodesic_descent` (`_repulsors`): no network, greedy "
+        "action (a perfect forward model); `o4a_successor_f`: f refitted to every move's rendered "
+        f"successor of {SUCCESSOR_SAMPLES:,} samples a scene; `geodesic_descent` (`_repulsors`): "
+        "no network, greedy "
         "descent of the true geodesic distance after each action, oracle STOP (with repulsors "
         f"of the visited positions, m_r {DESCENT_REPULSOR_M} m). Same h, f, episodes and keys."
         "\n\n" + oracle_table(rows, bins) + "\n" + scene_table(scene_rows)

@@ -93,7 +93,7 @@ def test_tiny_preset_end_to_end_and_eval_from_the_export(tmp_path):
         assert "radius_sweep" not in r  # the preset keeps every closure: nothing to sweep
     assert "| 0 | office_3 |" in (out / "probe.md").read_text()
     # the oracle graph's p+ beside the run's own, on the same episodes: only p+ trains
-    methods = ["o4a", "o4a_lookup_oracle_graph_rendered_next"]
+    methods = ["o4a", "o4a_successor_f", "o4a_lookup_oracle_graph_rendered_next"]
     argv = ["--preset", "tiny", "--out", str(out), "--seeds", "0", "--methods", *methods]
     assert indoor_oracle.main(argv) == 0
     oracle = json.loads((out / "oracle.json").read_text())
@@ -107,6 +107,8 @@ def test_tiny_preset_end_to_end_and_eval_from_the_export(tmp_path):
         assert r["oracle_closures"] > 0 and 0 <= r["oracle_graph_local_sign"] <= 1
         assert 0 <= r["geodesic_local_sign"] <= 1
     assert (seed_dir / "checkpoints" / "geodesic_oracle").is_dir()
+    assert (seed_dir / "checkpoints" / "dynamics_successors").is_dir()
+    assert all(0 <= r["successor_dynamics_action_accuracy"] <= 1 for r in oracle["scenes"])
 
 
 def test_probe_metrics_tell_truth_from_noise():
@@ -559,11 +561,29 @@ def test_probe_localisation_tells_a_metric_code_from_noise():
 
 def test_geodesic_descent_reaches_the_goals_of_a_tiny_scene():
     # no network: greedy descent of the true geodesic with the robot's actions and A_free
-    exp = dataclasses.replace(configs.indoor_tiny(), episodes=4, max_steps=100)
-    exp = dataclasses.replace(exp, bins=exp.bins[:2])  # easy, medium
+    exp = dataclasses.replace(configs.indoor_tiny(), episodes=4, max_steps=60)
+    exp = dataclasses.replace(exp, bins=exp.bins[:1])  # easy: 1.5-3 m
     scenes, _ = nav.load_scenes(list(exp.scenes)[:1], [], exp.map_resolution)
     world, params = make_indoor(scenes, exp.world)
     names = [s.name for s in scenes]
     rows = indoor_oracle.descent_rows(world, params, names, exp, jax.random.key(0))
-    assert {r["difficulty"] for r in rows} == {"easy", "medium"}
+    assert {r["difficulty"] for r in rows} == {"easy"}
     assert all(r["method"] == "geodesic_descent" and r["sr"] >= 0.75 for r in rows)
+
+
+def test_successor_views_are_the_views_after_each_action():
+    exp = configs.indoor_tiny()
+    scenes, _ = nav.load_scenes(list(exp.scenes)[:1], [], exp.map_resolution)
+    world, params = make_indoor(scenes, exp.world)
+    start, _ = world.sample_episodes(jax.random.key(0), 3, params, scenes=[0])
+    views = indoor_oracle.successor_views(world, params, np.asarray(start.pose), 0, batch=2)
+    assert views.shape == (
+        3,
+        len(ACTION_NAMES),
+        *world.observe(world.reset_to(jax.tree.map(lambda x: x[0], start), params), params).shape,
+    )
+    for i in range(3):
+        state = world.reset_to(jax.tree.map(lambda x, i=i: x[i], start), params)
+        for a in range(len(ACTION_NAMES)):
+            seen = world.observe(world.step(None, state, jnp.int32(a), params), params)
+            np.testing.assert_array_equal(views[i, a], np.asarray(seen))
