@@ -577,13 +577,13 @@ def test_successor_views_are_the_views_after_each_action():
     world, params = make_indoor(scenes, exp.world)
     start, _ = world.sample_episodes(jax.random.key(0), 3, params, scenes=[0])
     views = indoor_oracle.successor_views(world, params, np.asarray(start.pose), 0, batch=2)
-    assert views.shape == (
-        3,
-        len(ACTION_NAMES),
-        *world.observe(world.reset_to(jax.tree.map(lambda x: x[0], start), params), params).shape,
-    )
-    for i in range(3):
-        state = world.reset_to(jax.tree.map(lambda x, i=i: x[i], start), params)
-        for a in range(len(ACTION_NAMES)):
-            seen = world.observe(world.step(None, state, jnp.int32(a), params), params)
-            np.testing.assert_array_equal(views[i, a], np.asarray(seen))
+
+    @jax.jit
+    def after(start, a):  # the evaluator's way: reset, step, observe
+        state = world.reset_to(start, params)
+        return world.observe(world.step(None, state, a, params), params)
+
+    actions = jnp.arange(len(ACTION_NAMES))
+    seen = jax.vmap(lambda s: jax.vmap(lambda a: after(s, a))(actions))(start)
+    assert views.shape == seen.shape and views.shape[:2] == (3, len(ACTION_NAMES))
+    np.testing.assert_array_equal(views, np.asarray(seen))
