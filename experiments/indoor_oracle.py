@@ -124,12 +124,19 @@ class GeodesicLookahead:
     def goal_observation(self, goal, params):
         return jnp.zeros((len(self.world.action_names), 3), jnp.float32)
 
-    def observe(self, s: _WithGoal, params):
+    def after_each_action(self, s: _WithGoal, params, read):
+        """(A, ...) ``read(next state)`` for every action from ``s`` (STOP: ``s`` itself)."""
+
         def after(a):
-            nxt = self.world.physics_step(None, s.env, a, params)
-            return jnp.r_[self.world.geodesic(nxt, s.goal, params), nxt.data.qpos[:2]]
+            return read(self.world.physics_step(None, s.env, a, params))
 
         return jax.vmap(after)(jnp.arange(len(self.world.action_names)))
+
+    def observe(self, s: _WithGoal, params):
+        def read(nxt):
+            return jnp.r_[self.world.geodesic(nxt, s.goal, params), nxt.data.qpos[:2]]
+
+        return self.after_each_action(s, params, read)
 
     def free_actions(self, s, params):
         return self.world.free_actions(s.env, params)
@@ -160,11 +167,10 @@ class RenderedLookahead(GeodesicLookahead):
         return self.world.goal_observation(goal, params)
 
     def observe(self, s: _WithGoal, params):
-        def after(a):
-            nxt = self.world.physics_step(None, s.env, a, params)
+        def read(nxt):
             return self.world.render_pose(nxt.data.qpos, nxt.scene, params)
 
-        return jax.vmap(after)(jnp.arange(len(self.world.action_names)))
+        return self.after_each_action(s, params, read)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -181,28 +187,8 @@ class RenderedO4A:
         a = self.agent
         codes = a.backbone.apply(params.backbone, obs)  # (A, n): one image set per action
         x = codes[a.stop_action]
-        state = state.replace(buffer=pot.push(state.buffer, x), x_last=x)
-
-        def p_plus(x_s, x_t):
-            return a.geodesic.apply({"params": params.geodesic}, x_s, x_t)
-
-        cfg = a.config
-        p = jax.vmap(
-            lambda x_next: pot.potential(
-                p_plus,
-                x_next,
-                state.x_goal,
-                state.buffer,
-                cfg.repulsor_radius,
-                cfg.use_attractor,
-                cfg.use_repulsors,
-            )
-        )(codes)
-        moves = jnp.arange(a.num_actions) != a.stop_action
-        p = p + jnp.where(free_actions, 0.0, cfg.blocked_penalty)
-        p = jnp.where(moves, p, jnp.inf)
-        at_goal = jnp.linalg.norm(x - state.x_goal) < cfg.stop_threshold
-        return jnp.where(at_goal, jnp.int32(a.stop_action), jnp.argmin(p).astype(jnp.int32)), state
+        state = a.visit(state, x)
+        return a.choose(state, x, a.potentials(params, state, codes), free_actions), state
 
 
 @dataclasses.dataclass(frozen=True)
@@ -449,6 +435,11 @@ def oracle_run(
         timings[f"eval_{method}_s"] = time.perf_counter() - t0
     _, _, dynamics, regressor = model.networks()
     p_plus = jax.jit(jax.vmap(regressor.apply, in_axes=(None, 0, None)))
+    dynamics_fns = {
+        tag: probe.dynamics_fn(dynamics, m.dynamics)
+        for tag, m in (("", model), ("successor_", successor_model.get("f")))
+        if m is not None
+    }
     scene_rows = []
     for w, scene in enumerate(scenes):
         name = scene.plan.name
@@ -471,14 +462,7 @@ def oracle_run(
         rng = np.random.default_rng([exp.seed, w, 3])
         row.update(probe.probe_fit(scene_p_plus, g, traj, rng))
         row.update(probe.probe_geodesic(scene_p_plus, g.codes, pose, traj, scene, rng))
-        for tag, m in (("", model), ("successor_", successor_model.get("f"))):
-            if m is None:
-                continue
-            f_batch = jax.jit(jax.vmap(dynamics.apply, in_axes=(None, 0, 0)))
-
-            def f(x, a, variables={"params": m.dynamics}, f_batch=f_batch):  # noqa: B006
-                return f_batch(variables, jnp.asarray(x), jnp.asarray(a))
-
+        for tag, f in dynamics_fns.items():
             fit = probe.probe_dynamics(f, g.codes, dataset.action[sel], traj)
             row.update({f"{tag}{k}": v for k, v in fit.items()})
         scene_rows.append(row)

@@ -332,6 +332,18 @@ def probe_dynamics(f, codes, action, traj, moves=(1, 2, 3)) -> dict:
     }
 
 
+def dynamics_fn(dynamics, params):
+    """``f(codes (N, n), actions (N,)) -> (N, n)`` of forward-dynamics network ``dynamics`` with
+    ``params``, vmapped and jitted: :func:`probe_dynamics`'s argument."""
+    f_batch = jax.jit(jax.vmap(dynamics.apply, in_axes=(None, 0, 0)))
+    variables = {"params": params}
+
+    def f(x, a):
+        return f_batch(variables, jnp.asarray(x), jnp.asarray(a))
+
+    return f
+
+
 def probe_model(model, dataset, scenes: list[Scene], seed: int, pairs: int = 100_000) -> list:
     """One row per scene: :func:`probe_codes`, :func:`probe_graph`, :func:`probe_dynamics` and
     :func:`probe_geodesic` of a trained ``pipeline.O4AModel`` on its own exploration
@@ -339,11 +351,7 @@ def probe_model(model, dataset, scenes: list[Scene], seed: int, pairs: int = 100
     backbone, _, dynamics, geodesic = model.networks()
     codes_all = pipeline.encode(backbone, model.backbone, dataset.obs, model.config.encode_batch)
     p_plus = jax.jit(jax.vmap(geodesic.apply, in_axes=(None, 0, None)))
-    f_batch = jax.jit(jax.vmap(dynamics.apply, in_axes=(None, 0, 0)))
-
-    def f(x, a):
-        return f_batch({"params": model.dynamics}, jnp.asarray(x), jnp.asarray(a))
-
+    f = dynamics_fn(dynamics, model.dynamics)
     rows = []
     for w, scene in enumerate(scenes):
         name = scene.plan.name

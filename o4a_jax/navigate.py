@@ -93,18 +93,17 @@ class O4AAgent:
             x_last=x_goal,
         )
 
-    def candidate_potentials(self, params: O4AParams, state: O4AState, x: jax.Array):
-        """(A,) P(f(x, a), x_goal, B) for every action a (STOP's entry is meaningless)."""
+    def potentials(self, params: O4AParams, state: O4AState, x_next: jax.Array) -> jax.Array:
+        """(A,) P(x_next[a], x_goal, B) of one candidate code per action (A, n)."""
         cfg = self.config
 
         def p_plus(x_s, x_t):
             return self.geodesic.apply({"params": params.geodesic}, x_s, x_t)
 
-        def one(a):
-            x_next = self.dynamics.apply({"params": params.dynamics}, x, a)
+        def one(x_a):
             return pot.potential(
                 p_plus,
-                x_next,
+                x_a,
                 state.x_goal,
                 state.buffer,
                 cfg.repulsor_radius,
@@ -112,19 +111,35 @@ class O4AAgent:
                 cfg.use_repulsors,
             )
 
-        return jax.vmap(one)(jnp.arange(self.num_actions))
+        return jax.vmap(one)(x_next)
 
-    def act(self, params: O4AParams, state: O4AState, obs: jax.Array, free_actions: jax.Array):
-        x = self.encode(params, obs)
-        buffer = pot.push(state.buffer, x)
-        state = state.replace(buffer=buffer, x_last=x)
-        p = self.candidate_potentials(params, state, x)
+    def candidate_potentials(self, params: O4AParams, state: O4AState, x: jax.Array):
+        """(A,) P(f(x, a), x_goal, B) for every action a (STOP's entry is meaningless)."""
+        x_next = jax.vmap(lambda a: self.dynamics.apply({"params": params.dynamics}, x, a))(
+            jnp.arange(self.num_actions)
+        )
+        return self.potentials(params, state, x_next)
+
+    def visit(self, state: O4AState, x: jax.Array) -> O4AState:
+        """The state once code ``x`` is observed: x joins the visited buffer B."""
+        return state.replace(buffer=pot.push(state.buffer, x), x_last=x)
+
+    def choose(self, state: O4AState, x: jax.Array, p: jax.Array, free_actions: jax.Array):
+        """Algorithm 1's choice at code ``x`` from the actions' potentials ``p`` (A,): STOP
+        once d_h(x, x_goal) is below the threshold, else the move of least P, actions
+        outside A_free penalised."""
         moves = jnp.arange(self.num_actions) != self.stop_action
         p = p + jnp.where(free_actions, 0.0, self.config.blocked_penalty)
         p = jnp.where(moves, p, jnp.inf)
         best = jnp.argmin(p).astype(jnp.int32)
         at_goal = local_distance(x, state.x_goal) < self.config.stop_threshold
-        return jnp.where(at_goal, jnp.int32(self.stop_action), best), state
+        return jnp.where(at_goal, jnp.int32(self.stop_action), best)
+
+    def act(self, params: O4AParams, state: O4AState, obs: jax.Array, free_actions: jax.Array):
+        x = self.encode(params, obs)
+        state = self.visit(state, x)
+        p = self.candidate_potentials(params, state, x)
+        return self.choose(state, x, p, free_actions), state
 
 
 @struct.dataclass
