@@ -12,10 +12,13 @@ Two rows replace p+ by a table (``LookupGeodesic``): d_G between the graph verti
 potential a perfect regressor of a perfect graph gives wherever h's codes localise. Two more
 need no network: greedy descent of the simulator's true geodesic distance after each action
 (``GeodesicLookahead``, oracle STOP), without and with repulsors of the visited positions: the
-bound on Algorithm 1 itself with these actions and A_free. And two rows replace f by h of the
-views the simulator renders after each action (``RenderedLookahead``: a perfect forward model),
-and one keeps O4A whole but refits f to every move's rendered successor of the exploration
-samples (``o4a_successor_f``: what the simulator could teach f beyond the recorded moves).
+bound on Algorithm 1 itself with these actions and A_free. ``pose_graph_descent`` descends the
+oracle table localised by the simulator's poses (``PoseLookahead``, oracle STOP): whether a d_G
+of this much data can be descended at all, with h's localisation left out. And two rows
+replace f by h of the views the simulator renders after each action (``RenderedLookahead``: a
+perfect forward model), and one keeps O4A whole but refits f to every move's rendered
+successor of the exploration samples (``o4a_successor_f``: what the simulator could teach f
+beyond the recorded moves).
 
 If O4A on the oracle graph navigates, the learned graph is the link to mend; if only the oracle
 table does, p+'s fit is; if neither does, h's codes, f or Algorithm 1 are, whatever f-dagger
@@ -63,10 +66,14 @@ METHODS = (
     "o4a_lookup_oracle_graph_rendered_next",
     "geodesic_descent",
     "geodesic_descent_repulsors",
+    "pose_graph_descent",
 )
 DESCENT_REPULSOR_M = 0.5  # m_r in metres for geodesic_descent_repulsors (about 2 actions)
 SUCCESSOR_SAMPLES = 4096  # samples a scene whose every move is rendered for o4a_successor_f
 LOOKUP_VERTICES = 6144  # vertices of a lookup table (V x V float32: 151 MB at this size)
+# pose_graph_descent's pose features (x, y, s cos theta, s sin theta): s makes ORACLE_DEG of
+# heading as far as ORACLE_M of position, the oracle graph's own tolerances.
+POSE_HEADING_M = probe.ORACLE_M / np.radians(probe.ORACLE_DEG)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -189,6 +196,32 @@ class RenderedO4A:
         x = codes[a.stop_action]
         state = a.visit(state, x)
         return a.choose(state, x, a.potentials(params, state, codes), free_actions), state
+
+
+@dataclasses.dataclass(frozen=True)
+class PoseFeatures:
+    """A stand-in for h that reads the simulator's pose: (..., 3) (x, y, theta) -> (..., 4)
+    (x, y, s cos theta, s sin theta), with s = ``POSE_HEADING_M``. It has h's interface
+    (``apply(variables, obs)``), so ``RenderedO4A`` on :class:`PoseLookahead` runs Algorithm 1
+    on a perfectly localised robot."""
+
+    def apply(self, variables, pose: jax.Array) -> jax.Array:
+        del variables
+        theta = pose[..., 2:3]
+        s = POSE_HEADING_M
+        return jnp.concatenate([pose[..., :2], s * jnp.cos(theta), s * jnp.sin(theta)], -1)
+
+
+@dataclasses.dataclass(frozen=True)
+class PoseLookahead(GeodesicLookahead):
+    """An indoor world whose observation is the pose after each action (STOP's: the current
+    one) and whose goal observation is the goal's pose: what :class:`PoseFeatures` reads."""
+
+    def goal_observation(self, goal, params):
+        return self.world.goal_pose(goal, params)
+
+    def observe(self, s: _WithGoal, params):
+        return self.after_each_action(s, params, lambda nxt: nxt.data.qpos[:3])
 
 
 @dataclasses.dataclass(frozen=True)
@@ -325,6 +358,39 @@ def lookup_rows(
     return bin_rows(method, evaluate, params_for, world, params, names, exp, key)
 
 
+def pose_graph_rows(graphs, dataset, world, params, names, exp, key) -> list[dict]:
+    """Rows of ``pose_graph_descent``: Algorithm 1 (repulsors of ``DESCENT_REPULSOR_M`` in pose
+    space, A_free, STOP left to the oracle) on the d_G table of ``graphs`` (scene -> the oracle
+    graph over that scene's samples of ``dataset``; ``lookup_params``, the same vertices as the
+    ``o4a_lookup_oracle_graph`` rows), localised by the true pose after each action instead of
+    h's codes of f's guesses. Whether a potential fitted to a graph of this much data can be
+    descended greedily at all, whatever h, f and p+ are. No network."""
+    poses = PoseFeatures()
+    tables = {}
+    for w, name in enumerate(names):
+        sel = np.flatnonzero(dataset.world == w)
+        codes = np.asarray(poses.apply(None, dataset.pose[sel]))
+        g = dataclasses.replace(graphs[name], codes=codes)
+        tables[name] = lookup_params(g, np.random.default_rng([exp.seed, w, 5]))
+    agent = navigate.O4AAgent(
+        backbone=poses,
+        dynamics=None,  # RenderedO4A reads the next poses, not f's guesses
+        geodesic=LookupGeodesic(),
+        config=dataclasses.replace(exp.o4a.navigation, repulsor_radius=DESCENT_REPULSOR_M),
+        num_actions=len(world.action_names),
+        code_dim=4,
+        stop_action=STOP,
+    )
+    evaluate = navigate.make_evaluate(
+        PoseLookahead(world), RenderedO4A(agent), exp.max_steps, oracle_stop=True
+    )
+
+    def params_for(name):
+        return navigate.O4AParams(backbone={}, dynamics={}, geodesic=tables[name])
+
+    return bin_rows("pose_graph_descent", evaluate, params_for, world, params, names, exp, key)
+
+
 def oracle_graphs(
     model: pipeline.O4AModel, dataset: data_lib.Dataset, names: list[str]
 ) -> dict[str, graph_lib.Graph]:
@@ -425,6 +491,8 @@ def oracle_run(
             }
             render = method.endswith("rendered_next")
             return lookup_rows(method, model, tables, world, params, names, exp, k_eval, render)
+        if method == "pose_graph_descent":
+            return pose_graph_rows(graphs, dataset, world, params, names, exp, k_eval)
         radius = DESCENT_REPULSOR_M if method == "geodesic_descent_repulsors" else None
         return descent_rows(world, params, names, exp, k_eval, radius)
 
@@ -551,7 +619,9 @@ def main(argv: list[str] | None = None) -> int:
         f"successor of {SUCCESSOR_SAMPLES:,} samples a scene; `geodesic_descent` (`_repulsors`): "
         "no network, greedy "
         "descent of the true geodesic distance after each action, oracle STOP (with repulsors "
-        f"of the visited positions, m_r {DESCENT_REPULSOR_M} m). Same h, f, episodes and keys."
+        f"of the visited positions, m_r {DESCENT_REPULSOR_M} m); `pose_graph_descent`: no "
+        "network, Algorithm 1 on the oracle graph's d_G table localised by the true pose after "
+        "each action (repulsors in pose space, oracle STOP). Same h, f, episodes and keys."
         "\n\n" + oracle_table(rows, bins) + "\n" + scene_table(scene_rows)
     )
     write_text_atomic(args.out / "oracle.md", text)

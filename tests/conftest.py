@@ -1,8 +1,14 @@
-"""Test setup: 8 fake CPU devices (so sharding code runs), rank promotion is an error."""
+"""Test setup: 8 fake CPU devices (so sharding code runs), rank promotion is an error, and
+XLA's CPU backend at optimisation level 0: the tests' shapes are tiny, so compiling dominates
+their time, and the level-0 backend compiles about 20% faster (tests/test_indoor_env.py: 64 s
+against 51 s on the 2-core AMD EPYC). Fusion and every other HLO pass still run; only the
+LLVM code generation is unoptimised. A user's own XLA_FLAGS replace all of it."""
 
 import os
 
-os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=8")
+os.environ.setdefault(
+    "XLA_FLAGS", "--xla_force_host_platform_device_count=8 --xla_backend_optimization_level=0"
+)
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 
 from pathlib import Path  # noqa: E402

@@ -20,7 +20,7 @@ from o4a_jax import graph as graph_lib
 from o4a_jax import pipeline, train
 from o4a_jax.augment import AugmentConfig
 from o4a_jax.nets import HeadsConfig, ResNetConfig, make_backbone, make_locomotion_head
-from sims.indoor import ACTION_NAMES, load_scene, make_indoor
+from sims.indoor import ACTION_NAMES, STOP, load_scene, make_indoor
 from sims.maze import env as maze_env
 from sims.maze import explore as maze_explore
 from sims.maze import layout
@@ -478,10 +478,8 @@ def test_oracle_density_rows_on_the_tiny_preset(tmp_path):
     from experiments import indoor_density
 
     out = tmp_path / "density"
-    assert (
-        indoor_density.main(["--preset", "tiny", "--trajectories", "2", "4", "--out", str(out)])
-        == 0
-    )
+    argv = ["--preset", "tiny", "--trajectories", "2", "4", "--out", str(out)]
+    assert indoor_density.main(argv) == 0
     rows = json.loads(out.with_suffix(".json").read_text())["rows"]
     assert [(r["trajectories"], r["scene"]) for r in rows] == [
         (n, s) for n in (2, 4) for s in configs.indoor_tiny().scenes
@@ -489,6 +487,23 @@ def test_oracle_density_rows_on_the_tiny_preset(tmp_path):
     # twice the trajectories, twice the samples of each scene (12 steps each)
     assert [r["samples"] for r in rows] == [12, 12, 24, 24]
     assert "| 4 | apartment_3 | 24 |" in out.with_suffix(".md").read_text()
+    assert json.loads(out.with_suffix(".json").read_text())["descent_rows"] == []
+    # --descent: pose_graph_descent on each count's oracle table, every scene and bin
+    assert (
+        indoor_density.main(
+            ["--preset", "tiny", "--trajectories", "4", "--descent", "--out", str(out)]
+        )
+        == 0
+    )
+    exp = configs.indoor_tiny()
+    bins = [b for b, _, _ in exp.bins]
+    descent = json.loads(out.with_suffix(".json").read_text())["descent_rows"]
+    assert sorted((r["trajectories"], r["scene"], r["difficulty"]) for r in descent) == sorted(
+        (4, s, b) for s in exp.scenes for b in bins
+    )
+    assert all(r["method"] == "pose_graph_descent" for r in descent)
+    assert all(r["episodes"] == exp.episodes and 0 <= r["sr"] <= r["ssr"] <= 1 for r in descent)
+    assert "| 4 | " in out.with_suffix(".md").read_text().split("oracle STOP")[-1]
     with pytest.raises(ValueError, match="empty"):
         indoor_density.main(["--preset", "tiny", "--trajectories", "1", "--out", str(out)])
 
@@ -569,6 +584,39 @@ def test_geodesic_descent_reaches_the_goals_of_a_tiny_scene():
     rows = indoor_oracle.descent_rows(world, params, names, exp, jax.random.key(0))
     assert {r["difficulty"] for r in rows} == {"easy"}
     assert all(r["method"] == "geodesic_descent" and r["sr"] >= 0.75 for r in rows)
+
+
+def test_pose_graph_descent_localises_by_the_poses_after_each_action():
+    exp = configs.indoor_tiny()
+    scenes, _ = nav.load_scenes(list(exp.scenes)[:1], [], exp.map_resolution)
+    world, params = make_indoor(scenes, exp.world)
+    look = indoor_oracle.PoseLookahead(world)
+    start, _ = world.sample_episodes(jax.random.key(0), 1, params, scenes=[0])
+    start = jax.tree.map(lambda v: v[0], start)
+
+    @jax.jit
+    def seen_and_stepped(start):
+        state = look.reset_to(start, params)
+        stepped = jax.vmap(lambda a: world.step(None, state.env, a, params).data.qpos[:3])
+        actions = jnp.arange(len(ACTION_NAMES))
+        return (
+            look.observe(state, params),
+            stepped(actions),
+            look.goal_observation(start.goal, params),
+        )
+
+    seen, stepped, goal = seen_and_stepped(start)  # (A, 3): the pose after each action
+    np.testing.assert_allclose(seen, stepped, atol=1e-5)
+    np.testing.assert_allclose(seen[STOP], start.pose, atol=1e-5)  # STOP stays
+    np.testing.assert_allclose(goal, world.goal_pose(start.goal, params), atol=1e-6)
+    # the features make the oracle graph's tolerances (0.2 m, 10 degrees) equally far
+    feats = indoor_oracle.PoseFeatures()
+    x = feats.apply(None, jnp.array([[1.0, 2.0, 0.3], [1.2, 2.0, 0.3]]))
+    turned = feats.apply(None, jnp.array([1.0, 2.0, 0.3 + np.radians(10.0)]))
+    np.testing.assert_allclose(x[0, :2], [1.0, 2.0])
+    np.testing.assert_allclose(
+        jnp.linalg.norm(turned - x[0]), jnp.linalg.norm(x[1] - x[0]), rtol=2e-3
+    )
 
 
 def test_successor_views_are_the_views_after_each_action():
