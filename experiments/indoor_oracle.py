@@ -358,6 +358,25 @@ def lookup_rows(
     return bin_rows(method, evaluate, params_for, world, params, names, exp, key)
 
 
+def pose_graph_agent(exp: configs.IndoorNavExperiment, world) -> RenderedO4A:
+    """Algorithm 1 over :class:`PoseFeatures` and a ``LookupGeodesic`` table: the run's
+    navigation settings with repulsors of ``DESCENT_REPULSOR_M`` and no STOP of its own (the
+    threshold 0 is never undercut), so that only the oracle ends an episode at the goal."""
+    nav = dataclasses.replace(
+        exp.o4a.navigation, repulsor_radius=DESCENT_REPULSOR_M, stop_threshold=0.0
+    )
+    agent = navigate.O4AAgent(
+        backbone=PoseFeatures(),
+        dynamics=None,  # RenderedO4A reads the next poses, not f's guesses
+        geodesic=LookupGeodesic(),
+        config=nav,
+        num_actions=len(world.action_names),
+        code_dim=4,
+        stop_action=STOP,
+    )
+    return RenderedO4A(agent)
+
+
 def pose_graph_rows(graphs, dataset, world, params, names, exp, key) -> list[dict]:
     """Rows of ``pose_graph_descent``: Algorithm 1 (repulsors of ``DESCENT_REPULSOR_M`` in pose
     space, A_free, STOP left to the oracle) on the d_G table of ``graphs`` (scene -> the oracle
@@ -372,17 +391,8 @@ def pose_graph_rows(graphs, dataset, world, params, names, exp, key) -> list[dic
         codes = np.asarray(poses.apply(None, dataset.pose[sel]))
         g = dataclasses.replace(graphs[name], codes=codes)
         tables[name] = lookup_params(g, np.random.default_rng([exp.seed, w, 5]))
-    agent = navigate.O4AAgent(
-        backbone=poses,
-        dynamics=None,  # RenderedO4A reads the next poses, not f's guesses
-        geodesic=LookupGeodesic(),
-        config=dataclasses.replace(exp.o4a.navigation, repulsor_radius=DESCENT_REPULSOR_M),
-        num_actions=len(world.action_names),
-        code_dim=4,
-        stop_action=STOP,
-    )
     evaluate = navigate.make_evaluate(
-        PoseLookahead(world), RenderedO4A(agent), exp.max_steps, oracle_stop=True
+        PoseLookahead(world), pose_graph_agent(exp, world), exp.max_steps, oracle_stop=True
     )
 
     def params_for(name):

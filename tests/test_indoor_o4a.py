@@ -17,6 +17,7 @@ from experiments import baseline_methods, cli, configs, indoor_oracle
 from experiments import indoor_o4a as nav
 from experiments import indoor_probe as probe
 from o4a_jax import graph as graph_lib
+from o4a_jax import navigate as nav_lib
 from o4a_jax import pipeline, train
 from o4a_jax.augment import AugmentConfig
 from o4a_jax.nets import HeadsConfig, ResNetConfig, make_backbone, make_locomotion_head
@@ -617,6 +618,17 @@ def test_pose_graph_descent_localises_by_the_poses_after_each_action():
     np.testing.assert_allclose(
         jnp.linalg.norm(turned - x[0]), jnp.linalg.norm(x[1] - x[0]), rtol=2e-3
     )
+    # the agent never stops by itself, whatever the run's threshold: the oracle STOPs
+    loose = dataclasses.replace(exp.o4a.navigation, stop_threshold=100.0)
+    agent = indoor_oracle.pose_graph_agent(
+        dataclasses.replace(exp, o4a=dataclasses.replace(exp.o4a, navigation=loose)), world
+    )
+    poses = jnp.array([[1.0, 2.0, 0.3], [1.3, 2.0, 0.3], [1.0, 2.3, 0.3], [1.0, 2.0, 0.6]])
+    table = {"codes": feats.apply(None, poses), "table": jnp.arange(16.0).reshape(4, 4)}
+    params = nav_lib.O4AParams(backbone={}, dynamics={}, geodesic=table)
+    state = agent.init(params, poses[0], None)  # the goal is where the robot stands
+    action, _ = agent.act(params, state, poses, jnp.ones(4, bool))  # poses after each action
+    assert int(action) != STOP  # at the goal pose itself
 
 
 def test_successor_views_are_the_views_after_each_action():

@@ -7,6 +7,8 @@
 # pose_graph_descent: the oracle graph's d_G table localised by the true poses (no network).
 # Each variant: train + eval (O4A, Random), the probe, the oracle rows (o4a, o4a_rendered_next).
 # Results land in $OUT/<variant>.tar.gz (the device returns at most 8 files).
+# Environment: VARIANTS (default "A B"), PROBE (1: run the probe), ORACLE (the oracle rows),
+# LIMIT_A / LIMIT_B (seconds), TRAJ_A / TRAJ_B (trajectories), PRESET, S (the --set list).
 # Run from the repo root with .whl/ carried (experiments/prepare_gpu_wheels.sh builds it).
 set -u
 [ -d .whl ] && python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade \
@@ -27,13 +29,17 @@ variant() {  # name, seconds, extra --set
   timeout "$limit" bash -c "
     python3 -m experiments.cli indoor-nav --preset $PRESET --seeds 0 --out $d --stage all \
       --no-progress --set $S $* &&
-    python3 -m experiments.cli indoor-nav --preset $PRESET --seeds 0 --out $d --stage probe \
-      --no-progress --set $S $* &&
+    if [ ${PROBE:-1} = 1 ]; then python3 -m experiments.cli indoor-nav --preset $PRESET \
+      --seeds 0 --out $d --stage probe --no-progress --set $S $*; fi &&
     python3 -m experiments.indoor_oracle --preset $PRESET --out $d --seeds 0 \
-      --methods o4a o4a_rendered_next pose_graph_descent --set $S $*" > "$d/log.txt" 2>&1
+      --methods ${ORACLE:-o4a o4a_rendered_next pose_graph_descent} --set $S $*" > "$d/log.txt" 2>&1
   echo "$name rc=$? wall=$(( $(date +%s) - t0 ))s" | tee -a "$OUT/card.txt"
   tail -5 "$d/log.txt"
   find "$d" \( -name checkpoints -o -name .xla_cache \) -prune -o -type f -print | tar czf "$OUT/$name.tar.gz" -T -
 }
-variant A ${LIMIT_A:-250} explore.num_trajectories=${TRAJ_A:-48}
-variant B ${LIMIT_B:-290} explore.num_trajectories=${TRAJ_B:-120}
+for v in ${VARIANTS:-A B}; do
+  case $v in
+    A) variant A "${LIMIT_A:-250}" "explore.num_trajectories=${TRAJ_A:-48}" ;;
+    B) variant B "${LIMIT_B:-290}" "explore.num_trajectories=${TRAJ_B:-120}" ;;
+  esac
+done
