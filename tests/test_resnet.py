@@ -111,10 +111,10 @@ def test_im2col_convolutions_give_the_stock_values_and_gradients(input_grad):
         codes, stats = net.apply({**variables, "params": params}, obs, train=True)
         return jnp.sum(jnp.sin(codes)), stats
 
-    (l0, s0), g0 = jax.value_and_grad(functools.partial(loss, stock), has_aux=True)(
+    (l0, s0), g0 = jax.jit(jax.value_and_grad(functools.partial(loss, stock), has_aux=True))(
         variables["params"]
     )
-    (l1, s1), g1 = jax.value_and_grad(functools.partial(loss, ours), has_aux=True)(
+    (l1, s1), g1 = jax.jit(jax.value_and_grad(functools.partial(loss, ours), has_aux=True))(
         variables["params"]
     )
 
