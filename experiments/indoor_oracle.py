@@ -14,7 +14,9 @@ need no network: greedy descent of the simulator's true geodesic distance after 
 (``GeodesicLookahead``, oracle STOP), without and with repulsors of the visited positions: the
 bound on Algorithm 1 itself with these actions and A_free. ``pose_graph_descent`` descends the
 oracle table localised by the simulator's poses (``PoseLookahead``, oracle STOP): whether a d_G
-of this much data can be descended at all, with h's localisation left out. And two rows
+of this much data can be descended at all, with h's localisation left out;
+``pixel_graph_descent`` localises it by the raw images of the rendered next views instead
+(``PixelFeatures``): whether the views hold what h would need. And two rows
 replace f by h of the views the simulator renders after each action (``RenderedLookahead``: a
 perfect forward model), and one keeps O4A whole but refits f to every move's rendered
 successor of the exploration samples (``o4a_successor_f``: what the simulator could teach f
@@ -67,6 +69,7 @@ METHODS = (
     "geodesic_descent",
     "geodesic_descent_repulsors",
     "pose_graph_descent",
+    "pixel_graph_descent",
 )
 DESCENT_REPULSOR_M = 0.5  # m_r in metres for geodesic_descent_repulsors (about 2 actions)
 SUCCESSOR_SAMPLES = 4096  # samples a scene whose every move is rendered for o4a_successor_f
@@ -85,10 +88,15 @@ class LookupGeodesic:
     the vertex h's codes localise to, and what is left to fail is h's codes, f and the
     descent itself."""
 
+    by_matmul: bool = False  # |c|^2 - 2 c.x: no (V, n) difference per query (wide codes)
+
     def apply(self, variables, x_s: jax.Array, x_t: jax.Array) -> jax.Array:
         p = variables["params"]
 
         def nearest(x):
+            if self.by_matmul:
+                c = p["codes"]
+                return jnp.argmin(jnp.sum(jnp.square(c), axis=-1) - 2.0 * (c @ x))
             return jnp.argmin(jnp.sum(jnp.square(p["codes"] - x), axis=-1))
 
         return p["table"][nearest(x_s), nearest(x_t)]
@@ -210,6 +218,18 @@ class PoseFeatures:
         theta = pose[..., 2:3]
         s = POSE_HEADING_M
         return jnp.concatenate([pose[..., :2], s * jnp.cos(theta), s * jnp.sin(theta)], -1)
+
+
+@dataclasses.dataclass(frozen=True)
+class PixelFeatures:
+    """A stand-in for h that is no network: images (..., K, H, W, 3) uint8 -> (..., K H W 3) in
+    [0, 1]. With ``RenderedLookahead`` (``pixel_graph_descent``) it asks whether the raw views
+    localise the robot on the oracle table where h's codes do not."""
+
+    def apply(self, variables, obs: jax.Array) -> jax.Array:
+        del variables
+        x = obs.astype(jnp.float32) / 255.0
+        return x.reshape(x.shape[:-4] + (-1,))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -358,47 +378,69 @@ def lookup_rows(
     return bin_rows(method, evaluate, params_for, world, params, names, exp, key)
 
 
-def pose_graph_agent(exp: configs.IndoorNavExperiment, world) -> RenderedO4A:
-    """Algorithm 1 over :class:`PoseFeatures` and a ``LookupGeodesic`` table: the run's
-    navigation settings with repulsors of ``DESCENT_REPULSOR_M`` and no STOP of its own (the
+def pose_graph_agent(
+    exp: configs.IndoorNavExperiment,
+    world,
+    features: Any = PoseFeatures(),
+    code_dim: int = 4,
+    repulsor_radius: float = DESCENT_REPULSOR_M,
+) -> RenderedO4A:
+    """Algorithm 1 over ``features`` (a stand-in for h: :class:`PoseFeatures` or
+    :class:`PixelFeatures`) and a ``LookupGeodesic`` table: the run's navigation settings with
+    repulsors of ``repulsor_radius`` (in the features' units) and no STOP of its own (the
     threshold 0 is never undercut), so that only the oracle ends an episode at the goal."""
     nav = dataclasses.replace(
-        exp.o4a.navigation, repulsor_radius=DESCENT_REPULSOR_M, stop_threshold=0.0
+        exp.o4a.navigation, repulsor_radius=repulsor_radius, stop_threshold=0.0
     )
     agent = navigate.O4AAgent(
-        backbone=PoseFeatures(),
-        dynamics=None,  # RenderedO4A reads the next poses, not f's guesses
-        geodesic=LookupGeodesic(),
+        backbone=features,
+        dynamics=None,  # RenderedO4A reads the next poses or views, not f's guesses
+        geodesic=LookupGeodesic(by_matmul=isinstance(features, PixelFeatures)),
         config=nav,
         num_actions=len(world.action_names),
-        code_dim=4,
+        code_dim=code_dim,
         stop_action=STOP,
     )
     return RenderedO4A(agent)
 
 
-def pose_graph_rows(graphs, dataset, world, params, names, exp, key) -> list[dict]:
+def pose_graph_rows(
+    graphs, dataset, world, params, names, exp, key, pixels: bool = False
+) -> list[dict]:
     """Rows of ``pose_graph_descent``: Algorithm 1 (repulsors of ``DESCENT_REPULSOR_M`` in pose
     space, A_free, STOP left to the oracle) on the d_G table of ``graphs`` (scene -> the oracle
     graph over that scene's samples of ``dataset``; ``lookup_params``, the same vertices as the
     ``o4a_lookup_oracle_graph`` rows), localised by the true pose after each action instead of
     h's codes of f's guesses. Whether a potential fitted to a graph of this much data can be
-    descended greedily at all, whatever h, f and p+ are. No network."""
-    poses = PoseFeatures()
-    tables = {}
+    descended greedily at all, whatever h, f and p+ are. No network.
+
+    With ``pixels`` (``pixel_graph_descent``), localised instead by the nearest raw images
+    (:class:`PixelFeatures`) of the views rendered after each action, with repulsors of twice
+    the median pixel distance of consecutive samples (as 0.5 m is two forward steps)."""
+    features = PixelFeatures() if pixels else PoseFeatures()
+    tables, steps = {}, []
     for w, name in enumerate(names):
         sel = np.flatnonzero(dataset.world == w)
-        codes = np.asarray(poses.apply(None, dataset.pose[sel]))
+        if pixels:
+            codes = np.asarray(features.apply(None, jnp.asarray(dataset.obs[sel])))
+            nxt = np.flatnonzero(dataset.traj[sel][:-1] == dataset.traj[sel][1:])
+            steps.append(np.median(np.linalg.norm(codes[nxt] - codes[nxt + 1], axis=1)))
+        else:
+            codes = np.asarray(features.apply(None, dataset.pose[sel]))
         g = dataclasses.replace(graphs[name], codes=codes)
         tables[name] = lookup_params(g, np.random.default_rng([exp.seed, w, 5]))
-    evaluate = navigate.make_evaluate(
-        PoseLookahead(world), pose_graph_agent(exp, world), exp.max_steps, oracle_stop=True
-    )
+    if pixels:
+        lookahead = RenderedLookahead(world)
+        agent = pose_graph_agent(exp, world, features, codes.shape[1], 2.0 * float(np.mean(steps)))
+    else:
+        lookahead, agent = PoseLookahead(world), pose_graph_agent(exp, world)
+    evaluate = navigate.make_evaluate(lookahead, agent, exp.max_steps, oracle_stop=True)
 
     def params_for(name):
         return navigate.O4AParams(backbone={}, dynamics={}, geodesic=tables[name])
 
-    return bin_rows("pose_graph_descent", evaluate, params_for, world, params, names, exp, key)
+    method = "pixel_graph_descent" if pixels else "pose_graph_descent"
+    return bin_rows(method, evaluate, params_for, world, params, names, exp, key)
 
 
 def oracle_graphs(
@@ -501,8 +543,9 @@ def oracle_run(
             }
             render = method.endswith("rendered_next")
             return lookup_rows(method, model, tables, world, params, names, exp, k_eval, render)
-        if method == "pose_graph_descent":
-            return pose_graph_rows(graphs, dataset, world, params, names, exp, k_eval)
+        if method in ("pose_graph_descent", "pixel_graph_descent"):
+            pixels = method == "pixel_graph_descent"
+            return pose_graph_rows(graphs, dataset, world, params, names, exp, k_eval, pixels)
         radius = DESCENT_REPULSOR_M if method == "geodesic_descent_repulsors" else None
         return descent_rows(world, params, names, exp, k_eval, radius)
 
@@ -631,7 +674,9 @@ def main(argv: list[str] | None = None) -> int:
         "descent of the true geodesic distance after each action, oracle STOP (with repulsors "
         f"of the visited positions, m_r {DESCENT_REPULSOR_M} m); `pose_graph_descent`: no "
         "network, Algorithm 1 on the oracle graph's d_G table localised by the true pose after "
-        "each action (repulsors in pose space, oracle STOP). Same h, f, episodes and keys."
+        "each action (repulsors in pose space, oracle STOP); `pixel_graph_descent`: the same "
+        "table localised by the nearest raw images of the rendered next views. Same h, f, "
+        "episodes and keys."
         "\n\n" + oracle_table(rows, bins) + "\n" + scene_table(scene_rows)
     )
     write_text_atomic(args.out / "oracle.md", text)

@@ -112,13 +112,18 @@ def scene_cells(scene: Scene, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return rc, inside & ~scene.occupied[rc[:, 0], rc[:, 1]]
 
 
-def probe_localisation(codes, pose, traj, rng, queries: int = 1000, block: int = 256) -> dict:
+def probe_localisation(
+    codes, pose, traj, rng, queries: int = 1000, block: int = 256, dtype=np.float64
+) -> dict:
     """Whether h localises: for random samples, the sample of another trajectory nearest in
     d_h, and how far its pose is. ``localisation_right``: within REVISIT_M and REVISIT_DEG
-    (the revisit test); ``localisation_over_2m``: more than 2 m away (a wormhole for any
-    nearest-vertex lookup); ``localisation_error_median``: metres."""
+    (the revisit test); ``localisation_fine``: within ORACLE_M and ORACLE_DEG, the oracle
+    graph's resolution, at which ``pose_graph_descent`` navigates; ``localisation_over_2m``:
+    more than 2 m away (a wormhole for any nearest-vertex lookup);
+    ``localisation_error_median``: metres. ``codes`` may be any features (N, ...), flattened
+    and compared in ``dtype``."""
     q = rng.choice(len(codes), min(queries, len(codes)), replace=False)
-    codes = np.asarray(codes, np.float64)
+    codes = np.asarray(codes).reshape(len(codes), -1).astype(dtype)
     sq = np.sum(np.square(codes), axis=1)
     nearest = np.empty(len(q), np.int64)
     for start in range(0, len(q), block):
@@ -127,9 +132,12 @@ def probe_localisation(codes, pose, traj, rng, queries: int = 1000, block: int =
         d[traj[rows][:, None] == traj[None]] = np.inf  # other trajectories only
         nearest[start : start + block] = d.argmin(1)
     err = np.linalg.norm(pose[q, :2] - pose[nearest, :2], axis=1)
-    right = (err < REVISIT_M) & (yaw_gap(pose[q, 2], pose[nearest, 2]) < np.radians(REVISIT_DEG))
+    turn = yaw_gap(pose[q, 2], pose[nearest, 2])
+    right = (err < REVISIT_M) & (turn < np.radians(REVISIT_DEG))
+    fine = (err < ORACLE_M) & (turn < np.radians(ORACLE_DEG))
     return {
         "localisation_right": float(right.mean()),
+        "localisation_fine": float(fine.mean()),
         "localisation_over_2m": float((err > 2.0).mean()),
         "localisation_error_median": float(np.median(err)),
     }
@@ -362,6 +370,11 @@ def probe_model(model, dataset, scenes: list[Scene], seed: int, pairs: int = 100
         row = {"scene": name, "seed": seed, **probe_codes(codes, pose, traj, rng, pairs)}
         loc_rng = np.random.default_rng([seed, w, 4])  # leaves the other rows' draws as they were
         row.update(probe_localisation(codes, pose, traj, loc_rng))
+        # the same queries on the raw images: does h localise better than its input does?
+        pixels = probe_localisation(
+            dataset.obs[sel], pose, traj, np.random.default_rng([seed, w, 4]), dtype=np.float32
+        )
+        row.update({f"pixels_{k}": v for k, v in pixels.items()})
         if name in model.graphs:
             g = model.graphs[name]
             row.update(probe_graph(g, pose, traj, scene, rng))
@@ -390,6 +403,8 @@ def probe_model(model, dataset, scenes: list[Scene], seed: int, pairs: int = 100
 COLUMNS = (
     ("revisit_ratio", "revisit / consecutive d_h"),
     ("localisation_right", "h localises"),
+    ("localisation_fine", "h localises at 0.2 m / 10 deg"),
+    ("pixels_localisation_fine", "pixels localise at 0.2 m / 10 deg"),
     ("closures", "closures"),
     ("closure_precision", "closure precision"),
     ("graph_geodesic_spearman", "d_G vs geodesic (Spearman)"),

@@ -88,6 +88,8 @@ def test_tiny_preset_end_to_end_and_eval_from_the_export(tmp_path):
         assert r["dh_consecutive_median"] > 0 and r["geodesic_moves"] > 0
         assert -1 <= r["geodesic_spearman"] <= 1 and 0 <= r["geodesic_local_sign"] <= 1
         assert 0 <= r["dynamics_action_accuracy"] <= 1 and r["dynamics_residual_ratio"] >= 0
+        assert 0 <= r["localisation_fine"] <= r["localisation_right"] <= 1  # fine is stricter
+        assert 0 <= r["pixels_localisation_fine"] <= r["pixels_localisation_right"] <= 1
         fit = r["p_plus_graph_local_sign"]  # nan where a tiny graph joins no recorded move
         assert np.isnan(fit) or 0 <= fit <= 1
         assert -1 <= r["p_plus_graph_spearman"] <= 1
@@ -561,6 +563,22 @@ def test_lookup_geodesic_reads_the_table_at_the_nearest_vertices():
     assert few["codes"].shape == (4, 1) and few["table"].shape == (4, 4)
 
 
+def test_pixel_features_and_the_matmul_lookup_read_the_same_vertices():
+    rng = np.random.default_rng(0)
+    images = rng.integers(0, 256, (5, 2, 3, 4, 3), dtype=np.uint8)  # (N, K, H, W, 3)
+    x = indoor_oracle.PixelFeatures().apply(None, jnp.asarray(images))
+    assert x.shape == (5, 2 * 3 * 4 * 3) and x.dtype == jnp.float32
+    np.testing.assert_allclose(x[1], images[1].reshape(-1) / 255.0, rtol=1e-6)
+    codes = jnp.asarray(rng.normal(size=(40, 72)), jnp.float32)
+    params = {"params": {"codes": codes, "table": jnp.arange(1600.0).reshape(40, 40)}}
+    queries = codes[rng.integers(0, 40, 30)] + 0.05 * jnp.asarray(rng.normal(size=(30, 72)))
+    plain, matmul = indoor_oracle.LookupGeodesic(), indoor_oracle.LookupGeodesic(by_matmul=True)
+    for lookup in (plain, matmul):
+        got = jax.vmap(lookup.apply, in_axes=(None, 0, 0))(params, queries, queries[::-1])
+        near = np.argmin(((np.asarray(codes)[None] - np.asarray(queries)[:, None]) ** 2).sum(-1), 1)
+        np.testing.assert_array_equal(got, 40.0 * near + near[::-1])
+
+
 def test_probe_localisation_tells_a_metric_code_from_noise():
     rng = np.random.default_rng(0)
     pose = np.c_[rng.uniform(0, 10, (600, 2)), rng.uniform(-np.pi, np.pi, 600)]
@@ -573,6 +591,23 @@ def test_probe_localisation_tells_a_metric_code_from_noise():
     assert right["localisation_error_median"] < 0.5 < noise["localisation_error_median"]
     assert right["localisation_over_2m"] == 0.0 < noise["localisation_over_2m"]
     assert right["localisation_right"] > noise["localisation_right"]
+    # the fine test (0.2 m, 10 degrees) tells a code of position and heading from one of
+    # position alone: C sits between A and B, nearest both in position, 22-25 degrees off
+    a = np.c_[rng.uniform(0, 10, (200, 2)), rng.uniform(-np.pi, np.pi, 200)]
+    pose = np.r_[a, a + [0.05, 0, np.radians(3)], a + [0.025, 0, np.radians(25)]]
+    traj = np.repeat(np.arange(3), 200)
+    both = np.c_[pose[:, :2], np.cos(pose[:, 2]), np.sin(pose[:, 2])]
+    fine = {
+        name: probe.probe_localisation(c, pose, traj, np.random.default_rng(2), queries=300)
+        for name, c in (("both", both), ("position", pose[:, :2]))
+    }
+    assert min(f["localisation_right"] for f in fine.values()) > 0.95
+    assert fine["position"]["localisation_fine"] < 0.05 < 0.6 < fine["both"]["localisation_fine"]
+    # features of any shape (images: (N, K, H, W, 3)) are flattened, here in float32
+    shaped = probe.probe_localisation(
+        both.reshape(600, 2, 2), pose, traj, np.random.default_rng(2), 300, dtype=np.float32
+    )
+    assert shaped == fine["both"]
 
 
 def test_geodesic_descent_reaches_the_goals_of_a_tiny_scene():
