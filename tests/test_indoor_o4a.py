@@ -96,7 +96,12 @@ def test_tiny_preset_end_to_end_and_eval_from_the_export(tmp_path):
         assert "radius_sweep" not in r  # the preset keeps every closure: nothing to sweep
     assert "| 0 | office_3 |" in (out / "probe.md").read_text()
     # the oracle graph's p+ beside the run's own, on the same episodes: only p+ trains
-    methods = ["o4a", "o4a_successor_f", "o4a_lookup_oracle_graph_rendered_next"]
+    methods = [
+        "o4a",
+        "o4a_successor_f",
+        "o4a_lookup_oracle_graph_rendered_next",
+        "code_graph_descent",
+    ]
     argv = ["--preset", "tiny", "--out", str(out), "--seeds", "0", "--methods", *methods]
     assert indoor_oracle.main(argv) == 0
     oracle = json.loads((out / "oracle.json").read_text())
