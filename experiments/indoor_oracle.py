@@ -17,7 +17,8 @@ oracle table localised by the simulator's poses (``PoseLookahead``, oracle STOP)
 of this much data can be descended at all, with h's localisation left out;
 ``pixel_graph_descent`` localises it by the raw images of the rendered next views instead
 (``PixelFeatures``): whether the views hold what h would need; ``code_graph_descent`` by h's
-codes of those views, with the same agent and oracle STOP. And two rows
+codes of those views, with the same agent and oracle STOP, and ``f_graph_descent`` by h's codes
+of f's guesses of them. And two rows
 replace f by h of the views the simulator renders after each action (``RenderedLookahead``: a
 perfect forward model), and one keeps O4A whole but refits f to every move's rendered
 successor of the exploration samples (``o4a_successor_f``: what the simulator could teach f
@@ -72,6 +73,7 @@ METHODS = (
     "pose_graph_descent",
     "pixel_graph_descent",
     "code_graph_descent",
+    "f_graph_descent",
 )
 DESCENT_REPULSOR_M = 0.5  # m_r in metres for geodesic_descent_repulsors (about 2 actions)
 SUCCESSOR_SAMPLES = 4096  # samples a scene whose every move is rendered for o4a_successor_f
@@ -445,11 +447,14 @@ def pose_graph_rows(
     return bin_rows(method, evaluate, params_for, world, params, names, exp, key)
 
 
-def code_graph_rows(model, graphs, dataset, world, params, names, exp, key) -> list[dict]:
+def code_graph_rows(
+    model, graphs, dataset, world, params, names, exp, key, rendered: bool = True
+) -> list[dict]:
     """Rows of ``code_graph_descent``: ``pose_graph_descent``'s agent and oracle STOP with the
     oracle table localised by h's codes of the views rendered after each action (the tables of
     ``o4a_lookup_oracle_graph``), repulsors of twice the median d_h of consecutive samples:
-    beside the pose and pixel rows, how much of the potential h's localisation keeps."""
+    beside the pose and pixel rows, how much of the potential h's localisation keeps. Without
+    ``rendered`` (``f_graph_descent``), f's guesses replace the rendered views: what f loses."""
     backbone = model.networks()[0]
     tables, steps = {}, []
     for w, name in enumerate(names):
@@ -460,14 +465,19 @@ def code_graph_rows(model, graphs, dataset, world, params, names, exp, key) -> l
         steps.append(np.median(np.linalg.norm(g.codes[nxt] - g.codes[nxt + 1], axis=1)))
     radius = 2.0 * float(np.mean(steps))
     agent = pose_graph_agent(exp, world, backbone, model.config.backbone.code_dim, radius)
-    evaluate = navigate.make_evaluate(
-        RenderedLookahead(world), agent, exp.max_steps, oracle_stop=True
-    )
+    if rendered:
+        lookahead = RenderedLookahead(world)
+    else:
+        lookahead = world
+        agent = dataclasses.replace(agent.agent, dynamics=model.networks()[2])  # O4A's own act
+
+    evaluate = navigate.make_evaluate(lookahead, agent, exp.max_steps, oracle_stop=True)
 
     def params_for(name):
-        return navigate.O4AParams(backbone=model.backbone, dynamics={}, geodesic=tables[name])
+        return dataclasses.replace(model.agent_params(name), geodesic=tables[name])
 
-    return bin_rows("code_graph_descent", evaluate, params_for, world, params, names, exp, key)
+    method = "code_graph_descent" if rendered else "f_graph_descent"
+    return bin_rows(method, evaluate, params_for, world, params, names, exp, key)
 
 
 def oracle_graphs(
@@ -570,8 +580,11 @@ def oracle_run(
             }
             render = method.endswith("rendered_next")
             return lookup_rows(method, model, tables, world, params, names, exp, k_eval, render)
-        if method == "code_graph_descent":
-            return code_graph_rows(model, graphs, dataset, world, params, names, exp, k_eval)
+        if method in ("code_graph_descent", "f_graph_descent"):
+            rendered = method == "code_graph_descent"
+            return code_graph_rows(
+                model, graphs, dataset, world, params, names, exp, k_eval, rendered
+            )
         if method in ("pose_graph_descent", "pixel_graph_descent"):
             pixels = method == "pixel_graph_descent"
             return pose_graph_rows(graphs, dataset, world, params, names, exp, k_eval, pixels)
@@ -705,7 +718,8 @@ def main(argv: list[str] | None = None) -> int:
         "network, Algorithm 1 on the oracle graph's d_G table localised by the true pose after "
         "each action (repulsors in pose space, oracle STOP); `pixel_graph_descent`: the same "
         "table localised by the nearest raw images of the rendered next views; "
-        "`code_graph_descent`: by h's nearest codes of them. Same h, f, "
+        "`code_graph_descent`: by h's nearest codes of them; `f_graph_descent`: by h's nearest "
+        "codes of f's guesses of them. Same h, f, "
         "episodes and keys."
         "\n\n" + oracle_table(rows, bins) + "\n" + scene_table(scene_rows)
     )
