@@ -100,8 +100,7 @@ def test_tiny_preset_end_to_end_and_eval_from_the_export(tmp_path):
         "o4a",
         "o4a_successor_f",
         "o4a_lookup_oracle_graph_rendered_next",
-        "code_graph_descent",
-        "f_graph_descent",
+        "f_graph_descent",  # code_graph_rows; its rendered twin differs by the lookahead alone
     ]
     argv = ["--preset", "tiny", "--out", str(out), "--seeds", "0", "--methods", *methods]
     assert indoor_oracle.main(argv) == 0
