@@ -388,18 +388,20 @@ def pose_graph_agent(
     features: Any = PoseFeatures(),
     code_dim: int = 4,
     repulsor_radius: float = DESCENT_REPULSOR_M,
+    by_matmul: bool = False,
 ) -> RenderedO4A:
-    """Algorithm 1 over ``features`` (a stand-in for h: :class:`PoseFeatures` or
-    :class:`PixelFeatures`) and a ``LookupGeodesic`` table: the run's navigation settings with
-    repulsors of ``repulsor_radius`` (in the features' units) and no STOP of its own (the
-    threshold 0 is never undercut), so that only the oracle ends an episode at the goal."""
+    """Algorithm 1 over ``features`` (a stand-in for h: :class:`PoseFeatures`,
+    :class:`PixelFeatures` or h itself) and a ``LookupGeodesic`` table (``by_matmul`` for wide
+    features): the run's navigation settings with repulsors of ``repulsor_radius`` (in the
+    features' units) and no STOP of its own (the threshold 0 is never undercut), so that only
+    the oracle ends an episode at the goal."""
     nav = dataclasses.replace(
         exp.o4a.navigation, repulsor_radius=repulsor_radius, stop_threshold=0.0
     )
     agent = navigate.O4AAgent(
         backbone=features,
         dynamics=None,  # RenderedO4A reads the next poses or views, not f's guesses
-        geodesic=LookupGeodesic(by_matmul=isinstance(features, PixelFeatures)),
+        geodesic=LookupGeodesic(by_matmul=by_matmul),
         config=nav,
         num_actions=len(world.action_names),
         code_dim=code_dim,
@@ -427,15 +429,15 @@ def pose_graph_rows(
         sel = np.flatnonzero(dataset.world == w)
         if pixels:
             codes = np.asarray(features.apply(None, jnp.asarray(dataset.obs[sel])))
-            nxt = np.flatnonzero(dataset.traj[sel][:-1] == dataset.traj[sel][1:])
-            steps.append(np.median(np.linalg.norm(codes[nxt] - codes[nxt + 1], axis=1)))
+            steps.append(probe.consecutive_median(codes, dataset.traj[sel]))
         else:
             codes = np.asarray(features.apply(None, dataset.pose[sel]))
         g = dataclasses.replace(graphs[name], codes=codes)
         tables[name] = lookup_params(g, np.random.default_rng([exp.seed, w, 5]))
     if pixels:
         lookahead = RenderedLookahead(world)
-        agent = pose_graph_agent(exp, world, features, codes.shape[1], 2.0 * float(np.mean(steps)))
+        radius = 2.0 * float(np.mean(steps))
+        agent = pose_graph_agent(exp, world, features, codes.shape[1], radius, by_matmul=True)
     else:
         lookahead, agent = PoseLookahead(world), pose_graph_agent(exp, world)
     evaluate = navigate.make_evaluate(lookahead, agent, exp.max_steps, oracle_stop=True)
@@ -455,21 +457,18 @@ def code_graph_rows(
     ``o4a_lookup_oracle_graph``), repulsors of twice the median d_h of consecutive samples:
     beside the pose and pixel rows, how much of the potential h's localisation keeps. Without
     ``rendered`` (``f_graph_descent``), f's guesses replace the rendered views: what f loses."""
-    backbone = model.networks()[0]
+    backbone, _, dynamics, _ = model.networks()
     tables, steps = {}, []
     for w, name in enumerate(names):
         g = graphs[name]
         tables[name] = lookup_params(g, np.random.default_rng([exp.seed, w, 5]))
-        traj = dataset.traj[dataset.world == w]
-        nxt = np.flatnonzero(traj[:-1] == traj[1:])
-        steps.append(np.median(np.linalg.norm(g.codes[nxt] - g.codes[nxt + 1], axis=1)))
+        steps.append(probe.consecutive_median(g.codes, dataset.traj[dataset.world == w]))
     radius = 2.0 * float(np.mean(steps))
     agent = pose_graph_agent(exp, world, backbone, model.config.backbone.code_dim, radius)
     if rendered:
         lookahead = RenderedLookahead(world)
-    else:
-        lookahead = world
-        agent = dataclasses.replace(agent.agent, dynamics=model.networks()[2])  # O4A's own act
+    else:  # O4A's own act over f's guesses, with this row's table, radius and STOP
+        lookahead, agent = world, dataclasses.replace(agent.agent, dynamics=dynamics)
 
     evaluate = navigate.make_evaluate(lookahead, agent, exp.max_steps, oracle_stop=True)
 

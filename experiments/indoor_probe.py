@@ -143,16 +143,23 @@ def probe_localisation(
     }
 
 
+def consecutive_median(features: np.ndarray, traj: np.ndarray) -> float:
+    """Median distance between the features (N, n) of consecutive samples of a trajectory
+    (one action apart); nan without any."""
+    nxt = np.flatnonzero(traj[:-1] == traj[1:])
+    if not nxt.size:
+        return float("nan")
+    return float(np.median(np.linalg.norm(features[nxt] - features[nxt + 1], axis=1)))
+
+
 def probe_codes(codes, pose, traj, rng, pairs: int = 100_000) -> dict:
     """The h rows: d_h of consecutive samples, revisits and random pairs of one scene."""
-    nxt = np.flatnonzero(traj[:-1] == traj[1:])
-    consecutive = np.linalg.norm(codes[nxt] - codes[nxt + 1], axis=1)
     i, j = rng.integers(0, len(codes), (2, pairs))
     d_h = np.linalg.norm(codes[i] - codes[j], axis=1)
     apart = np.linalg.norm(pose[i, :2] - pose[j, :2], axis=1)
     revisit = (apart < REVISIT_M) & (yaw_gap(pose[i, 2], pose[j, 2]) < np.radians(REVISIT_DEG))
     revisit &= traj[i] != traj[j]
-    med = float(np.median(consecutive)) if consecutive.size else float("nan")
+    med = consecutive_median(codes, traj)
     rev = float(np.median(d_h[revisit])) if revisit.any() else float("nan")
     return {
         "dh_consecutive_median": med,

@@ -1,12 +1,14 @@
 #!/bin/bash
-# One device call (about 8 minutes on one H100): does the thesis's code size (256, REFERENCE.md)
-# and its data density (30,000 observations a scene) bring indoor O4A's forward model and
+# One device call (under 9 minutes, install included): does the thesis's code size (256,
+# REFERENCE.md) and its data density (30,000 observations a scene) bring indoor O4A's f and
 # potential toward what greedy navigation needs? Quick preset's two scenes, seed 0.
 #   A: 256-d codes, 12,000 observations a scene (the round-4 settings otherwise)
 #   B: 256-d codes, 30,000 observations a scene
 # pose_graph_descent: the oracle graph's d_G table localised by the true poses (no network).
 # Each variant: train + eval (O4A, Random), the probe, the oracle rows (o4a, o4a_rendered_next).
-# Results land in $OUT/<variant>.tar.gz (the device returns at most 8 files).
+# Results land in $OUT/<variant>.tar.gz (the device returns at most 8 files). Each variant runs
+# under `timeout` (LIMIT_A / LIMIT_B); on an H200 and an H100 (indoor_quick_codes_gpu.md) both
+# were cut in the oracle rows, whose rendered rollouts do not fit beside training in one call.
 # Environment: VARIANTS (default "A B"), PROBE (1: run the probe), ORACLE (the oracle rows),
 # LIMIT_A / LIMIT_B (seconds), TRAJ_A / TRAJ_B (trajectories), PRESET, S (the --set list).
 # Run from the repo root with .whl/ carried (experiments/prepare_gpu_wheels.sh builds it).
