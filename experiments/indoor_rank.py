@@ -1,0 +1,321 @@
+"""One-step action agreement: which link of O4A's potential picks the right move, state by state.
+
+Algorithm 1 moves by comparing the potential of each action's next state. For a trained run in
+``--out`` (``o4a indoor-nav ... --stage all``, same preset and ``--set``), this takes
+``--samples`` exploration states a scene and a goal vertex each (a random vertex of the oracle
+graph's lookup table, ``indoor_oracle.lookup_params``), renders the state after every move
+(FORWARD, ROTATE_LEFT, ROTATE_RIGHT) and asks each scorer which move it prefers:
+
+- the reference: the oracle table's d_G from the vertex nearest the true next pose
+  (``PoseFeatures``) to the goal: the choice of ``pose_graph_descent``, which navigates;
+- ``table_h_rendered``: the same table, localised by h's codes of the rendered next views
+  (``code_graph_descent``'s choice); ``table_f``: by h's codes of f's guesses
+  (``f_graph_descent``);
+- ``p+{tag}_h_rendered`` / ``p+{tag}_vertex`` / ``p+{tag}_f``: a p+ on h's codes of the rendered
+  next views, on the codes of the graph vertices nearest the true next poses (p+'s own training
+  inputs) and on f's guesses (O4A's own choice); tag ``""`` is the run's p+ (fitted to the learned
+  graph), ``_oracle`` the run's settings refitted to the oracle graph, and every ``--p-plus SPEC``
+  one more refit to the oracle graph;
+- ``p+_oracle_pose_true_pose``: the run's p+ settings fitted to the oracle graph over the true
+  poses' features (``PoseFeatures``) instead of h's codes, scored on the true next poses: what
+  p+ orders when its input is smooth in the pose.
+
+A scorer agrees on a state when its move's reference value is the least of the three; the rows
+count states whose moves differ in reference value, and ``chance`` is what a uniformly random
+move gets. No rollout, so minutes on CPU for the quick preset: a quick test of a change to h, f
+or p+ before the oracle rows' rollouts.
+
+    python -m experiments.indoor_rank --preset quick --out runs/indoor_quick --seeds 0 \\
+        --p-plus edge_weight=10 steps=20000,edge_weight=10 --set ...   # the run's own --set
+
+SPEC: comma-separated ``key=value`` of ``edge_weight``, ``input_noise``, ``batch`` (p+'s
+GeodesicConfig), ``steps`` (its fit), ``width`` and ``depth`` (its hidden layers). Writes
+``OUT/rank.json`` and ``OUT/rank.md``; the refits' checkpoints under
+``OUT/seed_S/checkpoints/geodesic_oracle[_SPEC]`` (resumed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from experiments import configs
+from experiments import indoor_oracle as orc
+from experiments import indoor_probe as probe
+from experiments.indoor_o4a import group_by_world, load_scenes
+from experiments.provenance import cpu_model, device_name, git_commit
+from o4a_jax import pipeline
+from o4a_jax.checkpoint import write_json_atomic, write_text_atomic
+from o4a_jax.nets.heads import make_geodesic_regressor
+from sims.indoor import Goal, Start, explore, make_indoor
+
+MOVES = (1, 2, 3)  # FORWARD, ROTATE_LEFT, ROTATE_RIGHT
+POSE_TAG = "_oracle_pose"  # p+ fitted to the oracle graph over the true poses' features
+POSE_DIM = 4  # (x, y, s cos theta, s sin theta)
+SPEC_KEYS = ("edge_weight", "input_noise", "batch", "steps", "width", "depth")
+
+
+def parse_spec(spec: str) -> dict[str, float]:
+    """``"edge_weight=10,steps=20000"`` -> {"edge_weight": 10.0, "steps": 20000.0}."""
+    out = {}
+    for item in spec.split(","):
+        key, sep, value = item.partition("=")
+        if not sep or key not in SPEC_KEYS:
+            raise ValueError(
+                f"bad --p-plus item {item!r} in {spec!r}: use KEY=VALUE, KEY of {SPEC_KEYS}"
+            )
+        try:
+            out[key] = float(value)
+        except ValueError:
+            raise ValueError(f"bad --p-plus value {value!r} for {key} in {spec!r}") from None
+    return out
+
+
+def spec_config(o4a: pipeline.O4AConfig, spec: dict[str, float]) -> pipeline.O4AConfig:
+    """The run's O4A settings with a --p-plus spec's p+ fields replaced."""
+    geo = o4a.geodesic
+    geo = dataclasses.replace(
+        geo,
+        edge_weight=spec.get("edge_weight", geo.edge_weight),
+        input_noise=spec.get("input_noise", geo.input_noise),
+        batch_size=int(spec.get("batch", geo.batch_size)),
+    )
+    hidden = o4a.heads.geodesic_hidden
+    width = int(spec.get("width", hidden[0]))
+    depth = int(spec.get("depth", len(hidden)))
+    fit = dataclasses.replace(
+        o4a.geodesic_fit, num_steps=int(spec.get("steps", o4a.geodesic_fit.num_steps))
+    )
+    return dataclasses.replace(
+        o4a,
+        geodesic=geo,
+        geodesic_fit=fit,
+        heads=dataclasses.replace(o4a.heads, geodesic_hidden=(width,) * depth),
+    )
+
+
+def after_moves(world, params, pose: np.ndarray, scene: int, batch: int = 256):
+    """((N, M, 3) poses, (N, M, K, H, W, 3) uint8 views) after each of MOVES from each pose."""
+
+    def one(p):
+        goal = Goal(scene=jnp.int32(scene), index=jnp.int32(0), yaw=jnp.float32(0.0))
+        state = world.reset_to(Start(pose=p, goal=goal), params)
+
+        def after(a):
+            nxt = world.physics_step(None, state, a, params)
+            return nxt.data.qpos[:3], world.render_pose(nxt.data.qpos, nxt.scene, params)
+
+        return jax.vmap(after)(jnp.asarray(MOVES))
+
+    fn = jax.jit(jax.vmap(one))
+    poses, views = [], []
+    for start in range(0, len(pose), batch):
+        chunk = np.asarray(pose[start : start + batch], np.float32)
+        q, v = fn(jnp.asarray(np.pad(chunk, ((0, batch - len(chunk)), (0, 0)), mode="edge")))
+        poses.append(np.asarray(q)[: len(chunk)])
+        views.append(np.asarray(v)[: len(chunk)])
+    return np.concatenate(poses), np.concatenate(views)
+
+
+def nearest(codes: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Index of the row of ``codes`` (V, n) nearest each ``x`` (..., n)."""
+    return np.argmin(np.sum(np.square(codes), -1) - 2.0 * x @ codes.T, axis=-1)
+
+
+def agreement(reference: np.ndarray, scores: np.ndarray) -> tuple[float, float]:
+    """(share of informative states whose least-``scores`` move has the least reference value,
+    what a random move gets there); both (N, M)."""
+    best = reference.min(1)
+    informative = reference.max(1) > best
+    pick = reference[np.arange(len(scores)), np.argmin(scores, 1)] <= best
+    chance = (reference <= best[:, None]).mean(1)
+    return float(pick[informative].mean()), float(chance[informative].mean())
+
+
+def scene_row(exp, w, name, graph, world, params, dataset, model, p_plus, samples) -> dict:
+    """One scene's agreements; ``p_plus``: tag -> (regressor network, that scene's params)."""
+    backbone, _, dynamics, _ = model.networks()
+    sel = np.flatnonzero(dataset.world == w)
+    table = orc.lookup_params(graph, np.random.default_rng([exp.seed, w, 5]))
+    kept_codes, table = np.asarray(table["codes"]), np.asarray(table["table"])
+    pose_features = np.asarray(orc.PoseFeatures().apply(None, jnp.asarray(dataset.pose[sel])))
+    kept_pose = pose_features[nearest(graph.codes, kept_codes)]  # the kept vertices' poses
+    rng = np.random.default_rng([exp.seed, w, 9])
+    src = rng.choice(sel.size, min(samples, sel.size), replace=False)
+    goal = rng.integers(0, len(kept_codes), src.size)
+    pose_next, views = after_moves(world, params, dataset.pose[sel][src], w)
+    m = len(MOVES)
+    vertex_next = nearest(
+        kept_pose, np.asarray(orc.PoseFeatures().apply(None, jnp.asarray(pose_next)))
+    )
+    reference = table[vertex_next, goal[:, None]]
+    flat = views.reshape((-1,) + views.shape[2:])
+    h_next = pipeline.encode(backbone, model.backbone, flat, model.config.encode_batch)
+    h_next = h_next.reshape(src.size, m, -1)
+    x, x_goal = graph.codes[src], kept_codes[goal]
+    f = probe.dynamics_fn(dynamics, model.dynamics)
+    f_next = np.stack([np.asarray(f(x, np.full(src.size, a, np.int32))) for a in MOVES], 1)
+    inputs = {"h_rendered": h_next, "vertex": kept_codes[vertex_next], "f": f_next}
+    pose_next = np.asarray(orc.PoseFeatures().apply(None, jnp.asarray(pose_next)))
+    scores = {
+        "table_h_rendered": table[nearest(kept_codes, h_next), goal[:, None]],
+        "table_f": table[nearest(kept_codes, f_next), goal[:, None]],
+    }
+    for tag, (regressor, variables) in p_plus.items():
+        fn = jax.jit(jax.vmap(regressor.apply, in_axes=(None, 0, 0)))
+        pose = tag == POSE_TAG
+        goals = jnp.asarray(np.repeat(kept_pose[goal] if pose else x_goal, m, 0))
+        for kind, codes in {"true_pose": pose_next}.items() if pose else inputs.items():
+            v = fn({"params": variables}, jnp.asarray(codes.reshape(-1, codes.shape[-1])), goals)
+            scores[f"p+{tag}_{kind}"] = np.asarray(v).reshape(src.size, m)
+    row = {"scene": name, "seed": exp.seed, "states": int(src.size)}
+    for key, s in scores.items():
+        row[key], row["chance"] = agreement(reference, s)
+    row["f_residual_ratio"] = float(
+        np.median(np.linalg.norm(f_next - h_next, axis=-1))
+        / np.median(np.linalg.norm(h_next - x[:, None], axis=-1))
+    )
+    return row
+
+
+def rank_run(exp, out: Path, specs: list[str], samples: int) -> dict:
+    """One seed (``exp.seed``) of the trained run in ``out`` (its ``seed_S`` folder)."""
+    checkpoints = out / "checkpoints"
+    if not (checkpoints / "geodesic").is_dir():
+        raise FileNotFoundError(
+            f"{checkpoints}/geodesic: no trained run here; train it first with "
+            "`o4a indoor-nav --stage all` and the same preset and --set"
+        )
+    parsed = [(s, parse_spec(s)) for s in specs]  # bad specs fail before any work
+    timings = {}
+    scenes, roles = load_scenes(list(exp.scenes), [], exp.map_resolution, exp.seed)
+    names = [s.name for s in scenes]
+    world, params = make_indoor(scenes, exp.world)
+    k_data, k_train, _ = jax.random.split(jax.random.key(exp.seed), 3)
+    t0 = time.perf_counter()
+    dataset = group_by_world(explore(k_data, world, params, exp.explore, tuple(names)))
+    model = pipeline.run(
+        dataset, roles, exp.o4a, k_train, workdir=checkpoints, geodesic_worlds=names
+    )
+    graphs = orc.oracle_graphs(model, dataset, names)
+    timings["setup_s"] = time.perf_counter() - t0
+    k_geo = jax.random.split(k_train, 4)[2]  # the run's own p+ key (pipeline.run's split)
+    tolerances = {
+        "oracle": {"tol_m": probe.ORACLE_M, "tol_deg": probe.ORACLE_DEG},
+        "samples": {n: graphs[n].num_nodes for n in names},
+    }
+    graph_inputs = pipeline.inputs_fingerprint(model.backbone, **tolerances)
+    code_dim = exp.o4a.backbone.code_dim
+    p_plus = {"": (model.networks()[3], model.geodesic)}
+    for tag, spec in [("_oracle", {}), *((f"_oracle[{s}]", d) for s, d in parsed)]:
+        cfg = spec_config(exp.o4a, spec)
+        safe = tag[8:-1].replace(",", "_").replace("=", "-")
+        folder = checkpoints / ("geodesic_oracle" + (f"_{safe}" if spec else ""))
+        pipeline.check_stage_inputs(folder, pipeline.geodesic_inputs(cfg, graph_inputs))
+        t0 = time.perf_counter()
+        p_plus[tag] = (
+            make_geodesic_regressor(cfg.heads, code_dim),
+            pipeline.fit_geodesic(cfg, graphs, k_geo, folder),
+        )
+        timings[f"fit{tag}_s"] = time.perf_counter() - t0
+    # the same graph over PoseFeatures of the true poses: p+ on a code that is smooth in pose
+    pose_graphs = {
+        n: dataclasses.replace(
+            graphs[n],
+            codes=np.asarray(orc.PoseFeatures().apply(None, dataset.pose[dataset.world == w])),
+        )
+        for w, n in enumerate(names)
+    }
+    cfg = dataclasses.replace(
+        exp.o4a, backbone=dataclasses.replace(exp.o4a.backbone, code_dim=POSE_DIM)
+    )
+    folder = checkpoints / "geodesic_oracle_pose"
+    pipeline.check_stage_inputs(
+        folder,
+        pipeline.geodesic_inputs(cfg, pipeline.inputs_fingerprint(features="pose", **tolerances)),
+    )
+    t0 = time.perf_counter()
+    p_plus[POSE_TAG] = (
+        make_geodesic_regressor(cfg.heads, POSE_DIM),
+        pipeline.fit_geodesic(cfg, pose_graphs, k_geo, folder),
+    )
+    timings[f"fit{POSE_TAG}_s"] = time.perf_counter() - t0
+    rows = []
+    for w, name in enumerate(names):
+        t0 = time.perf_counter()
+        per_scene = {tag: (net, params_[name]) for tag, (net, params_) in p_plus.items()}
+        rows.append(
+            scene_row(exp, w, name, graphs[name], world, params, dataset, model, per_scene, samples)
+        )
+        timings[f"score_{name}_s"] = time.perf_counter() - t0
+    return {"rows": rows, "timings_s": timings}
+
+
+def rank_table(rows: list[dict]) -> str:
+    """Scorers as rows, (seed, scene) as columns, their mean last."""
+    keys = [k for k in rows[0] if k not in ("scene", "seed", "states")]
+    cols = [f"{r['scene']} (seed {r['seed']}, {r['states']} states)" for r in rows]
+    text = "| scorer | " + " | ".join(cols) + " | mean |\n|---|" + "---:|" * (len(cols) + 1) + "\n"
+    for k in keys:
+        values = [r[k] for r in rows]
+        text += f"| `{k}` | " + " | ".join(f"{v:.3f}" for v in values)
+        text += f" | {np.mean(values):.3f} |\n"
+    return text
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--preset", choices=sorted(configs.INDOOR_PRESETS), default="quick")
+    p.add_argument("--out", type=Path, required=True, help="the trained run's --out")
+    p.add_argument("--seeds", type=int, nargs="+", default=[0])
+    p.add_argument("--samples", type=int, default=1024, help="states a scene")
+    p.add_argument("--p-plus", nargs="*", default=[], metavar="SPEC", help="p+ refits (see top)")
+    p.add_argument("--set", nargs="+", default=[], metavar="FIELD=VALUE", help="the run's --set")
+    argv = sys.argv[1:] if argv is None else argv
+    args = p.parse_args(argv)
+    exp = configs.INDOOR_PRESETS[args.preset]()
+    for assignment in args.set:
+        exp = configs.override(exp, assignment)
+    rows, timings = [], {}
+    commit = git_commit()
+    for seed in args.seeds:
+        result = rank_run(
+            dataclasses.replace(exp, seed=seed),
+            args.out / f"seed_{seed}",
+            args.p_plus,
+            args.samples,
+        )
+        rows += result["rows"]
+        timings[f"seed_{seed}"] = result["timings_s"]
+    command = "python -m experiments.indoor_rank " + " ".join(argv)
+    record = {
+        "rows": rows,
+        "timings": timings,
+        "preset": args.preset,
+        "command": command,
+        "device": device_name(),
+        "cpu": cpu_model(),
+        "git_commit": commit,
+    }
+    write_json_atomic(args.out / "rank.json", record)
+    text = (
+        f"# One-step action agreement ({args.preset} preset)\n\n`{command}` at commit {commit}, "
+        f"{record['device']} ({record['cpu']}).\n\nShare of states (whose moves differ in the "
+        "oracle table's d_G from the true next pose) where each scorer picks a move of least "
+        "d_G; `chance`: a random move. See `experiments/indoor_rank.py` for the scorers.\n\n"
+        + rank_table(rows)
+    )
+    write_text_atomic(args.out / "rank.md", text)
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
