@@ -29,7 +29,11 @@ or p+ before the oracle rows' rollouts.
         --p-plus edge_weight=10 steps=20000,edge_weight=10 --set ...   # the run's own --set
 
 SPEC: comma-separated ``key=value`` of ``edge_weight``, ``input_noise``, ``batch`` (p+'s
-GeodesicConfig), ``steps`` (its fit), ``width`` and ``depth`` (its hidden layers). Writes
+GeodesicConfig), ``steps`` (its fit), ``width`` and ``depth`` (its hidden layers). Each
+``--f SPEC`` refits f (from the run's f key, on the run's own training edges: its learned
+graphs, edge set and worlds) and adds its ``table_f[SPEC]`` and ``p+..._f[SPEC]`` scorers: keys
+``retrieval``, ``temperature``, ``negatives`` (``train.RetrievalConfig``), ``batch``, ``steps``,
+``width``, ``depth``. Writes
 ``OUT/rank.json`` and ``OUT/rank.md``; the refits' checkpoints under
 ``OUT/seed_S/checkpoints/geodesic_oracle[_SPEC]`` (resumed).
 """
@@ -51,31 +55,79 @@ from experiments import indoor_oracle as orc
 from experiments import indoor_probe as probe
 from experiments.indoor_o4a import group_by_world, load_scenes
 from experiments.provenance import cpu_model, device_name, git_commit
-from o4a_jax import pipeline
+from o4a_jax import pipeline, train
 from o4a_jax.checkpoint import write_json_atomic, write_text_atomic
-from o4a_jax.nets.heads import make_geodesic_regressor
+from o4a_jax.nets.heads import make_forward_dynamics, make_geodesic_regressor
 from sims.indoor import Goal, Start, explore, make_indoor
 
 MOVES = (1, 2, 3)  # FORWARD, ROTATE_LEFT, ROTATE_RIGHT
 POSE_TAG = "_oracle_pose"  # p+ fitted to the oracle graph over the true poses' features
 POSE_DIM = 4  # (x, y, s cos theta, s sin theta)
 SPEC_KEYS = ("edge_weight", "input_noise", "batch", "steps", "width", "depth")
+F_SPEC_KEYS = ("retrieval", "temperature", "negatives", "batch", "steps", "width", "depth")
 
 
-def parse_spec(spec: str) -> dict[str, float]:
+def parse_spec(spec: str, keys: tuple[str, ...] = SPEC_KEYS, flag: str = "--p-plus") -> dict:
     """``"edge_weight=10,steps=20000"`` -> {"edge_weight": 10.0, "steps": 20000.0}."""
     out = {}
     for item in spec.split(","):
         key, sep, value = item.partition("=")
-        if not sep or key not in SPEC_KEYS:
-            raise ValueError(
-                f"bad --p-plus item {item!r} in {spec!r}: use KEY=VALUE, KEY of {SPEC_KEYS}"
-            )
+        if not sep or key not in keys:
+            raise ValueError(f"bad {flag} item {item!r} in {spec!r}: use KEY=VALUE, KEY of {keys}")
         try:
             out[key] = float(value)
         except ValueError:
-            raise ValueError(f"bad --p-plus value {value!r} for {key} in {spec!r}") from None
+            raise ValueError(f"bad {flag} value {value!r} for {key} in {spec!r}") from None
     return out
+
+
+def f_spec_config(o4a: pipeline.O4AConfig, spec: dict[str, float]) -> pipeline.O4AConfig:
+    """The run's O4A settings with a --f spec's f fields replaced."""
+    r = o4a.dynamics_retrieval
+    retrieval = dataclasses.replace(
+        r,
+        weight=spec.get("retrieval", r.weight),
+        temperature=spec.get("temperature", r.temperature),
+        negatives=int(spec.get("negatives", r.negatives)),
+    )
+    hidden = o4a.heads.dynamics_hidden
+    width, depth = int(spec.get("width", hidden[0])), int(spec.get("depth", len(hidden)))
+    steps = int(spec.get("steps", o4a.dynamics_fit.num_steps))
+    return dataclasses.replace(
+        o4a,
+        dynamics_retrieval=retrieval,
+        dynamics_batch_size=int(spec.get("batch", o4a.dynamics_batch_size)),
+        dynamics_fit=dataclasses.replace(o4a.dynamics_fit, num_steps=steps, eval_every=0),
+        heads=dataclasses.replace(o4a.heads, dynamics_hidden=(width,) * depth),
+    )
+
+
+def refit_dynamics(cfg, num_actions: int, edges, key, folder: Path, fingerprint: str):
+    """f of ``cfg``'s size and objective fitted to ``edges`` (kept at its last step); returns
+    (network, params)."""
+    dynamics = make_forward_dynamics(cfg.heads, cfg.backbone.code_dim, num_actions)
+    pipeline.check_stage_inputs(
+        folder,
+        pipeline.inputs_fingerprint(
+            graph=fingerprint,
+            retrieval=dataclasses.asdict(cfg.dynamics_retrieval),
+            batch=cfg.dynamics_batch_size,
+            hidden=cfg.heads.dynamics_hidden,
+        ),
+    )
+    opt = cfg.optim.make(cfg.dynamics_fit.num_steps)
+    step = train.make_dynamics_step(
+        dynamics,
+        cfg.dynamics_batch_size,
+        opt,
+        cfg.dynamics_shift_noise,
+        retrieval=cfg.dynamics_retrieval,
+    )
+    state = train.init_params_state(dynamics, opt, key)
+    result = train.fit(
+        "dynamics_refit", state, step, edges, key, cfg.dynamics_fit, checkpoint_dir=str(folder)
+    )
+    return dynamics, result.state.params
 
 
 def spec_config(o4a: pipeline.O4AConfig, spec: dict[str, float]) -> pipeline.O4AConfig:
@@ -139,9 +191,10 @@ def agreement(reference: np.ndarray, scores: np.ndarray) -> tuple[float, float]:
     return float(pick[informative].mean()), float(chance[informative].mean())
 
 
-def scene_row(exp, w, name, graph, world, params, dataset, model, p_plus, samples) -> dict:
-    """One scene's agreements; ``p_plus``: tag -> (regressor network, that scene's params)."""
-    backbone, _, dynamics, _ = model.networks()
+def scene_row(exp, w, name, graph, world, params, dataset, model, p_plus, fs, samples) -> dict:
+    """One scene's agreements; ``p_plus``: tag -> (regressor network, that scene's params);
+    ``fs``: tag -> (forward-dynamics network, params)."""
+    backbone = model.networks()[0]
     sel = np.flatnonzero(dataset.world == w)
     table = orc.lookup_params(graph, np.random.default_rng([exp.seed, w, 5]))
     kept_codes, table = np.asarray(table["codes"]), np.asarray(table["table"])
@@ -160,14 +213,19 @@ def scene_row(exp, w, name, graph, world, params, dataset, model, p_plus, sample
     h_next = pipeline.encode(backbone, model.backbone, flat, model.config.encode_batch)
     h_next = h_next.reshape(src.size, m, -1)
     x, x_goal = graph.codes[src], kept_codes[goal]
-    f = probe.dynamics_fn(dynamics, model.dynamics)
-    f_next = np.stack([np.asarray(f(x, np.full(src.size, a, np.int32))) for a in MOVES], 1)
-    inputs = {"h_rendered": h_next, "vertex": kept_codes[vertex_next], "f": f_next}
+    inputs = {"h_rendered": h_next, "vertex": kept_codes[vertex_next]}
+    scores = {"table_h_rendered": table[nearest(kept_codes, h_next), goal[:, None]]}
+    residual = {}
+    step = np.median(np.linalg.norm(h_next - x[:, None], axis=-1))
+    for tag, (dynamics, f_params) in fs.items():
+        f = probe.dynamics_fn(dynamics, f_params)
+        f_next = np.stack([np.asarray(f(x, np.full(src.size, a, np.int32))) for a in MOVES], 1)
+        inputs[f"f{tag}"] = f_next
+        scores[f"table_f{tag}"] = table[nearest(kept_codes, f_next), goal[:, None]]
+        residual[f"f{tag}_residual_ratio"] = float(
+            np.median(np.linalg.norm(f_next - h_next, axis=-1)) / step
+        )
     pose_next = np.asarray(orc.PoseFeatures().apply(None, jnp.asarray(pose_next)))
-    scores = {
-        "table_h_rendered": table[nearest(kept_codes, h_next), goal[:, None]],
-        "table_f": table[nearest(kept_codes, f_next), goal[:, None]],
-    }
     for tag, (regressor, variables) in p_plus.items():
         fn = jax.jit(jax.vmap(regressor.apply, in_axes=(None, 0, 0)))
         pose = tag == POSE_TAG
@@ -178,14 +236,10 @@ def scene_row(exp, w, name, graph, world, params, dataset, model, p_plus, sample
     row = {"scene": name, "seed": exp.seed, "states": int(src.size)}
     for key, s in scores.items():
         row[key], row["chance"] = agreement(reference, s)
-    row["f_residual_ratio"] = float(
-        np.median(np.linalg.norm(f_next - h_next, axis=-1))
-        / np.median(np.linalg.norm(h_next - x[:, None], axis=-1))
-    )
-    return row
+    return {**row, **residual}
 
 
-def rank_run(exp, out: Path, specs: list[str], samples: int) -> dict:
+def rank_run(exp, out: Path, specs: list[str], samples: int, f_specs: list[str] = ()) -> dict:
     """One seed (``exp.seed``) of the trained run in ``out`` (its ``seed_S`` folder)."""
     checkpoints = out / "checkpoints"
     if not (checkpoints / "geodesic").is_dir():
@@ -194,6 +248,7 @@ def rank_run(exp, out: Path, specs: list[str], samples: int) -> dict:
             "`o4a indoor-nav --stage all` and the same preset and --set"
         )
     parsed = [(s, parse_spec(s)) for s in specs]  # bad specs fail before any work
+    f_parsed = [(s, parse_spec(s, F_SPEC_KEYS, "--f")) for s in f_specs]
     timings = {}
     scenes, roles = load_scenes(list(exp.scenes), [], exp.map_resolution, exp.seed)
     names = [s.name for s in scenes]
@@ -247,13 +302,28 @@ def rank_run(exp, out: Path, specs: list[str], samples: int) -> dict:
         pipeline.fit_geodesic(cfg, pose_graphs, k_geo, folder),
     )
     timings[f"fit{POSE_TAG}_s"] = time.perf_counter() - t0
+    # f refits on the run's own training edges (the learned graphs, f's edge set and worlds)
+    fs = {"": (model.networks()[2], model.dynamics)}
+    train_worlds = [n for n in names if roles[n] == "train"]
+    worlds = pipeline.dynamics_training_worlds(exp.o4a, train_worlds, names)
+    edges = pipeline.edge_data([model.graphs[n] for n in worlds], exp.o4a.dynamics_edges)
+    k_dyn = jax.random.split(k_train, 4)[1]  # the run's own f key (pipeline.run's split)
+    for spec, values in f_parsed:
+        cfg = f_spec_config(exp.o4a, values)
+        safe = spec.replace(",", "_").replace("=", "-")
+        t0 = time.perf_counter()
+        fs[f"[{spec}]"] = refit_dynamics(
+            cfg, model.num_actions, edges, k_dyn, checkpoints / f"dynamics_{safe}", graph_inputs
+        )
+        timings[f"fit_f[{spec}]_s"] = time.perf_counter() - t0
     rows = []
     for w, name in enumerate(names):
         t0 = time.perf_counter()
         per_scene = {tag: (net, params_[name]) for tag, (net, params_) in p_plus.items()}
-        rows.append(
-            scene_row(exp, w, name, graphs[name], world, params, dataset, model, per_scene, samples)
+        row = scene_row(
+            exp, w, name, graphs[name], world, params, dataset, model, per_scene, fs, samples
         )
+        rows.append(row)
         timings[f"score_{name}_s"] = time.perf_counter() - t0
     return {"rows": rows, "timings_s": timings}
 
@@ -277,6 +347,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seeds", type=int, nargs="+", default=[0])
     p.add_argument("--samples", type=int, default=1024, help="states a scene")
     p.add_argument("--p-plus", nargs="*", default=[], metavar="SPEC", help="p+ refits (see top)")
+    p.add_argument("--f", nargs="*", default=[], metavar="SPEC", help="f refits (see top)")
     p.add_argument("--set", nargs="+", default=[], metavar="FIELD=VALUE", help="the run's --set")
     argv = sys.argv[1:] if argv is None else argv
     args = p.parse_args(argv)
@@ -291,6 +362,7 @@ def main(argv: list[str] | None = None) -> int:
             args.out / f"seed_{seed}",
             args.p_plus,
             args.samples,
+            args.f,
         )
         rows += result["rows"]
         timings[f"seed_{seed}"] = result["timings_s"]

@@ -49,6 +49,18 @@ def dynamics_loss(predicted: jax.Array, target: jax.Array) -> jax.Array:
     return jnp.mean(jnp.square(predicted - target))
 
 
+def retrieval_loss(
+    predicted: jax.Array, candidates: jax.Array, target: jax.Array, temperature: float
+) -> jax.Array:
+    """Cross-entropy of picking row ``target`` of ``candidates`` (C, n) by nearness to a
+    predicted next code (n,): softmax over -||predicted - c||^2 / temperature. Where the
+    squared error of :func:`dynamics_loss` is met by the mean of the possible next codes (a
+    point between vertices), this asks that the guess be nearer its true next code than the
+    other candidates, which is what a lookup of the guess (a nearest vertex) needs."""
+    d2 = jnp.sum(jnp.square(candidates - predicted[None]), axis=-1)
+    return optax.softmax_cross_entropy_with_integer_labels(-d2 / temperature, target)
+
+
 def geodesic_loss(predicted: jax.Array, shortest_path: jax.Array) -> jax.Array:
     """Eq. 4.2.3: squared error of p+ against the graph's shortest-path length d_G."""
     return jnp.square(predicted - shortest_path)

@@ -56,6 +56,8 @@ class O4AConfig:
         thesis's co-training) or ``"chain"`` (the recorded transitions E_o with their recorded
         actions only, for when f-dagger's loop closures are still imprecise).
       dynamics_shift_noise: std of the shift added to both ends of f's training edges.
+      dynamics_retrieval: an optional term beside f's squared error (``train.RetrievalConfig``:
+        f's guess should be nearer its edge's end than other codes); weight 0: the thesis.
       closures_per_action: at most this many loop closures per vertex and predicted action,
         the nearest in d_h (``graph.build_graph``); None: all (the thesis). When h's metric
         collapses on an unseen world, the radius test alone lets many far pairs through.
@@ -91,6 +93,7 @@ class O4AConfig:
     navigation: NavigationConfig = NavigationConfig()
     dynamics_edges: str = "all"
     dynamics_shift_noise: float = 0.0
+    dynamics_retrieval: train.RetrievalConfig = train.RetrievalConfig()
     closure_max_distance: float | str | None = None
     closures_per_action: int | None = None
     local_restarts: int = 1
@@ -288,6 +291,17 @@ def geodesic_inputs(config: O4AConfig, graph_fingerprint: str) -> str:
     )
 
 
+def dynamics_inputs(config: O4AConfig, graph_fingerprint: str) -> str:
+    """What f's checkpoints are trained from: the graph and, when it is on, the retrieval term
+    (without it, the graph's fingerprint alone, as before the term existed, so that earlier
+    checkpoints still resume)."""
+    if config.dynamics_retrieval.weight == 0:
+        return graph_fingerprint
+    return inputs_fingerprint(
+        graph=graph_fingerprint, retrieval=dataclasses.asdict(config.dynamics_retrieval)
+    )
+
+
 def check_stage_inputs(stage_dir: Path, fingerprint: str) -> None:
     """Records ``fingerprint`` as what ``stage_dir``'s checkpoints are trained from, or raises
     StaleCheckpointError if they exist and were trained from something else (h trained on,
@@ -309,7 +323,9 @@ def check_stage_inputs(stage_dir: Path, fingerprint: str) -> None:
     write_json_atomic(record, {"fingerprint": fingerprint})
 
 
-def _edge_data(graphs: Sequence[graph_lib.Graph], which: str = "all") -> train.EdgeData:
+def edge_data(graphs: Sequence[graph_lib.Graph], which: str = "all") -> train.EdgeData:
+    """f's training edges of ``graphs``: ``"all"`` (every edge, f-dagger's action labels) or
+    ``"chain"`` (the recorded transitions with their recorded actions)."""
     keep = [np.ones(g.num_edges, bool) if which == "all" else g.is_chain for g in graphs]
     src = np.concatenate([g.codes[g.src[k]] for g, k in zip(graphs, keep, strict=True)])
     dst = np.concatenate([g.codes[g.dst[k]] for g, k in zip(graphs, keep, strict=True)])
@@ -527,7 +543,7 @@ def run(
     )
 
     if workdir is not None:  # before the graphs: a stale run fails in seconds, not minutes
-        check_stage_inputs(workdir / "dynamics", graph_inputs)
+        check_stage_inputs(workdir / "dynamics", dynamics_inputs(cfg, graph_inputs))
         check_stage_inputs(workdir / "geodesic", geodesic_inputs(cfg, graph_inputs))
 
     # --- Graphs ------------------------------------------------------------------------
@@ -555,20 +571,25 @@ def run(
     dynamics_worlds = dynamics_training_worlds(cfg, by_role["train"], geodesic_worlds)
     opt = cfg.optim.make(cfg.dynamics_fit.num_steps)
     dyn_step = train.make_dynamics_step(
-        dynamics, cfg.dynamics_batch_size, opt, cfg.dynamics_shift_noise, mesh
+        dynamics,
+        cfg.dynamics_batch_size,
+        opt,
+        cfg.dynamics_shift_noise,
+        mesh,
+        cfg.dynamics_retrieval,
     )
     dyn_eval = None
     # Trained on the navigated worlds too, f is kept at its last step: unseen val worlds' loss
     # no longer measures what navigation needs (f's accuracy in the navigated worlds' codes).
     if by_role["val"] and not cfg.dynamics_on_navigated:
         dyn_eval = train.make_dynamics_eval(
-            dynamics, _edge_data([graphs[w] for w in by_role["val"]], cfg.dynamics_edges), k_val
+            dynamics, edge_data([graphs[w] for w in by_role["val"]], cfg.dynamics_edges), k_val
         )
     result = train.fit(
         "dynamics",
         train.init_params_state(dynamics, opt, k_dyn),
         dyn_step,
-        _edge_data([graphs[w] for w in dynamics_worlds], cfg.dynamics_edges),
+        edge_data([graphs[w] for w in dynamics_worlds], cfg.dynamics_edges),
         k_dyn,
         cfg.dynamics_fit,
         eval_fn=dyn_eval,

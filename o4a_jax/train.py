@@ -528,10 +528,39 @@ class EdgeData:
 
 def _dynamics_error(dynamics: Network, params, data: EdgeData, idx, shift) -> jax.Array:
     """Mean MSE of f on the edges ``idx``, both ends moved by ``shift`` (0 or (B, n))."""
-    pred = jax.vmap(lambda x, a: dynamics.apply({"params": params}, x, a))(
+    pred = _predict(dynamics, params, data, idx, shift)
+    return jax.vmap(losses.dynamics_loss)(pred, data.dst[idx] + shift).mean()
+
+
+def _predict(dynamics: Network, params, data: EdgeData, idx, shift) -> jax.Array:
+    return jax.vmap(lambda x, a: dynamics.apply({"params": params}, x, a))(
         data.src[idx] + shift, data.action[idx]
     )
-    return jax.vmap(losses.dynamics_loss)(pred, data.dst[idx] + shift).mean()
+
+
+@dataclasses.dataclass(frozen=True)
+class RetrievalConfig:
+    """An optional term beside f's squared error (``losses.retrieval_loss``): f(x_u, a) should
+    pick its edge's end x_v out of candidates by nearness: the batch's other edge ends, the
+    batch's edge starts (the "no move" guess of each edge among them) and ``negatives``
+    random edge ends of the whole edge set.
+
+    Attributes:
+      weight: the term's weight; 0: squared error alone (the thesis).
+      temperature: of the softmax over -squared distances (codes' units squared).
+      negatives: random edge ends added to the candidates each step.
+    """
+
+    weight: float = 0.0
+    temperature: float = 1.0
+    negatives: int = 1024
+
+    def __post_init__(self):
+        if self.weight < 0 or self.temperature <= 0 or self.negatives < 0:
+            raise ValueError(
+                "RetrievalConfig needs weight >= 0, temperature > 0 and negatives >= 0, got "
+                f"{self.weight}, {self.temperature} and {self.negatives}"
+            )
 
 
 def make_dynamics_step(
@@ -540,21 +569,38 @@ def make_dynamics_step(
     optimizer: optax.GradientTransformation,
     shift_noise: float = 0.0,
     mesh: jax.sharding.Mesh | None = None,
+    retrieval: RetrievalConfig = RetrievalConfig(),
 ) -> StepFn:
     """The step of f. ``shift_noise`` adds one Gaussian shift to both ends of each edge, which
     teaches f that a small move of x moves f(x, a) alike (a regulariser against overfitting
-    the train worlds' codes; 0 is the plain MSE of the thesis)."""
+    the train worlds' codes; 0 is the plain MSE of the thesis). ``retrieval`` adds its term
+    when its weight is above 0."""
 
     def loss_fn(params, data: EdgeData, key):
-        k_idx, k_noise = jax.random.split(key)
+        # two keys without the retrieval term: the same batches as before it existed
+        k_idx, k_noise, *k_neg = jax.random.split(key, 3 if retrieval.weight > 0 else 2)
         idx = jax.random.randint(k_idx, (batch_size,), 0, data.src.shape[0])
         idx = shard_lib.constrain_batch(idx, mesh)
         shift = shift_noise * jax.random.normal(k_noise, data.src[idx].shape)
-        return _dynamics_error(dynamics, params, data, idx, shift)
+        pred = _predict(dynamics, params, data, idx, shift)
+        dst = data.dst[idx] + shift
+        loss = jax.vmap(losses.dynamics_loss)(pred, dst).mean()
+        metrics = {}
+        if retrieval.weight > 0:
+            metrics["mse_loss"] = loss
+            pick = jax.random.randint(k_neg[0], (retrieval.negatives,), 0, data.dst.shape[0])
+            neg = data.dst[pick]
+            candidates = jnp.concatenate([dst, data.src[idx] + shift, neg])
+            term = jax.vmap(losses.retrieval_loss, in_axes=(0, None, 0, None))(
+                pred, candidates, jnp.arange(batch_size), retrieval.temperature
+            ).mean()
+            metrics["retrieval_loss"] = term
+            loss = loss + retrieval.weight * term
+        return loss, metrics
 
     def step(state: TrainState, data: EdgeData, key):
-        loss, grads = jax.value_and_grad(loss_fn)(state.params, data, key)
-        return _apply_gradients(state, grads, optimizer), {"loss": loss}
+        (loss, metrics), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params, data, key)
+        return _apply_gradients(state, grads, optimizer), {"loss": loss, **metrics}
 
     return step
 

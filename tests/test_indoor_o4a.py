@@ -13,7 +13,7 @@ import numpy as np
 import optax
 import pytest
 
-from experiments import baseline_methods, cli, configs, indoor_oracle
+from experiments import baseline_methods, cli, configs, indoor_oracle, indoor_rank
 from experiments import indoor_o4a as nav
 from experiments import indoor_probe as probe
 from o4a_jax import graph as graph_lib
@@ -117,6 +117,17 @@ def test_tiny_preset_end_to_end_and_eval_from_the_export(tmp_path):
     assert (seed_dir / "checkpoints" / "geodesic_oracle").is_dir()
     assert (seed_dir / "checkpoints" / "dynamics_successors").is_dir()
     assert all(0 <= r["successor_dynamics_action_accuracy"] <= 1 for r in oracle["scenes"])
+    # one-step agreement: resumes the oracle p+ above, refits one more p+ and one f
+    argv = ["--preset", "tiny", "--out", str(out), "--samples", "8", "--p-plus", "width=8,depth=1"]
+    assert indoor_rank.main(argv + ["--f", "retrieval=1"]) == 0
+    rank = json.loads((out / "rank.json").read_text())
+    assert "fit_oracle_s" in rank["timings"]["seed_0"]
+    assert [r["scene"] for r in rank["rows"]] == list(exp.scenes)
+    scorers = {"table_h_rendered", "p+_oracle_f[retrieval=1]", "p+_oracle[width=8,depth=1]_f"}
+    for r in rank["rows"]:
+        assert scorers <= set(r) and 0 <= r["chance"] <= 1
+        assert all(0 <= v <= 1 for k, v in r.items() if k.startswith(("table", "p+")))
+    assert (seed_dir / "checkpoints" / "dynamics_retrieval-1").is_dir()
 
 
 def test_probe_metrics_tell_truth_from_noise():
@@ -687,3 +698,15 @@ def test_successor_views_are_the_views_after_each_action():
     seen = jax.vmap(lambda s: jax.vmap(lambda a: after(s, a))(actions))(start)
     assert views.shape == seen.shape and views.shape[:2] == (3, len(ACTION_NAMES))
     np.testing.assert_array_equal(views, np.asarray(seen))
+
+
+def test_rank_agreement_counts_informative_states_and_specs_name_bad_keys():
+    reference = np.array([[1.0, 2.0, 2.0], [3.0, 3.0, 3.0], [2.0, 1.0, 1.0]])  # row 1: no info
+    scores = np.array([[0.0, 1.0, 1.0], [0.0, 1.0, 2.0], [0.0, 1.0, 2.0]])  # picks move 0 each
+    share, chance = indoor_rank.agreement(reference, scores)
+    assert share == 0.5 and chance == (1 / 3 + 2 / 3) / 2
+    assert indoor_rank.parse_spec("edge_weight=10,steps=200") == {"edge_weight": 10, "steps": 200}
+    with pytest.raises(ValueError, match="bad --f item 'lr=1'"):
+        indoor_rank.parse_spec("lr=1", indoor_rank.F_SPEC_KEYS, "--f")
+    cfg = indoor_rank.f_spec_config(configs.indoor_tiny().o4a, {"retrieval": 2, "width": 32})
+    assert cfg.dynamics_retrieval.weight == 2 and cfg.heads.dynamics_hidden[0] == 32

@@ -25,3 +25,12 @@ def test_classification_and_regression_losses():
     np.testing.assert_allclose(losses.classification_loss(logits, 1), -np.log(0.75), rtol=1e-6)
     np.testing.assert_allclose(losses.dynamics_loss(jnp.ones(4), jnp.zeros(4)), 1.0)
     np.testing.assert_allclose(losses.geodesic_loss(jnp.float32(3.0), jnp.float32(1.0)), 4.0)
+
+
+def test_retrieval_loss_by_hand():
+    pred = jnp.array([0.0, 0.0])
+    cands = jnp.array([[0.0, 0.0], [10.0, 0.0], [0.0, 10.0]])
+    assert float(losses.retrieval_loss(pred, cands, 0, 1.0)) < 1e-6  # the target is the guess
+    np.testing.assert_allclose(losses.retrieval_loss(pred, cands, 1, 1.0), 100.0, rtol=1e-4)
+    ring = jnp.array([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0]])  # all equally near: log C
+    np.testing.assert_allclose(losses.retrieval_loss(pred, ring, 2, 0.5), np.log(3), rtol=1e-6)

@@ -128,8 +128,8 @@ def _two_node_graph():
 
 def test_dynamics_edges_chain_keeps_recorded_transitions_and_their_actions():
     g = _two_node_graph()
-    every = pipeline._edge_data([g], "all")
-    chain = pipeline._edge_data([g], "chain")
+    every = pipeline.edge_data([g], "all")
+    chain = pipeline.edge_data([g], "chain")
     np.testing.assert_array_equal(every.action, [3, 4, 5])
     np.testing.assert_array_equal(chain.action, [7, 8])
     np.testing.assert_array_equal(chain.dst, g.codes[[1, 2]])
@@ -140,7 +140,7 @@ def test_dynamics_shift_noise_and_geodesic_input_noise_act():
 
     net = make_forward_dynamics(HeadsConfig(dynamics_hidden=(8,)), 2, 9)
     g = _two_node_graph()
-    edges = pipeline._edge_data([g], "all")
+    edges = pipeline.edge_data([g], "all")
     losses = []
     for noise in (0.0, 1.0):
         step = train.make_dynamics_step(net, 4, optax.sgd(0.0), shift_noise=noise)
@@ -331,3 +331,14 @@ def test_local_restarts_continue_the_start_with_the_lowest_val_loss():
         assert "local_restart_steps" in str(e)
     else:
         raise AssertionError("restart steps that are not a multiple of the chunk must be refused")
+
+
+def test_dynamics_fingerprint_names_the_retrieval_term_only_when_it_is_on():
+    off = pipeline.O4AConfig()
+    assert pipeline.dynamics_inputs(off, "g") == "g"  # earlier checkpoints still resume
+    on = dataclasses.replace(off, dynamics_retrieval=train.RetrievalConfig(weight=1.0))
+    hotter = dataclasses.replace(
+        off, dynamics_retrieval=train.RetrievalConfig(weight=1.0, temperature=2.0)
+    )
+    prints = {pipeline.dynamics_inputs(c, "g") for c in (off, on, hotter)}
+    assert len(prints) == 3

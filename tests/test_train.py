@@ -148,3 +148,20 @@ def test_temporal_negatives_are_read_from_the_config():
         cfg = train.LocalConfig(**{**base.__dict__, "negatives_temporal": k})
         _, _, neg = train.sample_local_batch(data, jax.random.key(1), cfg)
         assert neg.shape == (8, 1 + k)
+
+
+def test_retrieval_term_keeps_the_plain_step_at_weight_zero_and_trains_when_on():
+    net, opt, edges, state, plain = setup()
+    off = train.make_dynamics_step(net, 16, opt, retrieval=train.RetrievalConfig(weight=0.0))
+    key = jax.random.key(3)
+    a, b = plain(state, edges, key)[1], off(state, edges, key)[1]
+    assert float(a["loss"]) == float(b["loss"]) and "retrieval_loss" not in b  # same batches
+    on = train.make_dynamics_step(
+        net, 16, opt, retrieval=train.RetrievalConfig(weight=1.0, temperature=0.1, negatives=8)
+    )
+    first = on(state, edges, key)[1]
+    assert float(first["loss"]) > float(first["mse_loss"])  # the term is added
+    res = train.fit("dyn", state, on, edges, jax.random.key(4), train.FitConfig(300, 100, 0, 0))
+    assert res.history[-1]["dyn/retrieval_loss"] < 0.5 * res.history[0]["dyn/retrieval_loss"]
+    with pytest.raises(ValueError, match="temperature > 0"):
+        train.RetrievalConfig(temperature=0.0)
