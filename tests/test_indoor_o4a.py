@@ -117,13 +117,14 @@ def test_tiny_preset_end_to_end_and_eval_from_the_export(tmp_path):
     assert (seed_dir / "checkpoints" / "geodesic_oracle").is_dir()
     assert (seed_dir / "checkpoints" / "dynamics_successors").is_dir()
     assert all(0 <= r["successor_dynamics_action_accuracy"] <= 1 for r in oracle["scenes"])
-    # one-step agreement: resumes the oracle p+ above, refits one more p+ and one f
-    argv = ["--preset", "tiny", "--out", str(out), "--samples", "8", "--p-plus", "width=8,depth=1"]
-    assert indoor_rank.main(argv + ["--f", "retrieval=1"]) == 0
+    # one-step agreement: resumes the oracle p+ above (a --p-plus refit takes the same path),
+    # fits p+ over the poses and refits one f with the retrieval term
+    argv = ["--preset", "tiny", "--out", str(out), "--samples", "8", "--f", "retrieval=1"]
+    assert indoor_rank.main(argv) == 0
     rank = json.loads((out / "rank.json").read_text())
     assert "fit_oracle_s" in rank["timings"]["seed_0"]
     assert [r["scene"] for r in rank["rows"]] == list(exp.scenes)
-    scorers = {"table_h_rendered", "p+_oracle_f[retrieval=1]", "p+_oracle[width=8,depth=1]_f"}
+    scorers = {"table_h_rendered", "p+_oracle_f[retrieval=1]", "p+_oracle_pose_true_pose"}
     for r in rank["rows"]:
         assert scorers <= set(r) and 0 <= r["chance"] <= 1
         assert all(0 <= v <= 1 for k, v in r.items() if k.startswith(("table", "p+")))
@@ -708,5 +709,9 @@ def test_rank_agreement_counts_informative_states_and_specs_name_bad_keys():
     assert indoor_rank.parse_spec("edge_weight=10,steps=200") == {"edge_weight": 10, "steps": 200}
     with pytest.raises(ValueError, match="bad --f item 'lr=1'"):
         indoor_rank.parse_spec("lr=1", indoor_rank.F_SPEC_KEYS, "--f")
-    cfg = indoor_rank.f_spec_config(configs.indoor_tiny().o4a, {"retrieval": 2, "width": 32})
+    o4a = configs.indoor_tiny().o4a
+    cfg = indoor_rank.f_spec_config(o4a, {"retrieval": 2, "width": 32})
     assert cfg.dynamics_retrieval.weight == 2 and cfg.heads.dynamics_hidden[0] == 32
+    cfg = indoor_rank.spec_config(o4a, {"width": 8, "depth": 1, "steps": 7, "edge_weight": 3})
+    assert cfg.heads.geodesic_hidden == (8,) and cfg.geodesic_fit.num_steps == 7
+    assert cfg.geodesic.edge_weight == 3 and cfg.geodesic.batch_size == o4a.geodesic.batch_size
