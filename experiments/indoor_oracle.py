@@ -496,25 +496,42 @@ def oracle_graphs(
     return graphs
 
 
-def oracle_run(
-    exp: configs.IndoorNavExperiment,
-    out: Path,
-    episodes: int | None = None,
-    methods: tuple[str, ...] = METHODS,
-    successor_samples: int = SUCCESSOR_SAMPLES,
-) -> dict:
-    """One seed (``exp.seed``) of a trained run in ``out`` (its ``seed_S`` folder): the rows of
-    ``methods`` (of METHODS) per (scene, bin) and per-scene columns of the oracle graph's p+."""
-    bad = sorted(set(methods) - set(METHODS))
-    if bad:
-        raise ValueError(f"unknown methods {bad}; choose among {METHODS}")
+@dataclasses.dataclass(frozen=True)
+class TrainedRun:
+    """A trained indoor run in ``out`` restored for the oracle tools: its scenes, world,
+    exploration data (regenerated from the run's key), model (every stage resumed, nothing
+    trains), oracle graphs and the run's keys."""
+
+    scenes: list
+    names: list[str]
+    roles: dict[str, str]
+    world: Any
+    params: Any
+    dataset: data_lib.Dataset
+    model: pipeline.O4AModel
+    graphs: dict[str, graph_lib.Graph]
+    checkpoints: Path
+    k_train: jax.Array
+    k_eval: jax.Array
+
+    @property
+    def k_dyn(self) -> jax.Array:  # the run's own f key (pipeline.run's split)
+        return jax.random.split(self.k_train, 4)[1]
+
+    @property
+    def k_geo(self) -> jax.Array:  # the run's own p+ key (pipeline.run's split)
+        return jax.random.split(self.k_train, 4)[2]
+
+
+def load_trained_run(exp: configs.IndoorNavExperiment, out: Path, timings: dict) -> TrainedRun:
+    """Seed ``exp.seed`` of the run trained in ``out`` (its ``seed_S`` folder); records
+    ``data_s`` and ``oracle_graphs_s`` in ``timings``."""
     checkpoints = out / "checkpoints"
     if not (checkpoints / "geodesic").is_dir():
         raise FileNotFoundError(
             f"{checkpoints}/geodesic: no trained run here; train it first with "
             "`o4a indoor-nav --stage all` (or heads) and the same preset and --set"
         )
-    timings = {}
     scenes, roles = load_scenes(list(exp.scenes), [], exp.map_resolution, exp.seed)
     names = [s.name for s in scenes]
     world, params = make_indoor(scenes, exp.world)
@@ -528,17 +545,59 @@ def oracle_run(
     t0 = time.perf_counter()
     graphs = oracle_graphs(model, dataset, names)
     timings["oracle_graphs_s"] = time.perf_counter() - t0
+    return TrainedRun(
+        scenes, names, roles, world, params, dataset, model, graphs, checkpoints, k_train, k_eval
+    )
+
+
+def oracle_settings(graphs: dict[str, graph_lib.Graph]) -> dict:
+    """What shapes the oracle graphs beside h: the tolerances and each scene's sample count."""
+    return {
+        "oracle": {"tol_m": probe.ORACLE_M, "tol_deg": probe.ORACLE_DEG},
+        "samples": {n: g.num_nodes for n, g in graphs.items()},
+    }
+
+
+def oracle_inputs(model: pipeline.O4AModel, graphs: dict[str, graph_lib.Graph]) -> str:
+    """The fingerprint of the oracle graphs over h's codes (what an oracle p+ is fitted to)."""
+    return pipeline.inputs_fingerprint(model.backbone, **oracle_settings(graphs))
+
+
+def fit_checked_geodesic(cfg, graphs, graph_inputs: str, key, folder: Path) -> dict:
+    """``pipeline.fit_geodesic`` into ``folder`` (resumed), refusing checkpoints of another
+    graph or p+ objective."""
+    pipeline.check_stage_inputs(folder, pipeline.geodesic_inputs(cfg, graph_inputs))
+    return pipeline.fit_geodesic(cfg, graphs, key, folder)
+
+
+def oracle_run(
+    exp: configs.IndoorNavExperiment,
+    out: Path,
+    episodes: int | None = None,
+    methods: tuple[str, ...] = METHODS,
+    successor_samples: int = SUCCESSOR_SAMPLES,
+) -> dict:
+    """One seed (``exp.seed``) of a trained run in ``out`` (its ``seed_S`` folder): the rows of
+    ``methods`` (of METHODS) per (scene, bin) and per-scene columns of the oracle graph's p+."""
+    bad = sorted(set(methods) - set(METHODS))
+    if bad:
+        raise ValueError(f"unknown methods {bad}; choose among {METHODS}")
+    timings = {}
+    run = load_trained_run(exp, out, timings)
+    names, world, params, dataset, model, graphs = (
+        run.names,
+        run.world,
+        run.params,
+        run.dataset,
+        run.model,
+        run.graphs,
+    )
+    checkpoints, k_eval = run.checkpoints, run.k_eval
+    scenes = run.scenes
     t0 = time.perf_counter()
-    k_geo = jax.random.split(k_train, 4)[2]  # the run's own p+ key (pipeline.run's split)
-    graph_inputs = pipeline.inputs_fingerprint(
-        model.backbone,
-        oracle={"tol_m": probe.ORACLE_M, "tol_deg": probe.ORACLE_DEG},
-        samples={n: graphs[n].num_nodes for n in names},
+    geodesic = fit_checked_geodesic(
+        exp.o4a, graphs, oracle_inputs(model, graphs), run.k_geo, checkpoints / "geodesic_oracle"
     )
-    pipeline.check_stage_inputs(
-        checkpoints / "geodesic_oracle", pipeline.geodesic_inputs(exp.o4a, graph_inputs)
-    )
-    geodesic = pipeline.fit_geodesic(exp.o4a, graphs, k_geo, checkpoints / "geodesic_oracle")
     timings["oracle_geodesic_s"] = time.perf_counter() - t0
     oracle_model = dataclasses.replace(model, geodesic=geodesic)
     if episodes is not None:
@@ -552,7 +611,6 @@ def oracle_run(
             rows = evaluate_method("o4a", m, world, params, names, exp, k_eval)
             return [dict(r, method=method) for r in rows]
         if method == "o4a_successor_f":
-            k_dyn = jax.random.split(k_train, 4)[1]  # the run's own f key (pipeline.run's split)
             f_params = successor_dynamics(
                 model,
                 world,
@@ -560,7 +618,7 @@ def oracle_run(
                 dataset,
                 names,
                 exp,
-                k_dyn,
+                run.k_dyn,
                 checkpoints / "dynamics_successors",
                 successor_samples,
             )

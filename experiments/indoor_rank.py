@@ -53,12 +53,11 @@ import numpy as np
 from experiments import configs
 from experiments import indoor_oracle as orc
 from experiments import indoor_probe as probe
-from experiments.indoor_o4a import group_by_world, load_scenes
 from experiments.provenance import cpu_model, device_name, git_commit
-from o4a_jax import pipeline, train
+from o4a_jax import pipeline
 from o4a_jax.checkpoint import write_json_atomic, write_text_atomic
 from o4a_jax.nets.heads import make_forward_dynamics, make_geodesic_regressor
-from sims.indoor import Goal, Start, explore, make_indoor
+from sims.indoor import Goal, Start
 
 MOVES = (1, 2, 3)  # FORWARD, ROTATE_LEFT, ROTATE_RIGHT
 POSE_TAG = "_oracle_pose"  # p+ fitted to the oracle graph over the true poses' features
@@ -115,18 +114,7 @@ def refit_dynamics(cfg, num_actions: int, edges, key, folder: Path, fingerprint:
             hidden=cfg.heads.dynamics_hidden,
         ),
     )
-    opt = cfg.optim.make(cfg.dynamics_fit.num_steps)
-    step = train.make_dynamics_step(
-        dynamics,
-        cfg.dynamics_batch_size,
-        opt,
-        cfg.dynamics_shift_noise,
-        retrieval=cfg.dynamics_retrieval,
-    )
-    state = train.init_params_state(dynamics, opt, key)
-    result = train.fit(
-        "dynamics_refit", state, step, edges, key, cfg.dynamics_fit, checkpoint_dir=str(folder)
-    )
+    result = pipeline.fit_dynamics(cfg, edges, num_actions, key, folder, name="dynamics_refit")
     return dynamics, result.state.params
 
 
@@ -241,43 +229,23 @@ def scene_row(exp, w, name, graph, world, params, dataset, model, p_plus, fs, sa
 
 def rank_run(exp, out: Path, specs: list[str], samples: int, f_specs: list[str] = ()) -> dict:
     """One seed (``exp.seed``) of the trained run in ``out`` (its ``seed_S`` folder)."""
-    checkpoints = out / "checkpoints"
-    if not (checkpoints / "geodesic").is_dir():
-        raise FileNotFoundError(
-            f"{checkpoints}/geodesic: no trained run here; train it first with "
-            "`o4a indoor-nav --stage all` and the same preset and --set"
-        )
     parsed = [(s, parse_spec(s)) for s in specs]  # bad specs fail before any work
     f_parsed = [(s, parse_spec(s, F_SPEC_KEYS, "--f")) for s in f_specs]
     timings = {}
-    scenes, roles = load_scenes(list(exp.scenes), [], exp.map_resolution, exp.seed)
-    names = [s.name for s in scenes]
-    world, params = make_indoor(scenes, exp.world)
-    k_data, k_train, _ = jax.random.split(jax.random.key(exp.seed), 3)
-    t0 = time.perf_counter()
-    dataset = group_by_world(explore(k_data, world, params, exp.explore, tuple(names)))
-    model = pipeline.run(
-        dataset, roles, exp.o4a, k_train, workdir=checkpoints, geodesic_worlds=names
-    )
-    graphs = orc.oracle_graphs(model, dataset, names)
-    timings["setup_s"] = time.perf_counter() - t0
-    k_geo = jax.random.split(k_train, 4)[2]  # the run's own p+ key (pipeline.run's split)
-    tolerances = {
-        "oracle": {"tol_m": probe.ORACLE_M, "tol_deg": probe.ORACLE_DEG},
-        "samples": {n: graphs[n].num_nodes for n in names},
-    }
-    graph_inputs = pipeline.inputs_fingerprint(model.backbone, **tolerances)
+    run = orc.load_trained_run(exp, out, timings)
+    names, model, graphs, dataset = run.names, run.model, run.graphs, run.dataset
+    checkpoints = run.checkpoints
+    graph_inputs = orc.oracle_inputs(model, graphs)
     code_dim = exp.o4a.backbone.code_dim
     p_plus = {"": (model.networks()[3], model.geodesic)}
     for tag, spec in [("_oracle", {}), *((f"_oracle[{s}]", d) for s, d in parsed)]:
         cfg = spec_config(exp.o4a, spec)
         safe = tag[8:-1].replace(",", "_").replace("=", "-")
         folder = checkpoints / ("geodesic_oracle" + (f"_{safe}" if spec else ""))
-        pipeline.check_stage_inputs(folder, pipeline.geodesic_inputs(cfg, graph_inputs))
         t0 = time.perf_counter()
         p_plus[tag] = (
             make_geodesic_regressor(cfg.heads, code_dim),
-            pipeline.fit_geodesic(cfg, graphs, k_geo, folder),
+            orc.fit_checked_geodesic(cfg, graphs, graph_inputs, run.k_geo, folder),
         )
         timings[f"fit{tag}_s"] = time.perf_counter() - t0
     # the same graph over PoseFeatures of the true poses: p+ on a code that is smooth in pose
@@ -291,29 +259,26 @@ def rank_run(exp, out: Path, specs: list[str], samples: int, f_specs: list[str] 
     cfg = dataclasses.replace(
         exp.o4a, backbone=dataclasses.replace(exp.o4a.backbone, code_dim=POSE_DIM)
     )
-    folder = checkpoints / "geodesic_oracle_pose"
-    pipeline.check_stage_inputs(
-        folder,
-        pipeline.geodesic_inputs(cfg, pipeline.inputs_fingerprint(features="pose", **tolerances)),
-    )
+    pose_inputs = pipeline.inputs_fingerprint(features="pose", **orc.oracle_settings(graphs))
     t0 = time.perf_counter()
     p_plus[POSE_TAG] = (
         make_geodesic_regressor(cfg.heads, POSE_DIM),
-        pipeline.fit_geodesic(cfg, pose_graphs, k_geo, folder),
+        orc.fit_checked_geodesic(
+            cfg, pose_graphs, pose_inputs, run.k_geo, checkpoints / "geodesic_oracle_pose"
+        ),
     )
     timings[f"fit{POSE_TAG}_s"] = time.perf_counter() - t0
     # f refits on the run's own training edges (the learned graphs, f's edge set and worlds)
     fs = {"": (model.networks()[2], model.dynamics)}
-    train_worlds = [n for n in names if roles[n] == "train"]
+    train_worlds = [n for n in names if run.roles[n] == "train"]
     worlds = pipeline.dynamics_training_worlds(exp.o4a, train_worlds, names)
     edges = pipeline.edge_data([model.graphs[n] for n in worlds], exp.o4a.dynamics_edges)
-    k_dyn = jax.random.split(k_train, 4)[1]  # the run's own f key (pipeline.run's split)
     for spec, values in f_parsed:
         cfg = f_spec_config(exp.o4a, values)
         safe = spec.replace(",", "_").replace("=", "-")
         t0 = time.perf_counter()
         fs[f"[{spec}]"] = refit_dynamics(
-            cfg, model.num_actions, edges, k_dyn, checkpoints / f"dynamics_{safe}", graph_inputs
+            cfg, model.num_actions, edges, run.k_dyn, checkpoints / f"dynamics_{safe}", graph_inputs
         )
         timings[f"fit_f[{spec}]_s"] = time.perf_counter() - t0
     rows = []
@@ -321,7 +286,17 @@ def rank_run(exp, out: Path, specs: list[str], samples: int, f_specs: list[str] 
         t0 = time.perf_counter()
         per_scene = {tag: (net, params_[name]) for tag, (net, params_) in p_plus.items()}
         row = scene_row(
-            exp, w, name, graphs[name], world, params, dataset, model, per_scene, fs, samples
+            exp,
+            w,
+            name,
+            graphs[name],
+            run.world,
+            run.params,
+            dataset,
+            model,
+            per_scene,
+            fs,
+            samples,
         )
         rows.append(row)
         timings[f"score_{name}_s"] = time.perf_counter() - t0

@@ -370,6 +370,44 @@ def _geodesic_data(graphs: Sequence[graph_lib.Graph], max_goals: int, key) -> tr
     return train.GeodesicData(**{k: jnp.asarray(np.stack(v)) for k, v in fields.items()})
 
 
+def fit_dynamics(
+    config: O4AConfig,
+    edges: train.EdgeData,
+    num_actions: int,
+    key: jax.Array,
+    checkpoint_dir: str | Path | None = None,
+    name: str = "dynamics",
+    eval_fn=None,
+    progress_fn: ProgressFn | None = None,
+    mesh: jax.sharding.Mesh | None = None,
+) -> train.FitResult:
+    """Stage 2: f of ``config``'s size, batch, shift noise and retrieval term fitted to
+    ``edges`` (:func:`edge_data` of some graphs) from ``key``; the fit's result (``best``:
+    the lowest ``eval_fn`` loss, else the last step)."""
+    dynamics = make_forward_dynamics(config.heads, config.backbone.code_dim, num_actions)
+    opt = config.optim.make(config.dynamics_fit.num_steps)
+    step = train.make_dynamics_step(
+        dynamics,
+        config.dynamics_batch_size,
+        opt,
+        config.dynamics_shift_noise,
+        mesh,
+        config.dynamics_retrieval,
+    )
+    return train.fit(
+        name,
+        train.init_params_state(dynamics, opt, key),
+        step,
+        edges,
+        key,
+        config.dynamics_fit,
+        eval_fn=eval_fn,
+        checkpoint_dir=str(checkpoint_dir) if checkpoint_dir else None,
+        progress_fn=progress_fn,
+        mesh=mesh,
+    )
+
+
 def fit_geodesic(
     config: O4AConfig,
     graphs: dict[str, graph_lib.Graph],
@@ -569,15 +607,6 @@ def run(
     # --- Stage 2: forward dynamics f on the train worlds' edges ------------------------------
     t0 = time.perf_counter()
     dynamics_worlds = dynamics_training_worlds(cfg, by_role["train"], geodesic_worlds)
-    opt = cfg.optim.make(cfg.dynamics_fit.num_steps)
-    dyn_step = train.make_dynamics_step(
-        dynamics,
-        cfg.dynamics_batch_size,
-        opt,
-        cfg.dynamics_shift_noise,
-        mesh,
-        cfg.dynamics_retrieval,
-    )
     dyn_eval = None
     # Trained on the navigated worlds too, f is kept at its last step: unseen val worlds' loss
     # no longer measures what navigation needs (f's accuracy in the navigated worlds' codes).
@@ -585,15 +614,13 @@ def run(
         dyn_eval = train.make_dynamics_eval(
             dynamics, edge_data([graphs[w] for w in by_role["val"]], cfg.dynamics_edges), k_val
         )
-    result = train.fit(
-        "dynamics",
-        train.init_params_state(dynamics, opt, k_dyn),
-        dyn_step,
+    result = fit_dynamics(
+        cfg,
         edge_data([graphs[w] for w in dynamics_worlds], cfg.dynamics_edges),
+        num_actions,
         k_dyn,
-        cfg.dynamics_fit,
+        workdir / "dynamics" if workdir else None,
         eval_fn=dyn_eval,
-        checkpoint_dir=str(workdir / "dynamics") if workdir else None,
         progress_fn=report,
         mesh=mesh,
     )
