@@ -16,9 +16,9 @@ OUT=${OUT:-/tmp/out}
 S=${S:-"explore.num_trajectories=48 explore.batch=48 o4a.closure_max_distance=0.7 \
 o4a.closures_per_action=null o4a.local.margin_neg=2.0 o4a.local.augment=null \
 o4a.navigation.stop_threshold=1.0 o4a.navigation.repulsor_radius=1.0 o4a.geodesic.edge_weight=0.0"}
-# two indoor_rank calls, so that a cut second one leaves the first's results
+# two indoor_rank calls, so that a cut second one leaves the first's results (SPECS_B="": one)
 SPECS_A=${SPECS_A:-"steps=30000,edge_weight=10 width=512,batch=2048,steps=30000,edge_weight=10"}
-SPECS_B=${SPECS_B:-"width=1024,depth=8,batch=1024,steps=30000,edge_weight=10"}
+SPECS_B=${SPECS_B-"width=1024,depth=8,batch=1024,steps=30000,edge_weight=10"}
 nvidia-smi --query-gpu=name --format=csv,noheader > "$OUT/card.txt"
 git rev-parse HEAD >> "$OUT/card.txt" 2>/dev/null || true
 d=/tmp/run t0=$(date +%s)
@@ -31,7 +31,7 @@ timeout "${LIMIT:-510}" bash -c "
   python3 -m experiments.cli indoor-nav --preset quick --seeds 0 --out $d --stage heads \
     --no-progress --set $S &&
   echo heads_done_at=\$(( \$(date +%s) - $t0 ))s && rank a '$SPECS_A' &&
-  echo a_done_at=\$(( \$(date +%s) - $t0 ))s && rank b '$SPECS_B'
+  echo a_done_at=\$(( \$(date +%s) - $t0 ))s && { [ -z '$SPECS_B' ] || rank b '$SPECS_B'; }
 " > "$OUT/log.txt" 2>&1
 echo "rc=$? wall=$(( $(date +%s) - t0 ))s" | tee -a "$OUT/card.txt"
 grep -v -i "warn\|warp" "$OUT/log.txt" | tail -40
