@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import sys
 import time
 from pathlib import Path
@@ -292,29 +293,43 @@ def descent_rows(world, params, names, exp, key, repulsor_radius: float | None =
     return bin_rows(method, evaluate, lambda n: None, world, params, names, exp, key)
 
 
-def successor_views(world, params, pose: np.ndarray, scene: int, batch: int = 256):
-    """(N, A, K, H, W, 3) uint8: the camera images after each action from each pose (STOP's:
-    the pose's own), rendered by the simulator."""
-    actions = jnp.arange(len(world.action_names))
+@functools.partial(jax.jit, static_argnums=0)
+def _after_actions(world, params, pose, scene, actions):
+    """Poses (B, A, 3) and views (B, A, K, H, W, 3) after each of ``actions`` from each of
+    ``pose`` (B, 3) in ``scene`` (traced: one compile serves every scene of a stack)."""
 
     def one(p):
-        goal = Goal(scene=jnp.int32(scene), index=jnp.int32(0), yaw=jnp.float32(0.0))
+        goal = Goal(scene=scene, index=jnp.int32(0), yaw=jnp.float32(0.0))
         state = world.reset_to(Start(pose=p, goal=goal), params)
 
         def after(a):
             nxt = world.physics_step(None, state, a, params)
-            return world.render_pose(nxt.data.qpos, nxt.scene, params)
+            return nxt.data.qpos[:3], world.render_pose(nxt.data.qpos, nxt.scene, params)
 
         return jax.vmap(after)(actions)
 
-    render = jax.jit(jax.vmap(one))
-    out = []
+    return jax.vmap(one)(pose)
+
+
+def after_actions(world, params, pose: np.ndarray, scene: int, actions, batch: int = 256):
+    """((N, A, 3) poses, (N, A, K, H, W, 3) uint8 views) after each of ``actions`` (STOP's:
+    the pose's own) from each of ``pose`` (N, 3), rendered by the simulator in chunks of
+    ``batch`` (the last padded), compiled once per world, actions and batch."""
+    actions, scene = jnp.asarray(actions, jnp.int32), jnp.int32(scene)
+    poses, views = [], []
     for start in range(0, len(pose), batch):
         chunk = np.asarray(pose[start : start + batch], np.float32)
-        pad = batch - len(chunk)
-        views = render(jnp.asarray(np.pad(chunk, ((0, pad), (0, 0)), mode="edge")))
-        out.append(np.asarray(views)[: len(chunk)])
-    return np.concatenate(out)
+        pad = np.pad(chunk, ((0, batch - len(chunk)), (0, 0)), mode="edge")
+        q, v = _after_actions(world, params, jnp.asarray(pad), scene, actions)
+        poses.append(np.asarray(q)[: len(chunk)])
+        views.append(np.asarray(v)[: len(chunk)])
+    return np.concatenate(poses), np.concatenate(views)
+
+
+def successor_views(world, params, pose: np.ndarray, scene: int, batch: int = 256):
+    """(N, A, K, H, W, 3) uint8: the camera images after each action from each pose (STOP's:
+    the pose's own), rendered by the simulator."""
+    return after_actions(world, params, pose, scene, np.arange(len(world.action_names)), batch)[1]
 
 
 def successor_dynamics(model, world, params, dataset, names, exp, key, checkpoint_dir, per_scene):

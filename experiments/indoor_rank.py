@@ -57,7 +57,6 @@ from experiments.provenance import cpu_model, device_name, git_commit
 from o4a_jax import pipeline
 from o4a_jax.checkpoint import write_json_atomic, write_text_atomic
 from o4a_jax.nets.heads import make_forward_dynamics, make_geodesic_regressor
-from sims.indoor import Goal, Start
 
 MOVES = (1, 2, 3)  # FORWARD, ROTATE_LEFT, ROTATE_RIGHT
 POSE_TAG = "_oracle_pose"  # p+ fitted to the oracle graph over the true poses' features
@@ -141,29 +140,6 @@ def spec_config(o4a: pipeline.O4AConfig, spec: dict[str, float]) -> pipeline.O4A
     )
 
 
-def after_moves(world, params, pose: np.ndarray, scene: int, batch: int = 256):
-    """((N, M, 3) poses, (N, M, K, H, W, 3) uint8 views) after each of MOVES from each pose."""
-
-    def one(p):
-        goal = Goal(scene=jnp.int32(scene), index=jnp.int32(0), yaw=jnp.float32(0.0))
-        state = world.reset_to(Start(pose=p, goal=goal), params)
-
-        def after(a):
-            nxt = world.physics_step(None, state, a, params)
-            return nxt.data.qpos[:3], world.render_pose(nxt.data.qpos, nxt.scene, params)
-
-        return jax.vmap(after)(jnp.asarray(MOVES))
-
-    fn = jax.jit(jax.vmap(one))
-    poses, views = [], []
-    for start in range(0, len(pose), batch):
-        chunk = np.asarray(pose[start : start + batch], np.float32)
-        q, v = fn(jnp.asarray(np.pad(chunk, ((0, batch - len(chunk)), (0, 0)), mode="edge")))
-        poses.append(np.asarray(q)[: len(chunk)])
-        views.append(np.asarray(v)[: len(chunk)])
-    return np.concatenate(poses), np.concatenate(views)
-
-
 def nearest(codes: np.ndarray, x: np.ndarray) -> np.ndarray:
     """Index of the row of ``codes`` (V, n) nearest each ``x`` (..., n)."""
     return np.argmin(np.sum(np.square(codes), -1) - 2.0 * x @ codes.T, axis=-1)
@@ -180,8 +156,8 @@ def agreement(reference: np.ndarray, scores: np.ndarray) -> tuple[float, float]:
 
 
 def scene_row(exp, w, name, graph, world, params, dataset, model, p_plus, fs, samples) -> dict:
-    """One scene's agreements; ``p_plus``: tag -> (regressor network, that scene's params);
-    ``fs``: tag -> (forward-dynamics network, params)."""
+    """One scene's agreements; ``p_plus``: tag -> (jitted batched regressor apply, that scene's
+    params); ``fs``: tag -> f (``indoor_probe.dynamics_fn``)."""
     backbone = model.networks()[0]
     sel = np.flatnonzero(dataset.world == w)
     table = orc.lookup_params(graph, np.random.default_rng([exp.seed, w, 5]))
@@ -191,7 +167,7 @@ def scene_row(exp, w, name, graph, world, params, dataset, model, p_plus, fs, sa
     rng = np.random.default_rng([exp.seed, w, 9])
     src = rng.choice(sel.size, min(samples, sel.size), replace=False)
     goal = rng.integers(0, len(kept_codes), src.size)
-    pose_next, views = after_moves(world, params, dataset.pose[sel][src], w)
+    pose_next, views = orc.after_actions(world, params, dataset.pose[sel][src], w, MOVES)
     m = len(MOVES)
     vertex_next = nearest(
         kept_pose, np.asarray(orc.PoseFeatures().apply(None, jnp.asarray(pose_next)))
@@ -205,8 +181,7 @@ def scene_row(exp, w, name, graph, world, params, dataset, model, p_plus, fs, sa
     scores = {"table_h_rendered": table[nearest(kept_codes, h_next), goal[:, None]]}
     residual = {}
     step = np.median(np.linalg.norm(h_next - x[:, None], axis=-1))
-    for tag, (dynamics, f_params) in fs.items():
-        f = probe.dynamics_fn(dynamics, f_params)
+    for tag, f in fs.items():
         f_next = np.stack([np.asarray(f(x, np.full(src.size, a, np.int32))) for a in MOVES], 1)
         inputs[f"f{tag}"] = f_next
         scores[f"table_f{tag}"] = table[nearest(kept_codes, f_next), goal[:, None]]
@@ -214,8 +189,7 @@ def scene_row(exp, w, name, graph, world, params, dataset, model, p_plus, fs, sa
             np.median(np.linalg.norm(f_next - h_next, axis=-1)) / step
         )
     pose_next = np.asarray(orc.PoseFeatures().apply(None, jnp.asarray(pose_next)))
-    for tag, (regressor, variables) in p_plus.items():
-        fn = jax.jit(jax.vmap(regressor.apply, in_axes=(None, 0, 0)))
+    for tag, (fn, variables) in p_plus.items():
         pose = tag == POSE_TAG
         goals = jnp.asarray(np.repeat(kept_pose[goal] if pose else x_goal, m, 0))
         for kind, codes in {"true_pose": pose_next}.items() if pose else inputs.items():
@@ -281,10 +255,15 @@ def rank_run(exp, out: Path, specs: list[str], samples: int, f_specs: list[str] 
             cfg, model.num_actions, edges, run.k_dyn, checkpoints / f"dynamics_{safe}", graph_inputs
         )
         timings[f"fit_f[{spec}]_s"] = time.perf_counter() - t0
+    # compiled once for every scene
+    applies = {
+        tag: jax.jit(jax.vmap(net.apply, in_axes=(None, 0, 0))) for tag, (net, _) in p_plus.items()
+    }
+    fs = {tag: probe.dynamics_fn(net, f_params) for tag, (net, f_params) in fs.items()}
     rows = []
     for w, name in enumerate(names):
         t0 = time.perf_counter()
-        per_scene = {tag: (net, params_[name]) for tag, (net, params_) in p_plus.items()}
+        per_scene = {tag: (applies[tag], params_[name]) for tag, (_, params_) in p_plus.items()}
         row = scene_row(
             exp,
             w,

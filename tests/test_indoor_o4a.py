@@ -13,7 +13,14 @@ import numpy as np
 import optax
 import pytest
 
-from experiments import baseline_methods, cli, configs, indoor_oracle, indoor_rank
+from experiments import (
+    baseline_methods,
+    cli,
+    configs,
+    indoor_nav_sweep,
+    indoor_oracle,
+    indoor_rank,
+)
 from experiments import indoor_o4a as nav
 from experiments import indoor_probe as probe
 from o4a_jax import graph as graph_lib
@@ -98,7 +105,6 @@ def test_tiny_preset_end_to_end_and_eval_from_the_export(tmp_path):
     # the oracle graph's p+ beside the run's own, on the same episodes: only p+ trains
     methods = [
         "o4a",
-        "o4a_successor_f",
         "o4a_lookup_oracle_graph_rendered_next",
         "f_graph_descent",  # code_graph_rows; its rendered twin differs by the lookahead alone
     ]
@@ -115,8 +121,6 @@ def test_tiny_preset_end_to_end_and_eval_from_the_export(tmp_path):
         assert r["oracle_closures"] > 0 and 0 <= r["oracle_graph_local_sign"] <= 1
         assert 0 <= r["geodesic_local_sign"] <= 1
     assert (seed_dir / "checkpoints" / "geodesic_oracle").is_dir()
-    assert (seed_dir / "checkpoints" / "dynamics_successors").is_dir()
-    assert all(0 <= r["successor_dynamics_action_accuracy"] <= 1 for r in oracle["scenes"])
     # one-step agreement: resumes the oracle p+ above (a --p-plus refit takes the same path),
     # fits p+ over the poses and refits one f with the retrieval term
     argv = ["--preset", "tiny", "--out", str(out), "--samples", "8", "--f", "retrieval=1"]
@@ -129,6 +133,17 @@ def test_tiny_preset_end_to_end_and_eval_from_the_export(tmp_path):
         assert scorers <= set(r) and 0 <= r["chance"] <= 1
         assert all(0 <= v <= 1 for k, v in r.items() if k.startswith(("table", "p+")))
     assert (seed_dir / "checkpoints" / "dynamics_retrieval-1").is_dir()
+    # Algorithm 1's settings on the export: the run's own row is the eval stage's on the test
+    # episodes; with the oracle's STOP every episode that reaches the goal succeeds
+    argv = ["--preset", "tiny", "--out", str(out), "--test-episodes", "--nav", "oracle_stop=1"]
+    assert indoor_nav_sweep.main(argv) == 0
+    swept = json.loads((out / "nav_sweep.json").read_text())["rows"]
+    own = [r for r in swept if r["method"] == "o4a"]
+    assert [(r["sr"], r["spl"], r["dtg"]) for r in own] == [
+        (r["sr"], r["spl"], r["dtg"]) for r in after
+    ]
+    oracle_stop = [r for r in swept if r["method"] == "o4a[oracle_stop=1]"]
+    assert len(oracle_stop) == len(own) and all(r["sr"] == r["ssr"] for r in oracle_stop)
 
 
 def test_probe_metrics_tell_truth_from_noise():
@@ -715,3 +730,25 @@ def test_rank_agreement_counts_informative_states_and_specs_name_bad_keys():
     cfg = indoor_rank.spec_config(o4a, {"width": 8, "depth": 1, "steps": 7, "edge_weight": 3})
     assert cfg.heads.geodesic_hidden == (8,) and cfg.geodesic_fit.num_steps == 7
     assert cfg.geodesic.edge_weight == 3 and cfg.geodesic.batch_size == o4a.geodesic.batch_size
+
+
+def test_nav_specs_replace_the_runs_settings_and_name_bad_values(tmp_path):
+    nav = configs.indoor_tiny().o4a.navigation
+    spec = indoor_rank.parse_spec("radius=2,stop=1.5,buffer=40", indoor_nav_sweep.NAV_KEYS, "--nav")
+    got, oracle_stop = indoor_nav_sweep.nav_settings(nav, spec)
+    assert (got.repulsor_radius, got.stop_threshold, got.buffer_size) == (2.0, 1.5, 40)
+    assert got.use_repulsors == nav.use_repulsors and not oracle_stop
+    got, oracle_stop = indoor_nav_sweep.nav_settings(nav, {"oracle_stop": 1.0, "repulsors": 0.0})
+    assert oracle_stop and got.stop_threshold == 0.0 and not got.use_repulsors
+    for bad, match in [
+        ({"oracle_stop": 1.0, "stop": 1.0}, "drop its stop"),
+        ({"repulsors": 2.0}, "switch"),
+        ({"buffer": 2.5}, "whole number"),
+        ({"radius": 0.0}, "radius"),
+    ]:
+        with pytest.raises(ValueError, match=match):
+            indoor_nav_sweep.nav_settings(nav, bad)
+    with pytest.raises(ValueError, match="bad --nav item"):
+        indoor_rank.parse_spec("m_r=2", indoor_nav_sweep.NAV_KEYS, "--nav")
+    with pytest.raises(FileNotFoundError, match="no exported run"):
+        indoor_nav_sweep.sweep_run(configs.indoor_tiny(), tmp_path, [])

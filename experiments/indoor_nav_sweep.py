@@ -1,0 +1,167 @@
+"""Algorithm 1's free settings on a trained indoor run: O4A's rows per navigation SPEC.
+
+Algorithm 1 has three numbers the networks do not set: the repulsor radius m_r, the STOP
+threshold on d_h and the visited buffer |B| (Table 4.2: 2.5, 3.5 and 500 in the units of its
+m- 10). Their right values depend on the scale of h's codes, so a run trained with other margins
+needs its own. For the run exported in ``--out`` (``o4a indoor-nav ... --stage all`` or
+``heads``, same preset and ``--set``) this evaluates O4A with the run's settings and once per
+``--nav SPEC``, on the same episodes and keys; nothing trains and no data is regenerated.
+
+The episodes are the baselines' validation episodes (``indoor_o4a.VALIDATION_FOLD``, drawn apart
+from the test episodes) unless ``--test-episodes``: a setting chosen here and reported on the
+test episodes is not chosen on them.
+
+    python -m experiments.indoor_nav_sweep --preset quick --out runs/indoor_quick --seeds 0 \\
+        --nav radius=2 radius=2,stop=1.5 oracle_stop=1 --set ...   # the run's own --set
+
+SPEC: comma-separated ``key=value`` of ``radius`` (m_r), ``stop`` (the STOP threshold),
+``buffer`` (|B|), ``repulsors`` and ``attractor`` (0 drops the term: the ablations) and
+``oracle_stop`` (1: the simulator ends an episode within the success distance, as for Random,
+and O4A's own STOP is never called, its threshold 0 never undercut: what the potential reaches
+whatever the stop test). Writes
+``OUT/nav_sweep.json`` and ``OUT/nav_sweep.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+import time
+from pathlib import Path
+
+import jax
+
+from experiments import configs
+from experiments.indoor_o4a import (
+    VALIDATION_FOLD,
+    bin_rows,
+    evaluate_method,
+    load_model,
+    load_scenes,
+)
+from experiments.indoor_oracle import oracle_table
+from experiments.indoor_rank import parse_spec
+from experiments.provenance import cpu_model, device_name, git_commit
+from o4a_jax import navigate
+from o4a_jax.checkpoint import write_json_atomic, write_text_atomic
+from sims.indoor import STOP, make_indoor
+
+NAV_KEYS = ("radius", "stop", "buffer", "repulsors", "attractor", "oracle_stop")
+
+
+def nav_settings(
+    nav: navigate.NavigationConfig, spec: dict[str, float]
+) -> tuple[navigate.NavigationConfig, bool]:
+    """(the run's navigation settings with a SPEC's fields replaced, whether the oracle stops)."""
+    for key in ("repulsors", "attractor", "oracle_stop"):
+        if spec.get(key, 0.0) not in (0.0, 1.0):
+            raise ValueError(f"--nav {key} is a switch: 0 or 1, got {spec[key]}")
+    if spec.get("buffer", 1.0) < 1 or spec.get("buffer", 1.0) != int(spec.get("buffer", 1.0)):
+        raise ValueError(f"--nav buffer must be a whole number >= 1, got {spec['buffer']}")
+    if spec.get("radius", 1.0) <= 0:
+        raise ValueError(f"--nav radius must be > 0, got {spec['radius']}")
+    oracle_stop = bool(spec.get("oracle_stop", 0.0))
+    if oracle_stop and "stop" in spec:
+        raise ValueError("--nav oracle_stop=1 never calls O4A's own STOP: drop its stop=")
+    nav = dataclasses.replace(
+        nav,
+        repulsor_radius=spec.get("radius", nav.repulsor_radius),
+        stop_threshold=0.0 if oracle_stop else spec.get("stop", nav.stop_threshold),
+        buffer_size=int(spec.get("buffer", nav.buffer_size)),
+        use_repulsors=bool(spec.get("repulsors", nav.use_repulsors)),
+        use_attractor=bool(spec.get("attractor", nav.use_attractor)),
+    )
+    return nav, oracle_stop
+
+
+def sweep_run(
+    exp: configs.IndoorNavExperiment, out: Path, specs: list[str], test_episodes: bool = False
+) -> dict:
+    """One seed (``exp.seed``) of the run exported in ``out`` (its ``seed_S`` folder): O4A's
+    rows with the run's settings (method ``o4a``), per SPEC (``o4a[SPEC]``) and Random's."""
+    parsed = [(s, parse_spec(s, NAV_KEYS, "--nav")) for s in specs]  # fail before any work
+    parsed = [(s, *nav_settings(exp.o4a.navigation, d)) for s, d in parsed]
+    exported = out / "model"
+    if not (exported / "model.json").is_file():
+        raise FileNotFoundError(
+            f"{exported}/model.json: no exported run here; train it first with "
+            "`o4a indoor-nav --stage all` (or heads) and the same preset and --set"
+        )
+    scenes, _ = load_scenes(list(exp.scenes), [], exp.map_resolution, exp.seed)
+    names = [s.name for s in scenes]
+    world, params = make_indoor(scenes, exp.world)
+    model = load_model(exported, exp.o4a, names)
+    k_eval = jax.random.split(jax.random.key(exp.seed), 3)[2]  # the run's evaluation key
+    key = k_eval if test_episodes else jax.random.fold_in(k_eval, VALIDATION_FOLD)
+    rows, timings = [], {}
+    for tag, nav, oracle_stop in [("", exp.o4a.navigation, False), *parsed]:
+        method = f"o4a[{tag}]" if tag else "o4a"
+        agent = model.agent(navigation=nav, stop_action=STOP)
+        evaluate = navigate.make_evaluate(world, agent, exp.max_steps, oracle_stop=oracle_stop)
+        t0 = time.perf_counter()
+        rows += bin_rows(method, evaluate, model.agent_params, world, params, names, exp, key)
+        timings[f"eval_{method}_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()  # for scale: Random, oracle STOP, the same episodes
+    rows += evaluate_method("random", None, world, params, names, exp, key)
+    timings["eval_random_s"] = time.perf_counter() - t0
+    return {"rows": rows, "timings_s": timings}
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--preset", choices=sorted(configs.INDOOR_PRESETS), default="quick")
+    p.add_argument("--out", type=Path, required=True, help="the trained run's --out")
+    p.add_argument("--seeds", type=int, nargs="+", default=[0])
+    p.add_argument("--episodes", type=int, help="episodes per bin per scene (preset's default)")
+    p.add_argument("--nav", nargs="+", default=[], metavar="SPEC", help="settings (see top)")
+    p.add_argument(
+        "--test-episodes", action="store_true", help="the test episodes, not the validation ones"
+    )
+    p.add_argument("--set", nargs="+", default=[], metavar="FIELD=VALUE", help="the run's --set")
+    argv = sys.argv[1:] if argv is None else argv
+    args = p.parse_args(argv)
+    exp = configs.INDOOR_PRESETS[args.preset]()
+    for assignment in args.set:
+        exp = configs.override(exp, assignment)
+    if args.episodes is not None:
+        exp = dataclasses.replace(exp, episodes=args.episodes)
+    rows, timings = [], {}
+    commit = git_commit()
+    for seed in args.seeds:
+        result = sweep_run(
+            dataclasses.replace(exp, seed=seed),
+            args.out / f"seed_{seed}",
+            args.nav,
+            args.test_episodes,
+        )
+        rows += result["rows"]
+        timings[f"seed_{seed}"] = result["timings_s"]
+    command = "python -m experiments.indoor_nav_sweep " + " ".join(argv)
+    episodes = "test" if args.test_episodes else "validation"
+    record = {
+        "rows": rows,
+        "timings": timings,
+        "episodes": episodes,
+        "preset": args.preset,
+        "command": command,
+        "device": device_name(),
+        "cpu": cpu_model(),
+        "git_commit": commit,
+    }
+    write_json_atomic(args.out / "nav_sweep.json", record)
+    bins = [b for b, _, _ in exp.bins]
+    text = (
+        f"# O4A per navigation setting ({args.preset} preset, {episodes} episodes)\n\n"
+        f"`{command}` at commit {commit}, {record['device']} ({record['cpu']}).\n\n"
+        "`o4a`: the run's settings; `o4a[SPEC]`: with SPEC's fields replaced (see "
+        "`experiments/indoor_nav_sweep.py`); `random`: Random with the oracle's STOP, for scale. "
+        "Same model, episodes and keys.\n\n" + oracle_table(rows, bins)
+    )
+    write_text_atomic(args.out / "nav_sweep.md", text)
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
