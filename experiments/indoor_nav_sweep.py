@@ -9,16 +9,19 @@ needs its own. For the run exported in ``--out`` (``o4a indoor-nav ... --stage a
 
 The episodes are the baselines' validation episodes (``indoor_o4a.VALIDATION_FOLD``, drawn apart
 from the test episodes) unless ``--test-episodes``: a setting chosen here and reported on the
-test episodes is not chosen on them.
+test episodes is not chosen on them. ``--pick`` does that: the setting of best mean validation
+SR (then SPL) among those that call their own STOP (not ``oracle_stop``) is evaluated on the
+test episodes as well, beside Random's, as the baselines' free values are tuned.
 
     python -m experiments.indoor_nav_sweep --preset quick --out runs/indoor_quick --seeds 0 \\
         --nav radius=2 radius=2,stop=1.5 oracle_stop=1 --set ...   # the run's own --set
 
 SPEC: comma-separated ``key=value`` of ``radius`` (m_r), ``stop`` (the STOP threshold),
-``buffer`` (|B|), ``repulsors`` and ``attractor`` (0 drops the term: the ablations) and
-``oracle_stop`` (1: the simulator ends an episode within the success distance, as for Random,
-and O4A's own STOP is never called, its threshold 0 never undercut: what the potential reaches
-whatever the stop test). Writes
+``buffer`` (|B|), ``repulsors`` and ``attractor`` (0 drops the term: the ablations),
+``geodesic_stop`` (1: STOP when p+(x, x_goal), in graph steps, is below ``stop``, instead of
+d_h: ``NavigationConfig.stop_on``) and ``oracle_stop`` (1: the simulator ends an episode
+within the success distance, as for Random, and O4A's own STOP is never called, its threshold 0
+never undercut: what the potential reaches whatever the stop test). Writes
 ``OUT/nav_sweep.json`` and ``OUT/nav_sweep.md``.
 """
 
@@ -33,6 +36,7 @@ from pathlib import Path
 import jax
 
 from experiments import configs
+from experiments.baseline_methods import tune
 from experiments.indoor_o4a import (
     VALIDATION_FOLD,
     bin_rows,
@@ -47,14 +51,14 @@ from o4a_jax import navigate
 from o4a_jax.checkpoint import write_json_atomic, write_text_atomic
 from sims.indoor import STOP, make_indoor
 
-NAV_KEYS = ("radius", "stop", "buffer", "repulsors", "attractor", "oracle_stop")
+NAV_KEYS = ("radius", "stop", "buffer", "repulsors", "attractor", "geodesic_stop", "oracle_stop")
 
 
 def nav_settings(
     nav: navigate.NavigationConfig, spec: dict[str, float]
 ) -> tuple[navigate.NavigationConfig, bool]:
     """(the run's navigation settings with a SPEC's fields replaced, whether the oracle stops)."""
-    for key in ("repulsors", "attractor", "oracle_stop"):
+    for key in ("repulsors", "attractor", "geodesic_stop", "oracle_stop"):
         if spec.get(key, 0.0) not in (0.0, 1.0):
             raise ValueError(f"--nav {key} is a switch: 0 or 1, got {spec[key]}")
     if spec.get("buffer", 1.0) < 1 or spec.get("buffer", 1.0) != int(spec.get("buffer", 1.0)):
@@ -71,17 +75,28 @@ def nav_settings(
         buffer_size=int(spec.get("buffer", nav.buffer_size)),
         use_repulsors=bool(spec.get("repulsors", nav.use_repulsors)),
         use_attractor=bool(spec.get("attractor", nav.use_attractor)),
+        stop_on={0.0: "local", 1.0: "geodesic"}.get(spec.get("geodesic_stop"), nav.stop_on),
     )
     return nav, oracle_stop
 
 
 def sweep_run(
-    exp: configs.IndoorNavExperiment, out: Path, specs: list[str], test_episodes: bool = False
+    exp: configs.IndoorNavExperiment,
+    out: Path,
+    specs: list[str],
+    test_episodes: bool = False,
+    pick: bool = False,
 ) -> dict:
     """One seed (``exp.seed``) of the run exported in ``out`` (its ``seed_S`` folder): O4A's
-    rows with the run's settings (method ``o4a``), per SPEC (``o4a[SPEC]``) and Random's."""
+    rows with the run's settings (method ``o4a``), per SPEC (``o4a[SPEC]``) and Random's, each
+    row's ``split`` naming its episodes. With ``pick``, the setting of best mean validation SR
+    (then SPL; the first of ties) among those that call their own STOP is evaluated on the test
+    episodes too (``split`` ``"test"``, beside Random's), and returned as ``picked``."""
+    if pick and test_episodes:
+        raise ValueError("--pick chooses on the validation episodes: drop --test-episodes")
     parsed = [(s, parse_spec(s, NAV_KEYS, "--nav")) for s in specs]  # fail before any work
-    parsed = [(s, *nav_settings(exp.o4a.navigation, d)) for s, d in parsed]
+    settings = {"": (exp.o4a.navigation, False)}
+    settings.update({s: nav_settings(exp.o4a.navigation, d) for s, d in parsed})
     exported = out / "model"
     if not (exported / "model.json").is_file():
         raise FileNotFoundError(
@@ -93,19 +108,33 @@ def sweep_run(
     world, params = make_indoor(scenes, exp.world)
     model = load_model(exported, exp.o4a, names)
     k_eval = jax.random.split(jax.random.key(exp.seed), 3)[2]  # the run's evaluation key
-    key = k_eval if test_episodes else jax.random.fold_in(k_eval, VALIDATION_FOLD)
-    rows, timings = [], {}
-    for tag, nav, oracle_stop in [("", exp.o4a.navigation, False), *parsed]:
-        method = f"o4a[{tag}]" if tag else "o4a"
-        agent = model.agent(navigation=nav, stop_action=STOP)
-        evaluate = navigate.make_evaluate(world, agent, exp.max_steps, oracle_stop=oracle_stop)
+    timings = {}
+
+    def rows_of(tag: str | None, split: str) -> list[dict]:  # tag None: Random
+        key = k_eval if split == "test" else jax.random.fold_in(k_eval, VALIDATION_FOLD)
         t0 = time.perf_counter()
-        rows += bin_rows(method, evaluate, model.agent_params, world, params, names, exp, key)
-        timings[f"eval_{method}_s"] = time.perf_counter() - t0
-    t0 = time.perf_counter()  # for scale: Random, oracle STOP, the same episodes
-    rows += evaluate_method("random", None, world, params, names, exp, key)
-    timings["eval_random_s"] = time.perf_counter() - t0
-    return {"rows": rows, "timings_s": timings}
+        if tag is None:  # for scale: Random, oracle STOP, the same episodes
+            method, rows = "random", evaluate_method("random", None, world, params, names, exp, key)
+        else:
+            method, (nav, oracle_stop) = (f"o4a[{tag}]" if tag else "o4a"), settings[tag]
+            agent = model.agent(navigation=nav, stop_action=STOP)
+            evaluate = navigate.make_evaluate(world, agent, exp.max_steps, oracle_stop=oracle_stop)
+            rows = bin_rows(method, evaluate, model.agent_params, world, params, names, exp, key)
+        timings[f"eval_{method}_{split}_s"] = time.perf_counter() - t0
+        return [dict(r, split=split) for r in rows]
+
+    split = "test" if test_episodes else "validation"
+    rows = [r for tag in [*settings, None] for r in rows_of(tag, split)]
+    picked = None
+    if pick:
+        own_stop = [{"spec": t} for t, (_, oracle_stop) in settings.items() if not oracle_stop]
+        method = {t: f"o4a[{t}]" if t else "o4a" for t in settings}
+        chosen, _ = tune(
+            own_stop, lambda v: [r for r in rows if r["method"] == method[v["spec"]]], "val"
+        )
+        picked = chosen["spec"]
+        rows += rows_of(picked, "test") + rows_of(None, "test")
+    return {"rows": rows, "timings_s": timings, "picked": picked}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -118,6 +147,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--test-episodes", action="store_true", help="the test episodes, not the validation ones"
     )
+    p.add_argument(
+        "--pick",
+        action="store_true",
+        help="evaluate the best validation setting (own STOP) on the test episodes too",
+    )
     p.add_argument("--set", nargs="+", default=[], metavar="FIELD=VALUE", help="the run's --set")
     argv = sys.argv[1:] if argv is None else argv
     args = p.parse_args(argv)
@@ -126,7 +160,7 @@ def main(argv: list[str] | None = None) -> int:
         exp = configs.override(exp, assignment)
     if args.episodes is not None:
         exp = dataclasses.replace(exp, episodes=args.episodes)
-    rows, timings = [], {}
+    rows, timings, picked = [], {}, {}
     commit = git_commit()
     for seed in args.seeds:
         result = sweep_run(
@@ -134,15 +168,18 @@ def main(argv: list[str] | None = None) -> int:
             args.out / f"seed_{seed}",
             args.nav,
             args.test_episodes,
+            args.pick,
         )
         rows += result["rows"]
         timings[f"seed_{seed}"] = result["timings_s"]
+        picked[f"seed_{seed}"] = result["picked"]
     command = "python -m experiments.indoor_nav_sweep " + " ".join(argv)
     episodes = "test" if args.test_episodes else "validation"
     record = {
         "rows": rows,
         "timings": timings,
         "episodes": episodes,
+        "picked": picked if args.pick else None,
         "preset": args.preset,
         "command": command,
         "device": device_name(),
@@ -152,12 +189,21 @@ def main(argv: list[str] | None = None) -> int:
     write_json_atomic(args.out / "nav_sweep.json", record)
     bins = [b for b, _, _ in exp.bins]
     text = (
-        f"# O4A per navigation setting ({args.preset} preset, {episodes} episodes)\n\n"
+        f"# O4A per navigation setting ({args.preset} preset)\n\n"
         f"`{command}` at commit {commit}, {record['device']} ({record['cpu']}).\n\n"
         "`o4a`: the run's settings; `o4a[SPEC]`: with SPEC's fields replaced (see "
         "`experiments/indoor_nav_sweep.py`); `random`: Random with the oracle's STOP, for scale. "
-        "Same model, episodes and keys.\n\n" + oracle_table(rows, bins)
+        "Same model, episodes and keys.\n\n"
+        f"{episodes.capitalize()} episodes:\n\n"
+        + oracle_table([r for r in rows if r["split"] == episodes], bins)
     )
+    if args.pick:
+        chosen = ", ".join(f"{k}: `{v or 'the run'}`" for k, v in picked.items())
+        text += (
+            "\nTest episodes, the setting of best mean validation SR (then SPL) among those "
+            f"calling their own STOP ({chosen}):\n\n"
+            + oracle_table([r for r in rows if r["split"] == "test"], bins)
+        )
     write_text_atomic(args.out / "nav_sweep.md", text)
     print(text)
     return 0

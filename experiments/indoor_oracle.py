@@ -208,7 +208,7 @@ class RenderedO4A:
         codes = a.backbone.apply(params.backbone, obs)  # (A, n): one image set per action
         x = codes[a.stop_action]
         state = a.visit(state, x)
-        return a.choose(state, x, a.potentials(params, state, codes), free_actions), state
+        return a.choose(params, state, x, a.potentials(params, state, codes), free_actions), state
 
 
 @dataclasses.dataclass(frozen=True)

@@ -33,6 +33,9 @@ class Agent(Protocol):
     ) -> tuple[jax.Array, Any]: ...
 
 
+STOP_TESTS = ("local", "geodesic")  # NavigationConfig.stop_on
+
+
 @dataclasses.dataclass(frozen=True)
 class NavigationConfig:
     """Algorithm 1's settings; the thesis's maze values are the defaults (4.3.1.2).
@@ -40,7 +43,10 @@ class NavigationConfig:
     Attributes:
       buffer_size: |B|, visited codes kept for the repulsors.
       repulsor_radius: m_r of Eq. 4.2.4.
-      stop_threshold: call STOP when d_h(x, x_goal) < this.
+      stop_threshold: call STOP when the stop test's distance to the goal is below this.
+      stop_on: the stop test's distance: ``"local"``, d_h(x, x_goal) (Algorithm 1), or
+        ``"geodesic"``, p+(x, x_goal) in p+'s units (graph steps): the attractor's own estimate,
+        for codes whose d_h says little about the distance between poses.
       use_attractor: include p+ (False: the "O4A w/o p+" ablation).
       use_repulsors: include the p- terms (False: the "O4A w/o p-" ablation).
       blocked_penalty: added to the potential of actions outside A_free (authors' code: 1e4).
@@ -52,6 +58,11 @@ class NavigationConfig:
     use_attractor: bool = True
     use_repulsors: bool = True
     blocked_penalty: float = 1e4
+    stop_on: str = "local"
+
+    def __post_init__(self):
+        if self.stop_on not in STOP_TESTS:
+            raise ValueError(f"stop_on must be one of {STOP_TESTS}, got {self.stop_on!r}")
 
 
 @struct.dataclass
@@ -124,22 +135,35 @@ class O4AAgent:
         """The state once code ``x`` is observed: x joins the visited buffer B."""
         return state.replace(buffer=pot.push(state.buffer, x), x_last=x)
 
-    def choose(self, state: O4AState, x: jax.Array, p: jax.Array, free_actions: jax.Array):
+    def goal_distance(self, params: O4AParams, state: O4AState, x: jax.Array) -> jax.Array:
+        """() the stop test's distance from code ``x`` to the goal (``config.stop_on``)."""
+        if self.config.stop_on == "geodesic":
+            return self.geodesic.apply({"params": params.geodesic}, x, state.x_goal)
+        return local_distance(x, state.x_goal)
+
+    def choose(
+        self,
+        params: O4AParams,
+        state: O4AState,
+        x: jax.Array,
+        p: jax.Array,
+        free_actions: jax.Array,
+    ):
         """Algorithm 1's choice at code ``x`` from the actions' potentials ``p`` (A,): STOP
-        once d_h(x, x_goal) is below the threshold, else the move of least P, actions
-        outside A_free penalised."""
+        once the goal distance (:meth:`goal_distance`) is below the threshold, else the move
+        of least P, actions outside A_free penalised."""
         moves = jnp.arange(self.num_actions) != self.stop_action
         p = p + jnp.where(free_actions, 0.0, self.config.blocked_penalty)
         p = jnp.where(moves, p, jnp.inf)
         best = jnp.argmin(p).astype(jnp.int32)
-        at_goal = local_distance(x, state.x_goal) < self.config.stop_threshold
+        at_goal = self.goal_distance(params, state, x) < self.config.stop_threshold
         return jnp.where(at_goal, jnp.int32(self.stop_action), best)
 
     def act(self, params: O4AParams, state: O4AState, obs: jax.Array, free_actions: jax.Array):
         x = self.encode(params, obs)
         state = self.visit(state, x)
         p = self.candidate_potentials(params, state, x)
-        return self.choose(state, x, p, free_actions), state
+        return self.choose(params, state, x, p, free_actions), state
 
 
 @struct.dataclass

@@ -133,17 +133,23 @@ def test_tiny_preset_end_to_end_and_eval_from_the_export(tmp_path):
         assert scorers <= set(r) and 0 <= r["chance"] <= 1
         assert all(0 <= v <= 1 for k, v in r.items() if k.startswith(("table", "p+")))
     assert (seed_dir / "checkpoints" / "dynamics_retrieval-1").is_dir()
-    # Algorithm 1's settings on the export: the run's own row is the eval stage's on the test
-    # episodes; with the oracle's STOP every episode that reaches the goal succeeds
-    argv = ["--preset", "tiny", "--out", str(out), "--test-episodes", "--nav", "oracle_stop=1"]
+    # Algorithm 1's settings on the export, on validation episodes; with the oracle's STOP
+    # every episode that reaches the goal succeeds; --pick passes over oracle_stop (it calls
+    # no STOP of its own), so the run's settings go to the test episodes: the eval stage's rows
+    argv = ["--preset", "tiny", "--out", str(out), "--pick", "--nav", "oracle_stop=1"]
     assert indoor_nav_sweep.main(argv) == 0
-    swept = json.loads((out / "nav_sweep.json").read_text())["rows"]
-    own = [r for r in swept if r["method"] == "o4a"]
+    swept = json.loads((out / "nav_sweep.json").read_text())
+    assert swept["picked"] == {"seed_0": ""}
+    rows = swept["rows"]
+    oracle_stop = [r for r in rows if r["method"] == "o4a[oracle_stop=1]"]
+    assert {r["split"] for r in oracle_stop} == {"validation"}
+    assert len(oracle_stop) == len(after) and all(r["sr"] == r["ssr"] for r in oracle_stop)
+    test = [r for r in rows if r["split"] == "test"]
+    assert {r["method"] for r in test} == {"o4a", "random"}
+    own = [r for r in test if r["method"] == "o4a"]
     assert [(r["sr"], r["spl"], r["dtg"]) for r in own] == [
         (r["sr"], r["spl"], r["dtg"]) for r in after
     ]
-    oracle_stop = [r for r in swept if r["method"] == "o4a[oracle_stop=1]"]
-    assert len(oracle_stop) == len(own) and all(r["sr"] == r["ssr"] for r in oracle_stop)
 
 
 def test_probe_metrics_tell_truth_from_noise():
@@ -740,6 +746,9 @@ def test_nav_specs_replace_the_runs_settings_and_name_bad_values(tmp_path):
     assert got.use_repulsors == nav.use_repulsors and not oracle_stop
     got, oracle_stop = indoor_nav_sweep.nav_settings(nav, {"oracle_stop": 1.0, "repulsors": 0.0})
     assert oracle_stop and got.stop_threshold == 0.0 and not got.use_repulsors
+    got, _ = indoor_nav_sweep.nav_settings(nav, {"geodesic_stop": 1.0, "stop": 4.0})
+    assert (got.stop_on, got.stop_threshold) == ("geodesic", 4.0)
+    assert indoor_nav_sweep.nav_settings(got, {"geodesic_stop": 0.0})[0].stop_on == "local"
     for bad, match in [
         ({"oracle_stop": 1.0, "stop": 1.0}, "drop its stop"),
         ({"repulsors": 2.0}, "switch"),
@@ -752,3 +761,5 @@ def test_nav_specs_replace_the_runs_settings_and_name_bad_values(tmp_path):
         indoor_rank.parse_spec("m_r=2", indoor_nav_sweep.NAV_KEYS, "--nav")
     with pytest.raises(FileNotFoundError, match="no exported run"):
         indoor_nav_sweep.sweep_run(configs.indoor_tiny(), tmp_path, [])
+    with pytest.raises(ValueError, match="drop --test-episodes"):
+        indoor_nav_sweep.sweep_run(configs.indoor_tiny(), tmp_path, [], True, True)

@@ -4,6 +4,7 @@ import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from o4a_jax import metrics, navigate
 from o4a_jax.navigate import NavigationConfig, O4AAgent, O4AParams
@@ -129,6 +130,31 @@ def test_o4a_agent_respects_free_actions_and_stop_threshold():
     state = agent.init(params, obs, jax.random.key(0))
     action, _ = agent.act(params, state, obs, free)
     assert int(action) == env.STOP
+
+
+def test_geodesic_stop_test_reads_p_plus_not_d_h():
+    w, p = maze()
+    backbone, dynamics, geodesic, params = tiny_o4a(w)
+    obs = w.observe(w.reset_to(8), p)
+    goal = w.goal_observation(jnp.int32(10), p)
+    free = jnp.ones(9, bool)
+    agent = O4AAgent(backbone, dynamics, geodesic, NavigationConfig(), 9, 4)
+    state = agent.init(params, goal, jax.random.key(0))
+    x = agent.encode(params, obs)
+    d_h = float(agent.goal_distance(params, state, x))
+    geo = dataclasses.replace(agent, config=NavigationConfig(stop_on="geodesic"))
+    d_p = float(geo.goal_distance(params, state, x))
+    want = float(geodesic.apply({"params": params.geodesic}, x, state.x_goal))
+    assert d_p == want and d_p != d_h  # p+'s estimate, not the codes' distance
+    # a threshold between the two distances: one test stops, the other moves on
+    mid = (d_h + d_p) / 2
+    for test, stops in [("local", d_h < mid), ("geodesic", d_p < mid)]:
+        cfg = NavigationConfig(stop_threshold=mid, stop_on=test)
+        a = dataclasses.replace(agent, config=cfg)
+        action, _ = a.act(params, a.init(params, goal, jax.random.key(0)), obs, free)
+        assert (int(action) == env.STOP) == stops
+    with pytest.raises(ValueError, match="stop_on"):
+        NavigationConfig(stop_on="pose")
 
 
 def test_evaluate_jits_once_per_shape():

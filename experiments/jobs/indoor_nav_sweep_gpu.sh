@@ -3,7 +3,8 @@
 # (repulsor radius, STOP threshold, buffer, the oracle's STOP) on the quick preset's run, seed 0,
 # the CPU diagnostic's settings (S) plus P (default: the p+ 512 wide on a 2048 batch that orders
 # one move, indoor_rank_gpu.md). Trains through the heads (exported), then
-# `experiments.indoor_nav_sweep` on the validation episodes. Results: $OUT/card.txt,
+# `experiments.indoor_nav_sweep --pick` (validation episodes; the best own-STOP setting on the
+# test episodes). Results: $OUT/card.txt,
 # $OUT/log.txt, $OUT/nav_sweep.{json,md}. Environment: S, P, NAV (the --nav specs), LIMIT.
 # Run from the repo root with .whl/ carried (experiments/prepare_gpu_wheels.sh builds it).
 set -u
@@ -13,14 +14,18 @@ o4a.closures_per_action=null o4a.local.margin_neg=2.0 o4a.local.augment=null \
 o4a.navigation.stop_threshold=1.0 o4a.navigation.repulsor_radius=1.0"}
 P=${P-"o4a.heads.geodesic_hidden=[512,512,512,512,512] o4a.geodesic.batch_size=2048 \
 o4a.geodesic_fit.num_steps=30000 o4a.geodesic.edge_weight=10"}
-NAV=${NAV:-"oracle_stop=1 radius=2.2,oracle_stop=1 radius=3,oracle_stop=1 stop=1.5 stop=2 \
-radius=2.2,stop=1.5 radius=2.2,stop=2 radius=2.2,buffer=50,oracle_stop=1"}
+# the first call's (indoor_nav_sweep_gpu.md): oracle_stop=1 radius=2.2,oracle_stop=1
+# radius=3,oracle_stop=1 stop=1.5 stop=2 radius=2.2,stop=1.5 radius=2.2,stop=2
+# radius=2.2,buffer=50,oracle_stop=1
+NAV=${NAV:-"radius=3,oracle_stop=1 radius=4,oracle_stop=1 radius=3,buffer=50,oracle_stop=1 \
+radius=3,stop=1.5 radius=3,geodesic_stop=1,stop=3 radius=3,geodesic_stop=1,stop=4.5 \
+radius=3,geodesic_stop=1,stop=6 radius=2.2,geodesic_stop=1,stop=4.5"}
 d=/tmp/run t0=$(date +%s)
 timeout "${LIMIT:-520}" bash -c "
   python3 -m experiments.cli indoor-nav --preset quick --seeds 0 --out $d --stage heads \
     --no-progress --set $S $P &&
   echo heads_done_at=\$(( \$(date +%s) - $t0 ))s &&
-  python3 -m experiments.indoor_nav_sweep --preset quick --out $d --seeds 0 --nav $NAV \
+  python3 -m experiments.indoor_nav_sweep --preset quick --out $d --seeds 0 --pick --nav $NAV \
     --set $S $P && cp $d/nav_sweep.json $d/nav_sweep.md $OUT/
 " > "$OUT/log.txt" 2>&1
 echo "rc=$? wall=$(( $(date +%s) - t0 ))s" | tee -a "$OUT/card.txt"
