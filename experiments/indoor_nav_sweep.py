@@ -42,14 +42,13 @@ from experiments.indoor_o4a import (
     bin_rows,
     evaluate_method,
     load_model,
-    load_scenes,
 )
-from experiments.indoor_oracle import oracle_table
+from experiments.indoor_oracle import oracle_table, run_world
 from experiments.indoor_rank import parse_spec
 from experiments.provenance import cpu_model, device_name, git_commit
 from o4a_jax import navigate
 from o4a_jax.checkpoint import write_json_atomic, write_text_atomic
-from sims.indoor import STOP, make_indoor
+from sims.indoor import STOP
 
 NAV_KEYS = ("radius", "stop", "buffer", "repulsors", "attractor", "geodesic_stop", "oracle_stop")
 
@@ -103,9 +102,7 @@ def sweep_run(
             f"{exported}/model.json: no exported run here; train it first with "
             "`o4a indoor-nav --stage all` (or heads) and the same preset and --set"
         )
-    scenes, _ = load_scenes(list(exp.scenes), [], exp.map_resolution, exp.seed)
-    names = [s.name for s in scenes]
-    world, params = make_indoor(scenes, exp.world)
+    _, _, names, world, params = run_world(exp)
     model = load_model(exported, exp.o4a, names)
     k_eval = jax.random.split(jax.random.key(exp.seed), 3)[2]  # the run's evaluation key
     timings = {}

@@ -538,6 +538,14 @@ class TrainedRun:
         return jax.random.split(self.k_train, 4)[2]
 
 
+def run_world(exp: configs.IndoorNavExperiment):
+    """(scenes, roles, names, world, params): a run's scenes as ``o4a indoor-nav`` loads them
+    (its ``--scenes``, no test scenes) and the indoor world over them."""
+    scenes, roles = load_scenes(list(exp.scenes), [], exp.map_resolution, exp.seed)
+    world, params = make_indoor(scenes, exp.world)
+    return scenes, roles, [s.name for s in scenes], world, params
+
+
 def load_trained_run(exp: configs.IndoorNavExperiment, out: Path, timings: dict) -> TrainedRun:
     """Seed ``exp.seed`` of the run trained in ``out`` (its ``seed_S`` folder); records
     ``data_s`` and ``oracle_graphs_s`` in ``timings``."""
@@ -547,9 +555,7 @@ def load_trained_run(exp: configs.IndoorNavExperiment, out: Path, timings: dict)
             f"{checkpoints}/geodesic: no trained run here; train it first with "
             "`o4a indoor-nav --stage all` (or heads) and the same preset and --set"
         )
-    scenes, roles = load_scenes(list(exp.scenes), [], exp.map_resolution, exp.seed)
-    names = [s.name for s in scenes]
-    world, params = make_indoor(scenes, exp.world)
+    scenes, roles, names, world, params = run_world(exp)
     k_data, k_train, k_eval = jax.random.split(jax.random.key(exp.seed), 3)
     t0 = time.perf_counter()
     dataset = group_by_world(explore(k_data, world, params, exp.explore, tuple(names)))

@@ -20,6 +20,10 @@ graph's lookup table, ``indoor_oracle.lookup_params``), renders the state after 
   poses' features (``PoseFeatures``) instead of h's codes, scored on the true next poses: what
   p+ orders when its input is smooth in the pose.
 
+Beside the moves, the stop test Algorithm 1 ends an episode with (``stop_*`` columns,
+:func:`stop_probe`): whether d_h or a p+ below some threshold tells a goal within the success
+distance from one a few metres off.
+
 A scorer agrees on a state when its move's reference value is the least of the three; the rows
 count states whose moves differ in reference value, and ``chance`` is what a uniformly random
 move gets. No rollout, so minutes on CPU for the quick preset: a quick test of a change to h, f
@@ -49,6 +53,7 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
+import scipy.stats
 
 from experiments import configs
 from experiments import indoor_oracle as orc
@@ -61,6 +66,7 @@ from o4a_jax.nets.heads import make_forward_dynamics, make_geodesic_regressor
 MOVES = (1, 2, 3)  # FORWARD, ROTATE_LEFT, ROTATE_RIGHT
 POSE_TAG = "_oracle_pose"  # p+ fitted to the oracle graph over the true poses' features
 POSE_DIM = 4  # (x, y, s cos theta, s sin theta)
+STOP_PROBE_M = 3.0  # the stop probe's goals lie within this distance (x, y) of their state
 SPEC_KEYS = ("edge_weight", "input_noise", "batch", "steps", "width", "depth")
 F_SPEC_KEYS = ("retrieval", "temperature", "negatives", "batch", "steps", "width", "depth")
 
@@ -198,7 +204,45 @@ def scene_row(exp, w, name, graph, world, params, dataset, model, p_plus, fs, sa
     row = {"scene": name, "seed": exp.seed, "states": int(src.size)}
     for key, s in scores.items():
         row[key], row["chance"] = agreement(reference, s)
-    return {**row, **residual}
+    stop = stop_probe(exp, w, dataset.pose[sel], graph.codes, pose_features, src, p_plus)
+    return {**row, **residual, **stop}
+
+
+def auc_below(near: np.ndarray, score: np.ndarray) -> float:
+    """P(a near pair's ``score`` < a far pair's), ties counting half: how well ``score`` below
+    some threshold tells ``near`` pairs (bool) from the rest. 0.5: not at all; 1: perfectly."""
+    n_near, n_far = int(near.sum()), int((~near).sum())
+    if not n_near or not n_far:
+        return float("nan")
+    ranks = scipy.stats.rankdata(score)
+    return float((ranks[~near].sum() - n_far * (n_far + 1) / 2) / (n_near * n_far))
+
+
+def stop_probe(exp, w, pose, codes, pose_features, src, p_plus) -> dict:
+    """How well each stop test tells a goal within the success distance from one farther off:
+    for each state of ``src`` a goal sample of the scene drawn uniformly among those within
+    ``STOP_PROBE_M`` (x, y), ``near`` when within ``success_distance`` (Euclidean, a lower bound
+    of the geodesic the evaluator uses); ``stop_auc_*``: :func:`auc_below` of d_h and of each
+    p+ (``p_plus`` as :func:`scene_row`'s); ``stop_tpr_d_h`` / ``stop_fpr_d_h``: the shares of
+    near / far pairs whose d_h is below the run's STOP threshold."""
+    rng = np.random.default_rng([exp.seed, w, 11])
+    xy = pose[:, :2].astype(np.float32)
+    dist = np.linalg.norm(xy[src][:, None] - xy[None], axis=-1)  # (S, N)
+    goal = np.array([rng.choice(np.flatnonzero(d < STOP_PROBE_M)) for d in dist])
+    near = dist[np.arange(src.size), goal] < exp.world.success_distance
+    d_h = np.linalg.norm(codes[src] - codes[goal], axis=-1)
+    threshold = exp.o4a.navigation.stop_threshold
+    row = {
+        "stop_near_share": float(near.mean()),
+        "stop_auc_d_h": auc_below(near, d_h),
+        "stop_tpr_d_h": float((d_h[near] < threshold).mean()),
+        "stop_fpr_d_h": float((d_h[~near] < threshold).mean()),
+    }
+    for tag, (fn, variables) in p_plus.items():
+        feats = pose_features if tag == POSE_TAG else codes
+        v = fn({"params": variables}, jnp.asarray(feats[src]), jnp.asarray(feats[goal]))
+        row[f"stop_auc_p+{tag}"] = auc_below(near, np.asarray(v))
+    return row
 
 
 def rank_run(exp, out: Path, specs: list[str], samples: int, f_specs: list[str] = ()) -> dict:
@@ -282,9 +326,12 @@ def rank_run(exp, out: Path, specs: list[str], samples: int, f_specs: list[str] 
     return {"rows": rows, "timings_s": timings}
 
 
-def rank_table(rows: list[dict]) -> str:
-    """Scorers as rows, (seed, scene) as columns, their mean last."""
-    keys = [k for k in rows[0] if k not in ("scene", "seed", "states")]
+def rank_table(rows: list[dict], stop: bool = False) -> str:
+    """Scorers as rows, (seed, scene) as columns, their mean last: the agreement columns, or
+    with ``stop`` the stop probe's (``stop_*``)."""
+    keys = [
+        k for k in rows[0] if k not in ("scene", "seed", "states") and k.startswith("stop_") == stop
+    ]
     cols = [f"{r['scene']} (seed {r['seed']}, {r['states']} states)" for r in rows]
     text = "| scorer | " + " | ".join(cols) + " | mean |\n|---|" + "---:|" * (len(cols) + 1) + "\n"
     for k in keys:
@@ -337,6 +384,11 @@ def main(argv: list[str] | None = None) -> int:
         "oracle table's d_G from the true next pose) where each scorer picks a move of least "
         "d_G; `chance`: a random move. See `experiments/indoor_rank.py` for the scorers.\n\n"
         + rank_table(rows)
+        + "\nThe stop test (see `stop_probe`): for each state a goal sample within "
+        f"{STOP_PROBE_M:g} m, near when within the success distance; `stop_auc_*`: the chance "
+        "that a near pair's d_h (or p+) is below a far pair's (0.5: no threshold tells them "
+        "apart); `stop_tpr_d_h` / `stop_fpr_d_h`: near / far pairs below the run's STOP "
+        "threshold.\n\n" + rank_table(rows, stop=True)
     )
     write_text_atomic(args.out / "rank.md", text)
     print(text)

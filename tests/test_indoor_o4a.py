@@ -105,7 +105,6 @@ def test_tiny_preset_end_to_end_and_eval_from_the_export(tmp_path):
     # the oracle graph's p+ beside the run's own, on the same episodes: only p+ trains
     methods = [
         "o4a",
-        "o4a_lookup_oracle_graph_rendered_next",
         "f_graph_descent",  # code_graph_rows; its rendered twin differs by the lookahead alone
     ]
     argv = ["--preset", "tiny", "--out", str(out), "--seeds", "0", "--methods", *methods]
@@ -132,6 +131,9 @@ def test_tiny_preset_end_to_end_and_eval_from_the_export(tmp_path):
     for r in rank["rows"]:
         assert scorers <= set(r) and 0 <= r["chance"] <= 1
         assert all(0 <= v <= 1 for k, v in r.items() if k.startswith(("table", "p+")))
+        stop = {"stop_auc_d_h", "stop_auc_p+_oracle", "stop_auc_p+_oracle_pose"}
+        assert stop <= set(r) and 0 <= r["stop_near_share"] <= 1
+        assert all(np.isnan(v) or 0 <= v <= 1 for k, v in r.items() if k.startswith("stop_"))
     assert (seed_dir / "checkpoints" / "dynamics_retrieval-1").is_dir()
     # Algorithm 1's settings on the export, on validation episodes; with the oracle's STOP
     # every episode that reaches the goal succeeds; --pick passes over oracle_stop (it calls
@@ -720,6 +722,9 @@ def test_successor_views_are_the_views_after_each_action():
     seen = jax.vmap(lambda s: jax.vmap(lambda a: after(s, a))(actions))(start)
     assert views.shape == seen.shape and views.shape[:2] == (3, len(ACTION_NAMES))
     np.testing.assert_array_equal(views, np.asarray(seen))
+    look = indoor_oracle.RenderedLookahead(world)  # what RenderedO4A compares
+    rendered = jax.jit(jax.vmap(lambda s: look.observe(look.reset_to(s, params), params)))(start)
+    np.testing.assert_array_equal(np.asarray(rendered), views)
 
 
 def test_rank_agreement_counts_informative_states_and_specs_name_bad_keys():
@@ -728,6 +733,12 @@ def test_rank_agreement_counts_informative_states_and_specs_name_bad_keys():
     share, chance = indoor_rank.agreement(reference, scores)
     assert share == 0.5 and chance == (1 / 3 + 2 / 3) / 2
     assert indoor_rank.parse_spec("edge_weight=10,steps=200") == {"edge_weight": 10, "steps": 200}
+    near = np.array([True, False, True, False])
+    assert indoor_rank.auc_below(near, np.array([0.0, 2.0, 1.0, 3.0])) == 1.0  # a clean cut
+    assert indoor_rank.auc_below(near, np.array([3.0, 0.0, 2.0, 1.0])) == 0.0  # backwards
+    assert indoor_rank.auc_below(near, np.array([0.0, 1.0, 1.0, 2.0])) == 0.875  # a tie: 3.5 of 4
+    assert indoor_rank.auc_below(near, np.ones(4)) == 0.5  # ties: no threshold separates
+    assert np.isnan(indoor_rank.auc_below(np.zeros(4, bool), np.arange(4.0)))
     with pytest.raises(ValueError, match="bad --f item 'lr=1'"):
         indoor_rank.parse_spec("lr=1", indoor_rank.F_SPEC_KEYS, "--f")
     o4a = configs.indoor_tiny().o4a
