@@ -63,6 +63,10 @@ def write_json_atomic(path: str | os.PathLike, obj: Any) -> None:
     write_text_atomic(path, json.dumps(_to_jsonable(obj), indent=1, default=str))
 
 
+class CheckpointMismatchError(ValueError):
+    """A checkpoint whose arrays do not fit the structure it is restored into."""
+
+
 class Checkpointer:
     """A thin wrapper over ``orbax.checkpoint.CheckpointManager`` for one training stage.
 
@@ -111,7 +115,14 @@ class Checkpointer:
         if step is None:
             raise FileNotFoundError(f"{self.directory}: no checkpoint to restore")
         abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, target)
-        return self._manager.restore(step, args=ocp.args.StandardRestore(abstract))
+        try:
+            return self._manager.restore(step, args=ocp.args.StandardRestore(abstract))
+        except ValueError as e:  # orbax: another tree structure, shape or dtype on disk
+            raise CheckpointMismatchError(
+                f"{self.directory}: step {step} holds another network or state than this run "
+                f"builds (other layer widths, depths or code size?); train into a fresh folder "
+                f"or delete this one. orbax: {e}"
+            ) from e
 
     def close(self) -> None:
         self._manager.close()

@@ -5,6 +5,7 @@ import optax
 import pytest
 
 from o4a_jax import train
+from o4a_jax.checkpoint import CheckpointMismatchError
 from o4a_jax.nets import HeadsConfig, make_forward_dynamics
 
 
@@ -78,6 +79,24 @@ def test_killed_run_resumes_without_losing_progress(tmp_path, scan):
         res.state.params,
         full.state.params,
     )
+
+
+def test_resuming_another_width_names_the_checkpoint(tmp_path):
+    _, opt, edges, state, step = setup()
+    cfg = train.FitConfig(4, 2, 0, 2)
+    train.fit("dyn", state, step, edges, jax.random.key(2), cfg, checkpoint_dir=str(tmp_path))
+    wide = make_forward_dynamics(HeadsConfig(dynamics_hidden=(32,)), 3, 2)
+    other = train.init_params_state(wide, opt, jax.random.key(1))
+    with pytest.raises(CheckpointMismatchError, match="another network.*fresh folder"):
+        train.fit(
+            "dyn",
+            other,
+            train.make_dynamics_step(wide, 16, opt),
+            edges,
+            jax.random.key(2),
+            cfg,
+            checkpoint_dir=str(tmp_path),
+        )
 
 
 def test_non_finite_loss_stops_with_a_clear_error():
