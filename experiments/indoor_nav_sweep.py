@@ -27,7 +27,6 @@ never undercut: what the potential reaches whatever the stop test). Writes
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import sys
 import time
@@ -43,7 +42,7 @@ from experiments.indoor_o4a import (
     evaluate_method,
     load_model,
 )
-from experiments.indoor_oracle import oracle_table, run_world
+from experiments.indoor_oracle import oracle_table, run_world, tool_experiment, tool_parser
 from experiments.indoor_rank import parse_spec
 from experiments.provenance import cpu_model, device_name, git_commit
 from o4a_jax import navigate
@@ -77,6 +76,11 @@ def nav_settings(
         stop_on={0.0: "local", 1.0: "geodesic"}.get(spec.get("geodesic_stop"), nav.stop_on),
     )
     return nav, oracle_stop
+
+
+def method_name(spec: str) -> str:
+    """The rows' method of a SPEC: ``o4a[SPEC]``, or ``o4a`` for the run's settings (``""``)."""
+    return f"o4a[{spec}]" if spec else "o4a"
 
 
 def sweep_run(
@@ -113,7 +117,7 @@ def sweep_run(
         if tag is None:  # for scale: Random, oracle STOP, the same episodes
             method, rows = "random", evaluate_method("random", None, world, params, names, exp, key)
         else:
-            method, (nav, oracle_stop) = (f"o4a[{tag}]" if tag else "o4a"), settings[tag]
+            method, (nav, oracle_stop) = method_name(tag), settings[tag]
             agent = model.agent(navigation=nav, stop_action=STOP)
             evaluate = navigate.make_evaluate(world, agent, exp.max_steps, oracle_stop=oracle_stop)
             rows = bin_rows(method, evaluate, model.agent_params, world, params, names, exp, key)
@@ -125,9 +129,8 @@ def sweep_run(
     picked = None
     if pick:
         own_stop = [{"spec": t} for t, (_, oracle_stop) in settings.items() if not oracle_stop]
-        method = {t: f"o4a[{t}]" if t else "o4a" for t in settings}
         chosen, _ = tune(
-            own_stop, lambda v: [r for r in rows if r["method"] == method[v["spec"]]], "val"
+            own_stop, lambda v: [r for r in rows if r["method"] == method_name(v["spec"])], "val"
         )
         picked = chosen["spec"]
         rows += rows_of(picked, "test") + rows_of(None, "test")
@@ -135,10 +138,7 @@ def sweep_run(
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--preset", choices=sorted(configs.INDOOR_PRESETS), default="quick")
-    p.add_argument("--out", type=Path, required=True, help="the trained run's --out")
-    p.add_argument("--seeds", type=int, nargs="+", default=[0])
+    p = tool_parser(__doc__)
     p.add_argument("--episodes", type=int, help="episodes per bin per scene (preset's default)")
     p.add_argument("--nav", nargs="+", default=[], metavar="SPEC", help="settings (see top)")
     p.add_argument(
@@ -149,12 +149,9 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="evaluate the best validation setting (own STOP) on the test episodes too",
     )
-    p.add_argument("--set", nargs="+", default=[], metavar="FIELD=VALUE", help="the run's --set")
     argv = sys.argv[1:] if argv is None else argv
     args = p.parse_args(argv)
-    exp = configs.INDOOR_PRESETS[args.preset]()
-    for assignment in args.set:
-        exp = configs.override(exp, assignment)
+    exp = tool_experiment(args)
     if args.episodes is not None:
         exp = dataclasses.replace(exp, episodes=args.episodes)
     rows, timings, picked = [], {}, {}

@@ -336,7 +336,7 @@ def successor_dynamics(model, world, params, dataset, names, exp, key, checkpoin
     """f refitted (fresh, f's own schedule and batch) to every move's rendered successor of
     ``per_scene`` random samples a scene: edges x -> h(o_a) for FORWARD and both rotations
     from each sample's pose, instead of the recorded transitions alone. Returns f's params."""
-    backbone, _, dynamics, _ = model.networks()
+    backbone = model.networks()[0]
     cfg = model.config
     moves = np.arange(1, len(world.action_names))  # every action but STOP
     src, act, dst = [], [], []
@@ -362,18 +362,9 @@ def successor_dynamics(model, world, params, dataset, names, exp, key, checkpoin
         shift_noise=cfg.dynamics_shift_noise,
     )
     pipeline.check_stage_inputs(Path(checkpoint_dir), inputs)
-    opt = cfg.optim.make(cfg.dynamics_fit.num_steps)
-    step = train.make_dynamics_step(
-        dynamics, cfg.dynamics_batch_size, opt, cfg.dynamics_shift_noise
-    )
-    result = train.fit(
-        "dynamics_successors",
-        train.init_params_state(dynamics, opt, key),
-        step,
-        edges,
-        key,
-        cfg.dynamics_fit,
-        checkpoint_dir=str(checkpoint_dir),
+    plain = dataclasses.replace(cfg, dynamics_retrieval=train.RetrievalConfig())  # MSE alone
+    result = pipeline.fit_dynamics(
+        plain, edges, model.num_actions, key, checkpoint_dir, name="dynamics_successors"
     )
     return result.state.params
 
@@ -743,19 +734,32 @@ def scene_table(rows: list[dict]) -> str:
     )
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+def tool_parser(doc: str) -> argparse.ArgumentParser:
+    """The arguments of every tool on a trained indoor run (this one, indoor_rank,
+    indoor_nav_sweep): ``--preset``, ``--out``, ``--seeds`` and the run's ``--set``."""
+    p = argparse.ArgumentParser(description=doc.split("\n\n")[0])
     p.add_argument("--preset", choices=sorted(configs.INDOOR_PRESETS), default="quick")
     p.add_argument("--out", type=Path, required=True, help="the trained run's --out")
     p.add_argument("--seeds", type=int, nargs="+", default=[0])
-    p.add_argument("--episodes", type=int, help="episodes per bin per scene (preset's default)")
-    p.add_argument("--methods", nargs="+", choices=METHODS, default=list(METHODS))
     p.add_argument("--set", nargs="+", default=[], metavar="FIELD=VALUE", help="the run's --set")
-    argv = sys.argv[1:] if argv is None else argv
-    args = p.parse_args(argv)
+    return p
+
+
+def tool_experiment(args: argparse.Namespace) -> configs.IndoorNavExperiment:
+    """The run's experiment: ``args.preset`` with the run's ``--set`` applied."""
     exp = configs.INDOOR_PRESETS[args.preset]()
     for assignment in args.set:
         exp = configs.override(exp, assignment)
+    return exp
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = tool_parser(__doc__)
+    p.add_argument("--episodes", type=int, help="episodes per bin per scene (preset's default)")
+    p.add_argument("--methods", nargs="+", choices=METHODS, default=list(METHODS))
+    argv = sys.argv[1:] if argv is None else argv
+    args = p.parse_args(argv)
+    exp = tool_experiment(args)
     rows, scene_rows, timings = [], [], {}
     for seed in args.seeds:
         result = oracle_run(

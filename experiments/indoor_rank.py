@@ -44,7 +44,6 @@ graphs, edge set and worlds) and adds its ``table_f[SPEC]`` and ``p+..._f[SPEC]`
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import sys
 import time
@@ -55,7 +54,6 @@ import jax.numpy as jnp
 import numpy as np
 import scipy.stats
 
-from experiments import configs
 from experiments import indoor_oracle as orc
 from experiments import indoor_probe as probe
 from experiments.provenance import cpu_model, device_name, git_commit
@@ -342,19 +340,13 @@ def rank_table(rows: list[dict], stop: bool = False) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--preset", choices=sorted(configs.INDOOR_PRESETS), default="quick")
-    p.add_argument("--out", type=Path, required=True, help="the trained run's --out")
-    p.add_argument("--seeds", type=int, nargs="+", default=[0])
+    p = orc.tool_parser(__doc__)
     p.add_argument("--samples", type=int, default=1024, help="states a scene")
     p.add_argument("--p-plus", nargs="*", default=[], metavar="SPEC", help="p+ refits (see top)")
     p.add_argument("--f", nargs="*", default=[], metavar="SPEC", help="f refits (see top)")
-    p.add_argument("--set", nargs="+", default=[], metavar="FIELD=VALUE", help="the run's --set")
     argv = sys.argv[1:] if argv is None else argv
     args = p.parse_args(argv)
-    exp = configs.INDOOR_PRESETS[args.preset]()
-    for assignment in args.set:
-        exp = configs.override(exp, assignment)
+    exp = orc.tool_experiment(args)
     rows, timings = [], {}
     commit = git_commit()
     for seed in args.seeds:
