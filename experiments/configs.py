@@ -15,7 +15,7 @@ from o4a_jax.nets import BackboneConfig, HeadsConfig, ResNetConfig
 from o4a_jax.nets.patch_cnn import PatchCNNConfig
 from o4a_jax.nets.vit import ViTConfig
 from o4a_jax.pipeline import O4AConfig
-from o4a_jax.train import FitConfig, GeodesicConfig, LocalConfig, OptimConfig
+from o4a_jax.train import FitConfig, GeodesicConfig, LocalConfig, OptimConfig, ReachConfig
 from sims.indoor import DIFFICULTY_BINS, IndoorConfig
 from sims.indoor import ExploreConfig as IndoorExploreConfig
 from sims.maze.explore import ExploreConfig
@@ -859,7 +859,7 @@ def indoor_quick() -> IndoorNavExperiment:
 
 
 def indoor_tiny() -> IndoorNavExperiment:
-    """For tests: two scenes, 12x12 cameras, a few steps of everything."""
+    """For tests: two scenes, 12x12 cameras, a few steps of everything (the reach head too)."""
     resnet = ResNetConfig(
         stage_widths=(4, 8),
         blocks_per_stage=(1, 1),
@@ -875,7 +875,10 @@ def indoor_tiny() -> IndoorNavExperiment:
             image=RenderConfig(12, 12, hfov_deg=90.0, max_dist=30.0), num_range_rays=8, goal_pool=8
         ),
         explore=IndoorExploreConfig(num_trajectories=4, steps=12, val_fraction=0.25, batch=4),
-        o4a=_indoor_o4a(resnet, heads, 4, fits, 8, 8, INDOOR_AUGMENT, 64),
+        o4a=dataclasses.replace(
+            _indoor_o4a(resnet, heads, 4, fits, 8, 8, INDOOR_AUGMENT, 64),
+            reach=ReachConfig(num_steps=2, batch_size=4, chunk_size=2),
+        ),
         methods=("o4a", "random"),
         episodes=2,
         max_steps=4,

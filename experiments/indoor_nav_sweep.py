@@ -19,7 +19,11 @@ test episodes as well, beside Random's, as the baselines' free values are tuned.
 SPEC: comma-separated ``key=value`` of ``radius`` (m_r), ``stop`` (the STOP threshold),
 ``buffer`` (|B|), ``repulsors`` and ``attractor`` (0 drops the term: the ablations),
 ``geodesic_stop`` (1: STOP when p+(x, x_goal), in graph steps, is below ``stop``, instead of
-d_h: ``NavigationConfig.stop_on``) and ``oracle_stop`` (1: the simulator ends an episode
+d_h: ``NavigationConfig.stop_on``), ``reach_stop`` (1: STOP when the reach head's
+1 - sigmoid(r(x, x_goal)) is below ``stop``; the run needs ``o4a.reach.num_steps`` > 0) and
+``scan`` and ``scan_steps`` (``NavigationConfig.scan_threshold`` / ``scan_steps``: turn in
+place to test every heading for STOP when the stop test's distance is below ``scan``) and
+``oracle_stop`` (1: the simulator ends an episode
 within the success distance, as for Random, and O4A's own STOP is never called, its threshold 0
 never undercut: what the potential reaches whatever the stop test). Writes
 ``OUT/nav_sweep.json`` and ``OUT/nav_sweep.md``.
@@ -47,22 +51,39 @@ from experiments.indoor_rank import parse_spec
 from experiments.provenance import cpu_model, device_name, git_commit
 from o4a_jax import navigate
 from o4a_jax.checkpoint import write_json_atomic, write_text_atomic
-from sims.indoor import STOP
+from sims.indoor import ROTATE_LEFT, STOP
 
-NAV_KEYS = ("radius", "stop", "buffer", "repulsors", "attractor", "geodesic_stop", "oracle_stop")
+NAV_KEYS = (
+    "radius",
+    "stop",
+    "buffer",
+    "repulsors",
+    "attractor",
+    "geodesic_stop",
+    "reach_stop",
+    "oracle_stop",
+    "scan",
+    "scan_steps",
+)
 
 
 def nav_settings(
     nav: navigate.NavigationConfig, spec: dict[str, float]
 ) -> tuple[navigate.NavigationConfig, bool]:
     """(the run's navigation settings with a SPEC's fields replaced, whether the oracle stops)."""
-    for key in ("repulsors", "attractor", "geodesic_stop", "oracle_stop"):
+    for key in ("repulsors", "attractor", "geodesic_stop", "reach_stop", "oracle_stop"):
         if spec.get(key, 0.0) not in (0.0, 1.0):
             raise ValueError(f"--nav {key} is a switch: 0 or 1, got {spec[key]}")
     if spec.get("buffer", 1.0) < 1 or spec.get("buffer", 1.0) != int(spec.get("buffer", 1.0)):
         raise ValueError(f"--nav buffer must be a whole number >= 1, got {spec['buffer']}")
     if spec.get("radius", 1.0) <= 0:
         raise ValueError(f"--nav radius must be > 0, got {spec['radius']}")
+    if spec.get("geodesic_stop") and spec.get("reach_stop"):
+        raise ValueError("--nav geodesic_stop=1 and reach_stop=1 are two stop tests: pick one")
+    stop_on = nav.stop_on
+    for key, test in (("geodesic_stop", "geodesic"), ("reach_stop", "reach")):
+        if key in spec:
+            stop_on = test if spec[key] else "local"
     oracle_stop = bool(spec.get("oracle_stop", 0.0))
     if oracle_stop and "stop" in spec:
         raise ValueError("--nav oracle_stop=1 never calls O4A's own STOP: drop its stop=")
@@ -73,7 +94,9 @@ def nav_settings(
         buffer_size=int(spec.get("buffer", nav.buffer_size)),
         use_repulsors=bool(spec.get("repulsors", nav.use_repulsors)),
         use_attractor=bool(spec.get("attractor", nav.use_attractor)),
-        stop_on={0.0: "local", 1.0: "geodesic"}.get(spec.get("geodesic_stop"), nav.stop_on),
+        stop_on=stop_on,
+        scan_threshold=spec.get("scan", nav.scan_threshold),
+        scan_steps=int(spec.get("scan_steps", nav.scan_steps)),
     )
     return nav, oracle_stop
 
@@ -118,7 +141,7 @@ def sweep_run(
             method, rows = "random", evaluate_method("random", None, world, params, names, exp, key)
         else:
             method, (nav, oracle_stop) = method_name(tag), settings[tag]
-            agent = model.agent(navigation=nav, stop_action=STOP)
+            agent = model.agent(navigation=nav, stop_action=STOP, scan_action=ROTATE_LEFT)
             evaluate = navigate.make_evaluate(world, agent, exp.max_steps, oracle_stop=oracle_stop)
             rows = bin_rows(method, evaluate, model.agent_params, world, params, names, exp, key)
         timings[f"eval_{method}_{split}_s"] = time.perf_counter() - t0

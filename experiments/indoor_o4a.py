@@ -55,7 +55,7 @@ from o4a_jax import data as data_lib
 from o4a_jax import metrics, navigate, pipeline
 from o4a_jax.baselines.random_agent import RandomAgent
 from o4a_jax.checkpoint import write_json_atomic, write_text_atomic
-from sims.indoor import STOP, FloorPlanError, Scene, explore, load_scene, make_indoor
+from sims.indoor import ROTATE_LEFT, STOP, FloorPlanError, Scene, explore, load_scene, make_indoor
 
 METRIC_KEYS = ("sr", "ssr", "spl", "soft_spl", "cft", "dtg", "mean_steps", "stop_rate")
 STAGES = ("local", "heads", "eval", "all", "probe")
@@ -125,7 +125,7 @@ def agent_for(method: str, model: pipeline.O4AModel | None):
         nav = dataclasses.replace(nav, use_repulsors=False)
     elif method == "o4a_no_attractor":
         nav = dataclasses.replace(nav, use_attractor=False)
-    return model.agent(navigation=nav, stop_action=STOP), False
+    return model.agent(navigation=nav, stop_action=STOP, scan_action=ROTATE_LEFT), False
 
 
 def episodes_by_bin(
@@ -293,15 +293,18 @@ def evaluate_baseline(
 
 
 def export_model(model: pipeline.O4AModel, folder: Path) -> None:
-    """What navigation needs (h, f-dagger, f, every scene's p+) as safetensors files of at most
-    16 MiB (about 50 MB in all for ResNet-18) plus ``model.json``: small enough to travel to a
-    fresh device for the ``eval`` stage, which then needs neither data nor training."""
+    """What navigation needs (h, f-dagger, f, every scene's p+, r if trained) as safetensors
+    files of at most 16 MiB (about 50 MB in all for ResNet-18) plus ``model.json``: small
+    enough to travel to a fresh device for the ``eval`` stage, which then needs neither data
+    nor training."""
     tree = {
         "backbone": model.backbone,
         "locomotion": model.locomotion,
         "dynamics": model.dynamics,
         "geodesic": model.geodesic,
     }
+    if model.reach is not None:
+        tree["reach"] = model.reach
     save_params(folder / "o4a", jax.device_get(tree))
     meta = {
         "num_actions": model.num_actions,
@@ -330,6 +333,7 @@ def load_model(folder: Path, config: pipeline.O4AConfig, scenes: list[str]) -> p
         graphs={},
         timings=meta["timings_s"],
         history=[],
+        reach=tree.get("reach"),
     )
 
 

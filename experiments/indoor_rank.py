@@ -65,6 +65,7 @@ MOVES = (1, 2, 3)  # FORWARD, ROTATE_LEFT, ROTATE_RIGHT
 POSE_TAG = "_oracle_pose"  # p+ fitted to the oracle graph over the true poses' features
 POSE_DIM = 4  # (x, y, s cos theta, s sin theta)
 STOP_PROBE_M = 3.0  # the stop probe's goals lie within this distance (x, y) of their state
+STOP_PROBE_ALIGNED = np.pi / 4  # a near goal is "aligned" when headed within this of the state
 SPEC_KEYS = ("edge_weight", "input_noise", "batch", "steps", "width", "depth")
 F_SPEC_KEYS = ("retrieval", "temperature", "negatives", "batch", "steps", "width", "depth")
 
@@ -159,9 +160,12 @@ def agreement(reference: np.ndarray, scores: np.ndarray) -> tuple[float, float]:
     return float(pick[informative].mean()), float(chance[informative].mean())
 
 
-def scene_row(exp, w, name, graph, world, params, dataset, model, p_plus, fs, samples) -> dict:
+def scene_row(
+    exp, w, name, graph, world, params, dataset, model, p_plus, fs, samples, reach=None
+) -> dict:
     """One scene's agreements; ``p_plus``: tag -> (jitted batched regressor apply, that scene's
-    params); ``fs``: tag -> f (``indoor_probe.dynamics_fn``)."""
+    params); ``fs``: tag -> f (``indoor_probe.dynamics_fn``); ``reach``: (jitted batched r,
+    its params) or None."""
     backbone = model.networks()[0]
     sel = np.flatnonzero(dataset.world == w)
     table = orc.lookup_params(graph, np.random.default_rng([exp.seed, w, 5]))
@@ -202,7 +206,7 @@ def scene_row(exp, w, name, graph, world, params, dataset, model, p_plus, fs, sa
     row = {"scene": name, "seed": exp.seed, "states": int(src.size)}
     for key, s in scores.items():
         row[key], row["chance"] = agreement(reference, s)
-    stop = stop_probe(exp, w, dataset.pose[sel], graph.codes, pose_features, src, p_plus)
+    stop = stop_probe(exp, w, dataset.pose[sel], graph.codes, pose_features, src, p_plus, reach)
     return {**row, **residual, **stop}
 
 
@@ -216,30 +220,48 @@ def auc_below(near: np.ndarray, score: np.ndarray) -> float:
     return float((ranks[~near].sum() - n_far * (n_far + 1) / 2) / (n_near * n_far))
 
 
-def stop_probe(exp, w, pose, codes, pose_features, src, p_plus) -> dict:
+def stop_probe(exp, w, pose, codes, pose_features, src, p_plus, reach=None) -> dict:
     """How well each stop test tells a goal within the success distance from one farther off:
     for each state of ``src`` a goal sample of the scene drawn uniformly among those within
     ``STOP_PROBE_M`` (x, y), ``near`` when within ``success_distance`` (Euclidean, a lower bound
     of the geodesic the evaluator uses); ``stop_auc_*``: :func:`auc_below` of d_h and of each
     p+ (``p_plus`` as :func:`scene_row`'s); ``stop_tpr_d_h`` / ``stop_fpr_d_h``: the shares of
-    near / far pairs whose d_h is below the run's STOP threshold."""
+    near / far pairs whose d_h is below the run's STOP threshold. With ``reach`` ((jitted
+    batched r, its params)): ``stop_auc_reach`` of 1 - sigmoid(r) and its ``stop_tpr_reach`` /
+    ``stop_fpr_reach`` below the run's threshold if it stops on r, else below 0.5.
+
+    A near goal headed more than ``STOP_PROBE_ALIGNED`` away from its state shows other views
+    (two 90-degree cameras leave half the circle unseen), which no image test can place;
+    ``stop_aligned_share`` is the share of near goals that are aligned, and each
+    ``stop_auc_aligned_*`` / ``stop_tpr_aligned_*`` the same test on the aligned near goals
+    against all far ones."""
     rng = np.random.default_rng([exp.seed, w, 11])
     xy = pose[:, :2].astype(np.float32)
     dist = np.linalg.norm(xy[src][:, None] - xy[None], axis=-1)  # (S, N)
     goal = np.array([rng.choice(np.flatnonzero(d < STOP_PROBE_M)) for d in dist])
     near = dist[np.arange(src.size), goal] < exp.world.success_distance
-    d_h = np.linalg.norm(codes[src] - codes[goal], axis=-1)
-    threshold = exp.o4a.navigation.stop_threshold
-    row = {
-        "stop_near_share": float(near.mean()),
-        "stop_auc_d_h": auc_below(near, d_h),
-        "stop_tpr_d_h": float((d_h[near] < threshold).mean()),
-        "stop_fpr_d_h": float((d_h[~near] < threshold).mean()),
-    }
+    turn = np.angle(np.exp(1j * (pose[goal, 2] - pose[src, 2]).astype(np.float64)))
+    aligned = near & (np.abs(turn) < STOP_PROBE_ALIGNED)
+    keep = aligned | ~near  # aligned near goals against every far one
+    nav = exp.o4a.navigation
+    scores = {"d_h": (np.linalg.norm(codes[src] - codes[goal], axis=-1), nav.stop_threshold)}
     for tag, (fn, variables) in p_plus.items():
         feats = pose_features if tag == POSE_TAG else codes
         v = fn({"params": variables}, jnp.asarray(feats[src]), jnp.asarray(feats[goal]))
-        row[f"stop_auc_p+{tag}"] = auc_below(near, np.asarray(v))
+        scores[f"p+{tag}"] = (np.asarray(v), None)
+    if reach is not None:
+        fn, variables = reach
+        logit = np.asarray(fn({"params": variables}, jnp.asarray(codes[src]), codes[goal]))
+        far_odds = 1.0 / (1.0 + np.exp(logit[:, 0]))  # 1 - sigmoid
+        scores["reach"] = (far_odds, nav.stop_threshold if nav.stop_on == "reach" else 0.5)
+    row = {"stop_near_share": float(near.mean()), "stop_aligned_share": float(aligned[near].mean())}
+    for name, (v, cut) in scores.items():
+        row[f"stop_auc_{name}"] = auc_below(near, v)
+        row[f"stop_auc_aligned_{name}"] = auc_below(aligned[keep], v[keep])
+        if cut is not None:
+            row[f"stop_tpr_{name}"] = float((v[near] < cut).mean())
+            row[f"stop_tpr_aligned_{name}"] = float((v[aligned] < cut).mean())
+            row[f"stop_fpr_{name}"] = float((v[~near] < cut).mean())
     return row
 
 
@@ -302,6 +324,9 @@ def rank_run(exp, out: Path, specs: list[str], samples: int, f_specs: list[str] 
         tag: jax.jit(jax.vmap(net.apply, in_axes=(None, 0, 0))) for tag, (net, _) in p_plus.items()
     }
     fs = {tag: probe.dynamics_fn(net, f_params) for tag, (net, f_params) in fs.items()}
+    reach = None
+    if model.reach is not None:
+        reach = (jax.jit(jax.vmap(model.reach_network().apply, in_axes=(None, 0, 0))), model.reach)
     rows = []
     for w, name in enumerate(names):
         t0 = time.perf_counter()
@@ -318,6 +343,7 @@ def rank_run(exp, out: Path, specs: list[str], samples: int, f_specs: list[str] 
             per_scene,
             fs,
             samples,
+            reach,
         )
         rows.append(row)
         timings[f"score_{name}_s"] = time.perf_counter() - t0

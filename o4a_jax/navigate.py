@@ -33,7 +33,7 @@ class Agent(Protocol):
     ) -> tuple[jax.Array, Any]: ...
 
 
-STOP_TESTS = ("local", "geodesic")  # NavigationConfig.stop_on
+STOP_TESTS = ("local", "geodesic", "reach")  # NavigationConfig.stop_on
 
 
 @dataclasses.dataclass(frozen=True)
@@ -46,10 +46,21 @@ class NavigationConfig:
       stop_threshold: call STOP when the stop test's distance to the goal is below this.
       stop_on: the stop test's distance: ``"local"``, d_h(x, x_goal) (Algorithm 1), or
         ``"geodesic"``, p+(x, x_goal) in p+'s units (graph steps): the attractor's own estimate,
-        for codes whose d_h says little about the distance between poses.
+        for codes whose d_h says little about the distance between poses; or ``"reach"``,
+        1 - sigmoid(r(x, x_goal)), the reach head's probability that the goal is NOT within
+        a few steps (``train.ReachConfig``; an addition of ours): a threshold of 0.5 stops
+        where r finds the goal more likely near than not.
       use_attractor: include p+ (False: the "O4A w/o p+" ablation).
       use_repulsors: include the p- terms (False: the "O4A w/o p-" ablation).
       blocked_penalty: added to the potential of actions outside A_free (authors' code: 1e4).
+      scan_threshold: when the stop test's distance falls below this (a looser bound than
+        ``stop_threshold``), turn in place for ``scan_steps`` steps (the agent's
+        ``scan_action``), testing for STOP at every heading, before descending P again. Two
+        90-degree cameras see half the circle: a goal image taken facing elsewhere is not
+        recognised from where the robot stands until it turns (an addition of ours, not in
+        Algorithm 1). 0: no scan (the thesis).
+      scan_steps: turns per scan (24 of 15 degrees: a full circle).
+      scan_cooldown: steps after a scan before another may start.
     """
 
     buffer_size: int = 20
@@ -59,10 +70,19 @@ class NavigationConfig:
     use_repulsors: bool = True
     blocked_penalty: float = 1e4
     stop_on: str = "local"
+    scan_threshold: float = 0.0
+    scan_steps: int = 24
+    scan_cooldown: int = 20
 
     def __post_init__(self):
         if self.stop_on not in STOP_TESTS:
             raise ValueError(f"stop_on must be one of {STOP_TESTS}, got {self.stop_on!r}")
+        if self.scan_threshold < 0 or self.scan_steps < 1 or self.scan_cooldown < 0:
+            raise ValueError(
+                "NavigationConfig needs scan_threshold >= 0, scan_steps >= 1 and "
+                f"scan_cooldown >= 0, got {self.scan_threshold}, {self.scan_steps} and "
+                f"{self.scan_cooldown}"
+            )
 
 
 @struct.dataclass
@@ -70,6 +90,7 @@ class O4AParams:
     backbone: Any  # {"params", "batch_stats"} of h
     dynamics: Any  # params of f
     geodesic: Any  # params of p+ for the world being navigated
+    reach: Any = None  # params of the reach head r (stop_on="reach"), else None
 
 
 @struct.dataclass
@@ -77,6 +98,9 @@ class O4AState:
     x_goal: jax.Array  # (n,) code of the goal image
     buffer: pot.VisitedBuffer
     x_last: jax.Array  # (n,) code of the latest observation (for logging)
+    # () turns left in the scan under way, and steps before another scan may start
+    scan_left: jax.Array = dataclasses.field(default_factory=lambda: jnp.int32(0))
+    cooldown: jax.Array = dataclasses.field(default_factory=lambda: jnp.int32(0))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -90,6 +114,14 @@ class O4AAgent:
     num_actions: int
     code_dim: int
     stop_action: int = 0
+    reach: Network | None = None  # the reach head r, which stop_on="reach" needs
+    scan_action: int | None = None  # the turn a scan makes (config.scan_threshold > 0)
+
+    def __post_init__(self):
+        if self.config.stop_on == "reach" and self.reach is None:
+            raise ValueError("NavigationConfig.stop_on='reach' needs the agent's reach head r")
+        if self.config.scan_threshold > 0 and self.scan_action is None:
+            raise ValueError("NavigationConfig.scan_threshold > 0 needs the agent's scan_action")
 
     def encode(self, params: O4AParams, obs: jax.Array) -> jax.Array:
         """x = h(o) for one observation (K, H, W, 3)."""
@@ -139,6 +171,9 @@ class O4AAgent:
         """() the stop test's distance from code ``x`` to the goal (``config.stop_on``)."""
         if self.config.stop_on == "geodesic":
             return self.geodesic.apply({"params": params.geodesic}, x, state.x_goal)
+        if self.config.stop_on == "reach":
+            logit = self.reach.apply({"params": params.reach}, x, state.x_goal)[0]
+            return 1.0 - jax.nn.sigmoid(logit)
         return local_distance(x, state.x_goal)
 
     def choose(
@@ -159,11 +194,33 @@ class O4AAgent:
         at_goal = self.goal_distance(params, state, x) < self.config.stop_threshold
         return jnp.where(at_goal, jnp.int32(self.stop_action), best)
 
+    def scan(self, params: O4AParams, state: O4AState, x: jax.Array, action: jax.Array):
+        """(action, state) once ``config.scan_threshold``'s scan has had its say: a scan starts
+        when the goal distance is below the scan threshold (and not below the STOP threshold:
+        STOP wins) with none under way or cooling down, and turns ``scan_steps`` times."""
+        cfg = self.config
+        stopping = action == self.stop_action
+        close = self.goal_distance(params, state, x) < cfg.scan_threshold
+        start = (state.scan_left == 0) & (state.cooldown == 0) & close & ~stopping
+        left = jnp.where(start, jnp.int32(cfg.scan_steps), state.scan_left)
+        turning = (left > 0) & ~stopping
+        left_next = jnp.where(turning, left - 1, 0)
+        cooldown = jnp.where(
+            turning & (left_next == 0),
+            jnp.int32(cfg.scan_cooldown),
+            jnp.maximum(state.cooldown - 1, 0),
+        )
+        action = jnp.where(turning, jnp.int32(self.scan_action), action)
+        return action, state.replace(scan_left=left_next, cooldown=cooldown)
+
     def act(self, params: O4AParams, state: O4AState, obs: jax.Array, free_actions: jax.Array):
         x = self.encode(params, obs)
         state = self.visit(state, x)
         p = self.candidate_potentials(params, state, x)
-        return self.choose(params, state, x, p, free_actions), state
+        action = self.choose(params, state, x, p, free_actions)
+        if self.config.scan_threshold > 0:
+            action, state = self.scan(params, state, x, action)
+        return action, state
 
 
 @struct.dataclass

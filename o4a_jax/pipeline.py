@@ -1,4 +1,5 @@
-"""The One-4-All pipeline, written once for every world: data -> h, f-dagger -> graphs -> f, p+.
+"""The One-4-All pipeline, written once for every world: data -> h, f-dagger -> graphs -> f, p+
+(and, optionally, the reach head r that ``NavigationConfig.stop_on="reach"`` stops with).
 
 The pipeline sees only datasets (``o4a_jax.data.Dataset``) and the role of each world:
 ``train`` worlds train h, f-dagger and f; ``val`` worlds select h's checkpoint; every world named
@@ -34,6 +35,7 @@ from o4a_jax.nets import (
     make_forward_dynamics,
     make_geodesic_regressor,
     make_locomotion_head,
+    make_reach_head,
 )
 
 ProgressFn = Callable[[int, dict[str, float]], None]
@@ -79,6 +81,9 @@ class O4AConfig:
       graph_max_goals: goal vertices per world whose d_G tables p+ is fitted to (all vertices if
         fewer); every vertex is a first argument of p+ either way.
       encode_batch: images per device call when encoding datasets.
+      reach: the reach head r (``train.ReachConfig``), trained after p+ on the train worlds'
+        codes when ``reach.num_steps`` > 0; the stop test ``navigation.stop_on="reach"``
+        needs it. Default: none (the thesis).
     """
 
     backbone: BackboneConfig | ResNetConfig = BackboneConfig()
@@ -101,8 +106,13 @@ class O4AConfig:
     dynamics_on_navigated: bool = False
     graph_max_goals: int = 4096
     encode_batch: int = 1024
+    reach: train.ReachConfig = train.ReachConfig()
 
     def __post_init__(self):
+        if self.navigation.stop_on == "reach" and self.reach.num_steps == 0:
+            raise ValueError(
+                "navigation.stop_on='reach' needs the reach head: set reach.num_steps > 0"
+            )
         if self.dynamics_edges not in ("all", "chain"):
             raise ValueError(
                 f"dynamics_edges must be 'all' or 'chain', got {self.dynamics_edges!r}"
@@ -146,6 +156,7 @@ class O4AModel:
     graphs: dict[str, graph_lib.Graph]
     timings: dict[str, float]
     history: list[dict[str, float]]
+    reach: Any = None  # params of r, or None (``O4AConfig.reach``)
 
     def networks(self):
         cfg = self.config
@@ -157,23 +168,46 @@ class O4AModel:
             make_geodesic_regressor(cfg.heads, n),
         )
 
-    def agent(self, navigation: NavigationConfig | None = None, stop_action: int = 0) -> O4AAgent:
+    def reach_network(self):
+        """r's network (``make_reach_head``); its params are ``self.reach``."""
+        return make_reach_head(self.config.heads, self.config.backbone.code_dim)
+
+    def agent(
+        self,
+        navigation: NavigationConfig | None = None,
+        stop_action: int = 0,
+        scan_action: int | None = None,
+    ) -> O4AAgent:
+        """Algorithm 1 with this model's networks (``navigation``: other settings than the
+        config's; ``scan_action``: the world's turn, for ``navigation.scan_threshold``).
+        Raises ValueError if the stop test is ``"reach"`` and there is no r."""
         backbone, _, dynamics, geodesic = self.networks()
+        navigation = navigation or self.config.navigation
+        if navigation.stop_on == "reach" and self.reach is None:
+            raise ValueError(
+                "stop_on='reach' needs a reach head, and this model has none: train it with "
+                "o4a.reach.num_steps > 0 (train.ReachConfig)"
+            )
         return O4AAgent(
             backbone=backbone,
             dynamics=dynamics,
             geodesic=geodesic,
-            config=navigation or self.config.navigation,
+            config=navigation,
             num_actions=self.num_actions,
             code_dim=self.config.backbone.code_dim,
             stop_action=stop_action,
+            reach=self.reach_network() if self.reach is not None else None,
+            scan_action=scan_action,
         )
 
     def agent_params(self, world: str) -> O4AParams:
         if world not in self.geodesic:
             raise KeyError(f"no geodesic regressor for world {world!r}; have {list(self.geodesic)}")
         return O4AParams(
-            backbone=self.backbone, dynamics=self.dynamics, geodesic=self.geodesic[world]
+            backbone=self.backbone,
+            dynamics=self.dynamics,
+            geodesic=self.geodesic[world],
+            reach=self.reach,
         )
 
 
@@ -302,6 +336,19 @@ def dynamics_inputs(config: O4AConfig, graph_fingerprint: str) -> str:
     )
 
 
+def reach_inputs(config: O4AConfig, graph_fingerprint: str) -> str:
+    """What r's checkpoints are trained from: the graphs' codes and r's objective and widths;
+    not its step count or chunking, so a longer schedule still resumes."""
+    objective = dataclasses.asdict(config.reach)
+    del objective["num_steps"], objective["chunk_size"]
+    return inputs_fingerprint(
+        graph=graph_fingerprint,
+        reach=objective,
+        hidden=config.heads.locomotion_hidden,
+        pair_features=config.heads.pair_features,
+    )
+
+
 def check_stage_inputs(stage_dir: Path, fingerprint: str) -> None:
     """Records ``fingerprint`` as what ``stage_dir``'s checkpoints are trained from, or raises
     StaleCheckpointError if they exist and were trained from something else (h trained on,
@@ -406,6 +453,49 @@ def fit_dynamics(
         progress_fn=progress_fn,
         mesh=mesh,
     )
+
+
+def reach_data(
+    graphs: Sequence[graph_lib.Graph], datasets: Sequence[data_lib.Dataset]
+) -> train.LocalData:
+    """r's training data: every sample of each world's dataset as its graph vertex's code (h's,
+    ``graphs[i]`` built from ``datasets[i]``) with its trajectory bounds, world after world."""
+    for g, ds in zip(graphs, datasets, strict=True):
+        if len(g.node_of_sample) != len(ds.action):
+            raise ValueError(
+                f"a graph of {len(g.node_of_sample)} samples for a dataset of {len(ds.action)}"
+            )
+    return train.make_local_data(
+        np.concatenate([g.codes[g.node_of_sample] for g in graphs]),
+        np.concatenate([ds.action for ds in datasets]),
+        np.concatenate([np.full(len(ds.action), i) for i, ds in enumerate(datasets)]),
+        np.concatenate([ds.transitions() for ds in datasets]),
+    )
+
+
+def fit_reach(
+    config: O4AConfig,
+    data: train.LocalData,
+    key: jax.Array,
+    checkpoint_dir: str | Path | None = None,
+    progress_fn: ProgressFn | None = None,
+) -> Any:
+    """Stage 4 (optional): r of ``config.heads``' locomotion widths fitted to ``data``
+    (:func:`reach_data`) for ``config.reach.num_steps`` from ``key``; r's params (last step)."""
+    head = make_reach_head(config.heads, config.backbone.code_dim)
+    opt = config.optim.make(config.reach.num_steps)
+    step = train.make_reach_step(head, config.reach, opt)
+    result = train.fit(
+        "reach",
+        train.init_params_state(head, opt, key),
+        step,
+        data,
+        key,
+        config.reach.fit,
+        checkpoint_dir=str(checkpoint_dir) if checkpoint_dir else None,
+        progress_fn=progress_fn,
+    )
+    return result.state.params
 
 
 def fit_geodesic(
@@ -583,6 +673,8 @@ def run(
     if workdir is not None:  # before the graphs: a stale run fails in seconds, not minutes
         check_stage_inputs(workdir / "dynamics", dynamics_inputs(cfg, graph_inputs))
         check_stage_inputs(workdir / "geodesic", geodesic_inputs(cfg, graph_inputs))
+        if cfg.reach.num_steps:
+            check_stage_inputs(workdir / "reach", reach_inputs(cfg, graph_inputs))
 
     # --- Graphs ------------------------------------------------------------------------
     t0 = time.perf_counter()
@@ -639,6 +731,22 @@ def run(
         progress_fn=report,
     )
     timings["geodesic_s"] = time.perf_counter() - t0
+
+    # --- Stage 4 (optional): the reach head r on the train worlds' codes -----------------------
+    reach = None
+    if cfg.reach.num_steps:
+        t0 = time.perf_counter()
+        train_worlds = by_role["train"]
+        reach = fit_reach(
+            cfg,
+            reach_data([graphs[w] for w in train_worlds], [world_ds(w) for w in train_worlds]),
+            jax.random.fold_in(key, 4),  # beside the four stage keys, which stay as they were
+            checkpoint_dir=workdir / "reach" if workdir else None,
+            progress_fn=report,
+        )
+        timings["reach_s"] = time.perf_counter() - t0
     if workdir is not None:
         write_json_atomic(workdir / "timings.json", timings)
-    return partial_model(dynamics_params, graphs, geodesic)
+    model = partial_model(dynamics_params, graphs, geodesic)
+    model.reach = reach
+    return model

@@ -700,3 +700,120 @@ def make_geodesic_step(
         return _apply_gradients(state, grads, optimizer), {"loss": loss, **metrics}
 
     return step
+
+
+# ---------------------------------------------------------------------------------------------
+# The reach head r: a stop test on codes, trained on temporal windows (an addition of ours).
+
+
+@dataclasses.dataclass(frozen=True)
+class ReachConfig:
+    """The reach head r(x, x_goal) -> logit that the goal lies within a few steps: the stop
+    test ``NavigationConfig.stop_on="reach"`` reads. Not in the thesis, whose STOP is d_h <
+    thresh (Algorithm 1): with m- 2, d_h saturates within a few steps and cannot tell a goal
+    1 m off from one 3 m off; r learns that distinction from the trajectories' time alone
+    (self-supervised, as SPTM's reachability network does), over h's frozen codes.
+
+    Attributes:
+      num_steps: gradient steps; 0: no reach head (the thesis).
+      batch_size: anchors per step.
+      window: a positive lies within this many steps of its anchor in its trajectory.
+      negative_offsets: (min, max) steps between an anchor and its same-trajectory negatives
+        (``temporal_negatives``): the hard ones, a few metres off. Keep min above ``window``:
+        the steps between are left unlabelled.
+      negatives_temporal: same-trajectory negatives per anchor.
+      negatives_same_world: uniform negatives per anchor from the anchor's world (some land
+        near the anchor: the label noise revisits bring, as in the local stage).
+      chunk_size: steps per jitted chunk (and per checkpoint).
+    """
+
+    num_steps: int = 0
+    batch_size: int = 256
+    window: int = 3
+    negative_offsets: tuple[int, int] = (8, 32)
+    negatives_temporal: int = 2
+    negatives_same_world: int = 2
+    chunk_size: int = 500
+
+    def __post_init__(self):
+        lo, hi = self.negative_offsets
+        if self.num_steps < 0 or self.batch_size < 1 or self.window < 0 or self.chunk_size < 1:
+            raise ValueError(
+                "ReachConfig needs num_steps >= 0, batch_size >= 1, window >= 0 and "
+                f"chunk_size >= 1, got {self}"
+            )
+        if not (max(2, self.window + 1) <= lo <= hi):
+            raise ValueError(
+                f"ReachConfig.negative_offsets must satisfy window < min <= max and min >= 2, "
+                f"got {self.negative_offsets} with window {self.window}"
+            )
+        if self.negatives_temporal + self.negatives_same_world < 1:
+            raise ValueError("ReachConfig needs at least one negative per anchor")
+
+    @property
+    def fit(self) -> FitConfig:
+        """The schedule: ``num_steps`` in chunks, a checkpoint per chunk, no evaluation."""
+        return FitConfig(self.num_steps, self.chunk_size, 0, self.chunk_size)
+
+
+def temporal_positives(
+    data: LocalData, anchor: jax.Array, key: jax.Array, window: int
+) -> jax.Array:
+    """(B,) samples at most ``window`` steps from each anchor (either way, 0 included) inside
+    its trajectory: an offset that would leave the trajectory is clipped to its end."""
+    k_off, k_dir = jax.random.split(key)
+    offset = jax.random.randint(k_off, anchor.shape, 0, window + 1)
+    sign = jnp.where(jax.random.bernoulli(k_dir, 0.5, anchor.shape), 1, -1)
+    target = anchor + sign * offset
+    return jnp.clip(target, data.traj_first[anchor], data.traj_last[anchor]).astype(jnp.int32)
+
+
+def sample_reach_batch(data: LocalData, key: jax.Array, config: ReachConfig):
+    """Indices (anchor (B,), positive (B,), negatives (B, M)) into ``data`` (codes in
+    ``data.obs``); M = negatives_temporal + negatives_same_world, in that column order."""
+    k_a, k_p, k_t, k_s = jax.random.split(key, 4)
+    b = config.batch_size
+    anchor = jax.random.randint(k_a, (b,), 0, data.obs.shape[0])
+    positive = temporal_positives(data, anchor, k_p, config.window)
+    negatives = []
+    if config.negatives_temporal:
+        negatives.append(
+            jax.vmap(
+                lambda a, k: temporal_negatives(
+                    data, a, k, config.negatives_temporal, config.negative_offsets
+                )
+            )(anchor, jax.random.split(k_t, b))
+        )
+    if config.negatives_same_world:
+        w = data.world[anchor]
+        same = jax.random.randint(
+            k_s, (b, config.negatives_same_world), 0, data.world_count[w, None]
+        )
+        negatives.append(same + data.world_start[w, None])
+    return anchor, positive, jnp.concatenate(negatives, axis=1)
+
+
+def make_reach_step(
+    head: Network, config: ReachConfig, optimizer: optax.GradientTransformation
+) -> StepFn:
+    """The step of r on codes (``LocalData`` whose ``obs`` are h's codes, (N, n)): binary
+    cross-entropy of the positives against 1 and of the negatives against 0, the two halves
+    weighted alike whatever the number of negatives."""
+
+    def loss_fn(params, data: LocalData, key):
+        anchor, positive, negatives = sample_reach_batch(data, key, config)
+        logit = jax.vmap(lambda s, t: head.apply({"params": params}, s, t)[0])
+        x_a = data.obs[anchor]
+        pos = logit(x_a, data.obs[positive])
+        m = negatives.shape[1]
+        neg = logit(jnp.repeat(x_a, m, 0), data.obs[negatives.reshape(-1)])
+        pos_ce = optax.sigmoid_binary_cross_entropy(pos, jnp.ones_like(pos)).mean()
+        neg_ce = optax.sigmoid_binary_cross_entropy(neg, jnp.zeros_like(neg)).mean()
+        metrics = {"pos_acc": jnp.mean(pos > 0), "neg_acc": jnp.mean(neg < 0)}
+        return pos_ce + neg_ce, metrics
+
+    def step(state: TrainState, data: LocalData, key):
+        (loss, metrics), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params, data, key)
+        return _apply_gradients(state, grads, optimizer), {"loss": loss, **metrics}
+
+    return step

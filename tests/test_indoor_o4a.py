@@ -65,6 +65,9 @@ def test_tiny_preset_end_to_end_and_eval_from_the_export(tmp_path):
     seed_dir = out / "seed_0"
     files = [p for p in (seed_dir / "model").iterdir()]
     assert files and all(p.stat().st_size <= 16 * 2**20 for p in files)
+    exported = nav.load_model(seed_dir / "model", exp.o4a, list(exp.scenes))
+    assert exported.reach is not None  # the tiny preset trains the reach head: it travels too
+    assert exported.agent(nav_lib.NavigationConfig(stop_on="reach")).reach is not None
     # an eval call finds the exported model: no data, no training, the same O4A rows
     before = json.loads((seed_dir / "eval_o4a.json").read_text())["rows"]
     (seed_dir / "train_all.json").unlink()
@@ -84,7 +87,7 @@ def test_tiny_preset_end_to_end_and_eval_from_the_export(tmp_path):
     new_lines = (seed_dir / "metrics.jsonl").read_text().splitlines()[len(logged) :]
     keys = {k for line in new_lines for k in json.loads(line) if k != "step"}
     resumed = {k.split("/")[0] for k in keys if k.endswith("/resumed_from")}
-    assert resumed == {"local", "dynamics", "geodesic"}  # every network restored ...
+    assert resumed == {"local", "dynamics", "geodesic", "reach"}  # every network restored ...
     assert all(
         k.endswith("/resumed_from") or k.startswith("graph/") for k in keys
     )  # ... none trained
@@ -131,7 +134,8 @@ def test_tiny_preset_end_to_end_and_eval_from_the_export(tmp_path):
     for r in rank["rows"]:
         assert scorers <= set(r) and 0 <= r["chance"] <= 1
         assert all(0 <= v <= 1 for k, v in r.items() if k.startswith(("table", "p+")))
-        stop = {"stop_auc_d_h", "stop_auc_p+_oracle", "stop_auc_p+_oracle_pose"}
+        stop = {"stop_auc_d_h", "stop_auc_p+_oracle", "stop_auc_p+_oracle_pose", "stop_auc_reach"}
+        stop |= {"stop_auc_aligned_reach", "stop_tpr_aligned_d_h", "stop_aligned_share"}
         assert stop <= set(r) and 0 <= r["stop_near_share"] <= 1
         assert all(np.isnan(v) or 0 <= v <= 1 for k, v in r.items() if k.startswith("stop_"))
     assert (seed_dir / "checkpoints" / "dynamics_retrieval-1").is_dir()
@@ -760,7 +764,11 @@ def test_nav_specs_replace_the_runs_settings_and_name_bad_values(tmp_path):
     got, _ = indoor_nav_sweep.nav_settings(nav, {"geodesic_stop": 1.0, "stop": 4.0})
     assert (got.stop_on, got.stop_threshold) == ("geodesic", 4.0)
     assert indoor_nav_sweep.nav_settings(got, {"geodesic_stop": 0.0})[0].stop_on == "local"
+    got, _ = indoor_nav_sweep.nav_settings(nav, {"reach_stop": 1.0, "stop": 0.3})
+    assert (got.stop_on, got.stop_threshold) == ("reach", 0.3)
+    assert indoor_nav_sweep.nav_settings(got, {"reach_stop": 0.0})[0].stop_on == "local"
     for bad, match in [
+        ({"geodesic_stop": 1.0, "reach_stop": 1.0}, "pick one"),
         ({"oracle_stop": 1.0, "stop": 1.0}, "drop its stop"),
         ({"repulsors": 2.0}, "switch"),
         ({"buffer": 2.5}, "whole number"),

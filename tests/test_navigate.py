@@ -171,3 +171,59 @@ def test_evaluate_jits_once_per_shape():
         s, g = w.sample_episodes(jax.random.key(i), 8, p)
         rec = run(p, params, s, g, jax.random.key(i))
         assert np.isfinite(np.asarray(rec.path_length)).all()
+
+
+def test_reach_stop_test_reads_the_reach_head():
+    from o4a_jax.nets import make_reach_head
+
+    w, p = maze()
+    backbone, dynamics, geodesic, params = tiny_o4a(w)
+    reach = make_reach_head(HeadsConfig((8,), (8,), (8, 8)), 4)
+    params = params.replace(reach=reach.init(jax.random.key(5))["params"])
+    obs = w.observe(w.reset_to(8), p)
+    goal = w.goal_observation(jnp.int32(10), p)
+    free = jnp.ones(9, bool)
+    with pytest.raises(ValueError, match="reach head"):
+        O4AAgent(backbone, dynamics, geodesic, NavigationConfig(stop_on="reach"), 9, 4)
+    agent = O4AAgent(
+        backbone, dynamics, geodesic, NavigationConfig(stop_on="reach"), 9, 4, 0, reach
+    )
+    state = agent.init(params, goal, jax.random.key(0))
+    x = agent.encode(params, obs)
+    d_r = float(agent.goal_distance(params, state, x))
+    logit = reach.apply({"params": params.reach}, x, state.x_goal)[0]
+    assert d_r == pytest.approx(1.0 - float(jax.nn.sigmoid(logit)))
+    for mid, stops in [(d_r + 1e-3, True), (d_r - 1e-3, False)]:
+        a = dataclasses.replace(agent, config=NavigationConfig(stop_threshold=mid, stop_on="reach"))
+        action, _ = a.act(params, a.init(params, goal, jax.random.key(0)), obs, free)
+        assert (int(action) == env.STOP) == stops
+
+
+def test_scan_turns_in_place_near_the_goal_then_cools_down():
+    w, p = maze()
+    backbone, dynamics, geodesic, params = tiny_o4a(w)
+    obs = w.observe(w.reset_to(8), p)
+    free = jnp.ones(9, bool)
+    base = O4AAgent(backbone, dynamics, geodesic, NavigationConfig(), 9, 4)
+    state = base.init(params, obs, jax.random.key(0))  # the goal is the current view: d_h 0
+    with pytest.raises(ValueError, match="scan_action"):
+        dataclasses.replace(base, config=NavigationConfig(scan_threshold=1.0))
+    with pytest.raises(ValueError, match="scan_steps >= 1"):
+        NavigationConfig(scan_threshold=1.0, scan_steps=0)
+    turn = 3
+    # below the scan threshold but not the STOP threshold: three turns, then the descent
+    cfg = NavigationConfig(stop_threshold=0.0, scan_threshold=1.0, scan_steps=3, scan_cooldown=2)
+    agent = dataclasses.replace(base, config=cfg, scan_action=turn)
+    plain = dataclasses.replace(base, config=dataclasses.replace(cfg, scan_threshold=0.0))
+    descent = int(plain.act(params, state, obs, free)[0])
+    assert descent != turn  # the potential's own move differs from the turn here
+    actions = []
+    for _ in range(7):
+        a, state = agent.act(params, state, obs, free)
+        actions.append(int(a))
+    # 3 turns, 2 cooldown steps of descent, then a new scan
+    assert actions == [turn] * 3 + [descent] * 2 + [turn] * 2
+    # STOP wins over a scan
+    stop = dataclasses.replace(agent, config=dataclasses.replace(cfg, stop_threshold=0.5))
+    a, s = stop.act(params, stop.init(params, obs, jax.random.key(0)), obs, free)
+    assert int(a) == env.STOP and int(s.scan_left) == 0

@@ -184,3 +184,64 @@ def test_retrieval_term_keeps_the_plain_step_at_weight_zero_and_trains_when_on()
     assert res.history[-1]["dyn/retrieval_loss"] < 0.5 * res.history[0]["dyn/retrieval_loss"]
     with pytest.raises(ValueError, match="temperature > 0"):
         train.RetrievalConfig(temperature=0.0)
+
+
+def test_reach_batch_draws_positives_in_the_window_and_negatives_at_the_offsets():
+    data, traj, world = _three_trajectories()
+    cfg = train.ReachConfig(
+        batch_size=512,
+        window=2,
+        negative_offsets=(3, 5),
+        negatives_temporal=2,
+        negatives_same_world=1,
+    )
+    anchor, pos, neg = map(
+        np.asarray,
+        jax.jit(train.sample_reach_batch, static_argnums=2)(data, jax.random.key(0), cfg),
+    )
+    assert neg.shape == (512, 3)
+    assert (traj[pos] == traj[anchor]).all() and (np.abs(pos - anchor) <= 2).all()
+    assert set(np.unique(pos - anchor)) == {-2, -1, 0, 1, 2}  # both ways, 0 included
+    # anchors 0..4 of the 10-sample trajectory always fit an offset after them (no fallback)
+    fits = (traj[anchor] == 0) & (anchor <= 4)
+    gap = np.abs(neg[fits, :2] - anchor[fits, None])
+    assert fits.sum() > 100 and ((gap >= 3) & (gap <= 5)).all()
+    assert (traj[neg[fits, :2]] == 0).all()
+    assert (world[neg] == world[anchor][:, None]).all()  # never another world
+    with pytest.raises(ValueError, match="window < min"):
+        train.ReachConfig(window=4, negative_offsets=(4, 8))
+    with pytest.raises(ValueError, match="at least one negative"):
+        train.ReachConfig(negatives_temporal=0, negatives_same_world=0)
+
+
+def test_reach_head_learns_to_tell_near_from_far_in_time():
+    # Codes that move along a line with time: r must learn "within the window" from time alone.
+    from o4a_jax.nets import make_reach_head
+
+    n, length = 2, 200
+    t = np.arange(4 * length) % length
+    codes = np.stack([np.cos(t / 15.0), np.sin(t / 15.0)], -1).astype(np.float32) * (
+        t[:, None] / 40
+    )
+    has_next = (np.arange(4 * length) % length) != length - 1
+    data = train.make_local_data(codes, np.zeros(len(t), np.int32), np.zeros(len(t), int), has_next)
+    cfg = train.ReachConfig(num_steps=600, batch_size=128, window=3, negative_offsets=(8, 30))
+    head = make_reach_head(HeadsConfig(locomotion_hidden=(32, 32)), n)
+    opt = optax.adam(3e-3)
+    res = train.fit(
+        "reach",
+        train.init_params_state(head, opt, jax.random.key(0)),
+        train.make_reach_step(head, cfg, opt),
+        data,
+        jax.random.key(1),
+        cfg.fit,
+    )
+    assert cfg.fit.num_steps == 600 and cfg.fit.save_every == cfg.chunk_size
+    last = res.history[-1]
+    assert last["reach/loss"] < 0.7 * res.history[0]["reach/loss"]
+    logit = jax.vmap(lambda s, u: head.apply({"params": res.state.params}, s, u)[0])
+    i = np.arange(20, 180)
+    near = np.asarray(logit(codes[i], codes[i + 2]))
+    far = np.asarray(logit(codes[i], codes[i + 15]))
+    # a wide margin: the ordering, not a float-exact value
+    assert (near > far).mean() > 0.9

@@ -5,7 +5,8 @@
 # one move, indoor_rank_gpu.md). Trains through the heads (exported), then
 # `experiments.indoor_nav_sweep --pick` (validation episodes; the best own-STOP setting on the
 # test episodes). Results: $OUT/card.txt,
-# $OUT/log.txt, $OUT/nav_sweep.{json,md}. Environment: S, P, NAV (the --nav specs), LIMIT.
+# $OUT/log.txt, $OUT/nav_sweep.{json,md}. Environment: S, P, X (more --set items, e.g. the
+# reach head's), NAV (the --nav specs), SEEDS (default 0), LIMIT.
 # Run from the repo root with .whl/ carried (experiments/prepare_gpu_wheels.sh builds it).
 set -u
 . experiments/jobs/_setup.sh  # wheels, PYTHONPATH, OUT, $OUT/card.txt
@@ -20,13 +21,15 @@ o4a.geodesic_fit.num_steps=30000 o4a.geodesic.edge_weight=10"}
 NAV=${NAV:-"radius=3,oracle_stop=1 radius=4,oracle_stop=1 radius=3,buffer=50,oracle_stop=1 \
 radius=3,stop=1.5 radius=3,geodesic_stop=1,stop=3 radius=3,geodesic_stop=1,stop=4.5 \
 radius=3,geodesic_stop=1,stop=6 radius=2.2,geodesic_stop=1,stop=4.5"}
+X=${X:-}
+SEEDS=${SEEDS:-0}
 d=/tmp/run t0=$(date +%s)
 timeout "${LIMIT:-520}" bash -c "
-  python3 -m experiments.cli indoor-nav --preset quick --seeds 0 --out $d --stage heads \
-    --no-progress --set $S $P &&
+  python3 -m experiments.cli indoor-nav --preset quick --seeds $SEEDS --out $d --stage heads \
+    --no-progress --set $S $P $X &&
   echo heads_done_at=\$(( \$(date +%s) - $t0 ))s &&
-  python3 -m experiments.indoor_nav_sweep --preset quick --out $d --seeds 0 --pick --nav $NAV \
-    --set $S $P && cp $d/nav_sweep.json $d/nav_sweep.md $OUT/
+  python3 -m experiments.indoor_nav_sweep --preset quick --out $d --seeds $SEEDS --pick \
+    --nav $NAV --set $S $P $X && cp $d/nav_sweep.json $d/nav_sweep.md $OUT/
 " > "$OUT/log.txt" 2>&1
 echo "rc=$? wall=$(( $(date +%s) - t0 ))s" | tee -a "$OUT/card.txt"
 grep -v -i "warn\|warp" "$OUT/log.txt" | tail -30

@@ -11,6 +11,7 @@ from o4a_jax.nets.heads import (
     make_forward_dynamics,
     make_geodesic_regressor,
     make_locomotion_head,
+    make_reach_head,
 )
 from o4a_jax.nets.resnet import ResNetBackbone, ResNetConfig, make_resnet_backbone
 
@@ -29,6 +30,7 @@ __all__ = [
     "make_forward_dynamics",
     "make_geodesic_regressor",
     "make_locomotion_head",
+    "make_reach_head",
     "make_resnet_backbone",
     "resolve_conv_impl",
 ]

@@ -1,4 +1,5 @@
-"""The heads over codes: locomotion f-dagger, forward dynamics f, geodesic regressor p+.
+"""The heads over codes: locomotion f-dagger, forward dynamics f, geodesic regressor p+, and
+the reach head r (an optional stop test, ``train.ReachConfig``).
 
 Each is written for one example (codes of shape (n,)); batches come from ``jax.vmap`` or from
 broadcasting leading axes, which Dense layers allow.
@@ -105,6 +106,13 @@ def make_locomotion_head(config: HeadsConfig, code_dim: int, num_classes: int) -
     )
     x = jnp.zeros((code_dim,))
     return Network(init=lambda key: module.init(key, x, x), apply=module.apply)
+
+
+def make_reach_head(config: HeadsConfig, code_dim: int) -> Network:
+    """r as ``(init(key), apply(variables, x, x_goal) -> (1,) logit)``: f-dagger's architecture
+    (its widths and pair features) with one logit, the log-odds that the goal lies within
+    ``ReachConfig.window`` steps."""
+    return make_locomotion_head(config, code_dim, 1)
 
 
 def make_forward_dynamics(config: HeadsConfig, code_dim: int, num_actions: int) -> Network:
