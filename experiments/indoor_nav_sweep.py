@@ -22,7 +22,9 @@ SPEC: comma-separated ``key=value`` of ``radius`` (m_r), ``stop`` (the STOP thre
 d_h: ``NavigationConfig.stop_on``), ``reach_stop`` (1: STOP when the reach head's
 1 - sigmoid(r(x, x_goal)) is below ``stop``; the run needs ``o4a.reach.num_steps`` > 0) and
 ``scan`` and ``scan_steps`` (``NavigationConfig.scan_threshold`` / ``scan_steps``: turn in
-place to test every heading for STOP when the stop test's distance is below ``scan``) and
+place to test every heading for STOP when the stop test's distance is below ``scan``),
+``patience`` (``NavigationConfig.stop_patience``: STOP once the test has held at that many
+consecutive steps) and
 ``oracle_stop`` (1: the simulator ends an episode
 within the success distance, as for Random, and O4A's own STOP is never called, its threshold 0
 never undercut: what the potential reaches whatever the stop test). Writes
@@ -64,6 +66,7 @@ NAV_KEYS = (
     "oracle_stop",
     "scan",
     "scan_steps",
+    "patience",
 )
 
 
@@ -97,6 +100,7 @@ def nav_settings(
         stop_on=stop_on,
         scan_threshold=spec.get("scan", nav.scan_threshold),
         scan_steps=int(spec.get("scan_steps", nav.scan_steps)),
+        stop_patience=int(spec.get("patience", nav.stop_patience)),
     )
     return nav, oracle_stop
 

@@ -61,6 +61,10 @@ class NavigationConfig:
         Algorithm 1). 0: no scan (the thesis).
       scan_steps: turns per scan (24 of 15 degrees: a full circle).
       scan_cooldown: steps after a scan before another may start.
+      stop_patience: call STOP only once the stop test has held at this many consecutive
+        steps (the agent moving, or turning in a scan, in between); 1: at the first (Algorithm
+        1). A test that fires on a few far states one at a time (visual aliases) then has to
+        fire on a run of them (an addition of ours).
     """
 
     buffer_size: int = 20
@@ -73,6 +77,7 @@ class NavigationConfig:
     scan_threshold: float = 0.0
     scan_steps: int = 24
     scan_cooldown: int = 20
+    stop_patience: int = 1
 
     def __post_init__(self):
         if self.stop_on not in STOP_TESTS:
@@ -82,6 +87,10 @@ class NavigationConfig:
                 "NavigationConfig needs scan_threshold >= 0, scan_steps >= 1 and "
                 f"scan_cooldown >= 0, got {self.scan_threshold}, {self.scan_steps} and "
                 f"{self.scan_cooldown}"
+            )
+        if self.stop_patience < 1:
+            raise ValueError(
+                f"NavigationConfig.stop_patience must be >= 1, got {self.stop_patience}"
             )
 
 
@@ -101,6 +110,7 @@ class O4AState:
     # () turns left in the scan under way, and steps before another scan may start
     scan_left: jax.Array = dataclasses.field(default_factory=lambda: jnp.int32(0))
     cooldown: jax.Array = dataclasses.field(default_factory=lambda: jnp.int32(0))
+    near_count: jax.Array = dataclasses.field(default_factory=lambda: jnp.int32(0))  # () held
 
 
 @dataclasses.dataclass(frozen=True)
@@ -186,13 +196,25 @@ class O4AAgent:
     ):
         """Algorithm 1's choice at code ``x`` from the actions' potentials ``p`` (A,): STOP
         once the goal distance (:meth:`goal_distance`) is below the threshold, else the move
-        of least P, actions outside A_free penalised."""
+        of least P (:meth:`best_move`)."""
+        at_goal = self.goal_distance(params, state, x) < self.config.stop_threshold
+        return jnp.where(at_goal, jnp.int32(self.stop_action), self.best_move(p, free_actions))
+
+    def best_move(self, p: jax.Array, free_actions: jax.Array) -> jax.Array:
+        """() the move (not STOP) of least potential ``p`` (A,), actions outside A_free
+        penalised by ``config.blocked_penalty``."""
         moves = jnp.arange(self.num_actions) != self.stop_action
         p = p + jnp.where(free_actions, 0.0, self.config.blocked_penalty)
-        p = jnp.where(moves, p, jnp.inf)
-        best = jnp.argmin(p).astype(jnp.int32)
-        at_goal = self.goal_distance(params, state, x) < self.config.stop_threshold
-        return jnp.where(at_goal, jnp.int32(self.stop_action), best)
+        return jnp.argmin(jnp.where(moves, p, jnp.inf)).astype(jnp.int32)
+
+    def patient_choice(self, params, state: O4AState, x, p, free_actions):
+        """(action, state) with ``config.stop_patience``: STOP once the stop test has held at
+        that many consecutive steps (this one included), else the move of least P."""
+        near = self.goal_distance(params, state, x) < self.config.stop_threshold
+        count = jnp.where(near, state.near_count + 1, 0).astype(jnp.int32)
+        stop = count >= self.config.stop_patience
+        action = jnp.where(stop, jnp.int32(self.stop_action), self.best_move(p, free_actions))
+        return action, state.replace(near_count=count)
 
     def scan(self, params: O4AParams, state: O4AState, x: jax.Array, action: jax.Array):
         """(action, state) once ``config.scan_threshold``'s scan has had its say: a scan starts
@@ -217,7 +239,10 @@ class O4AAgent:
         x = self.encode(params, obs)
         state = self.visit(state, x)
         p = self.candidate_potentials(params, state, x)
-        action = self.choose(params, state, x, p, free_actions)
+        if self.config.stop_patience > 1:
+            action, state = self.patient_choice(params, state, x, p, free_actions)
+        else:
+            action = self.choose(params, state, x, p, free_actions)
         if self.config.scan_threshold > 0:
             action, state = self.scan(params, state, x, action)
         return action, state

@@ -227,3 +227,27 @@ def test_scan_turns_in_place_near_the_goal_then_cools_down():
     stop = dataclasses.replace(agent, config=dataclasses.replace(cfg, stop_threshold=0.5))
     a, s = stop.act(params, stop.init(params, obs, jax.random.key(0)), obs, free)
     assert int(a) == env.STOP and int(s.scan_left) == 0
+
+
+def test_stop_patience_waits_for_a_run_of_stop_tests():
+    w, p = maze()
+    backbone, dynamics, geodesic, params = tiny_o4a(w)
+    obs, far = (w.observe(w.reset_to(c), p) for c in (8, 12))
+    free = jnp.ones(9, bool)
+    probe = O4AAgent(backbone, dynamics, geodesic, NavigationConfig(), 9, 4)
+    d_far = float(
+        probe.goal_distance(params, probe.init(params, obs, None), probe.encode(params, far))
+    )
+    assert d_far > 0
+    # the goal is the view ``obs`` (d_h 0): the test holds there and not at ``far``
+    cfg = NavigationConfig(stop_threshold=d_far / 2, stop_patience=3)
+    agent = dataclasses.replace(probe, config=cfg)
+    state = agent.init(params, obs, None)
+    views = [obs, obs, far, obs, obs, obs]
+    stops = []
+    for view in views:
+        a, state = agent.act(params, state, view, free)
+        stops.append(int(a) == env.STOP)
+    assert stops == [False, False, False, False, False, True]  # the far view restarts the run
+    with pytest.raises(ValueError, match="stop_patience"):
+        NavigationConfig(stop_patience=0)
