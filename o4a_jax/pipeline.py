@@ -558,11 +558,13 @@ def run(
       progress_fn: ``(step, metrics)`` after every chunk of every stage.
       mesh: train h, f-dagger and f data-parallel on this mesh (``o4a_jax.sharding``).
       until: the last stage to run: ``"local"`` (h and f-dagger; no graphs), ``"dynamics"``
-        (graphs and f too) or ``"geodesic"`` (everything). Splits a long run into device
-        calls that each resume from the checkpoints of the one before.
+        (graphs and f too) or ``"geodesic"`` (everything: p+, then the reach head r when
+        ``config.reach.num_steps`` > 0). Splits a long run into device calls that each
+        resume from the checkpoints of the one before.
 
     Returns:
-      The trained O4AModel (stages after ``until`` left empty: ``dynamics`` None, no p+).
+      The trained O4AModel (stages after ``until`` left empty: ``dynamics`` None, no p+,
+      ``reach`` None).
     """
     if until not in STAGES:
         raise ValueError(f"until must be one of {STAGES}, got {until!r}")

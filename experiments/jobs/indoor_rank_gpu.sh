@@ -6,7 +6,7 @@
 # p+ up to 20k steps and an edge weight of 1000 stays within 0.1 of chance, where the oracle
 # table localised by h's codes of the same views agrees on 0.76-0.79 of states.
 # Results: $OUT/card.txt, $OUT/rank_{a,b}.{json,md}, $OUT/log.txt. Environment: S, SPECS_A,
-# SPECS_B, LIMIT.
+# SPECS_B, F (--f refits of f, in the first call), LIMIT.
 # Run from the repo root with .whl/ carried (experiments/prepare_gpu_wheels.sh builds it).
 set -u
 . experiments/jobs/_setup.sh  # wheels, PYTHONPATH, OUT, $OUT/card.txt
@@ -17,15 +17,17 @@ o4a.navigation.stop_threshold=1.0 o4a.navigation.repulsor_radius=1.0 o4a.geodesi
 SPECS_A=${SPECS_A:-"steps=30000,edge_weight=10 width=512,batch=2048,steps=30000,edge_weight=10"}
 SPECS_B=${SPECS_B-"width=1024,depth=8,batch=1024,steps=30000,edge_weight=10"}
 d=/tmp/run t0=$(date +%s)
-rank() {  # tag, specs
-  python3 -m experiments.indoor_rank --preset quick --out $d --seeds 0 --p-plus $2 --set $S &&
+F=${F:-}
+rank() {  # tag, specs[, f specs]
+  python3 -m experiments.indoor_rank --preset quick --out $d --seeds 0 --p-plus $2 \
+    ${3:+--f $3} --set $S &&
     cp "$d/rank.json" "$OUT/rank_$1.json" && cp "$d/rank.md" "$OUT/rank_$1.md"
 }
-export -f rank; export d S OUT
+export -f rank; export d S OUT F
 timeout "${LIMIT:-510}" bash -c "
   python3 -m experiments.cli indoor-nav --preset quick --seeds 0 --out $d --stage heads \
     --no-progress --set $S &&
-  echo heads_done_at=\$(( \$(date +%s) - $t0 ))s && rank a '$SPECS_A' &&
+  echo heads_done_at=\$(( \$(date +%s) - $t0 ))s && rank a '$SPECS_A' '$F' &&
   echo a_done_at=\$(( \$(date +%s) - $t0 ))s && { [ -z '$SPECS_B' ] || rank b '$SPECS_B'; }
 " > "$OUT/log.txt" 2>&1
 echo "rc=$? wall=$(( $(date +%s) - t0 ))s" | tee -a "$OUT/card.txt"
