@@ -109,10 +109,6 @@ class O4AConfig:
     reach: train.ReachConfig = train.ReachConfig()
 
     def __post_init__(self):
-        if self.navigation.stop_on == "reach" and self.reach.num_steps == 0:
-            raise ValueError(
-                "navigation.stop_on='reach' needs the reach head: set reach.num_steps > 0"
-            )
         if self.dynamics_edges not in ("all", "chain"):
             raise ValueError(
                 f"dynamics_edges must be 'all' or 'chain', got {self.dynamics_edges!r}"
@@ -568,6 +564,11 @@ def run(
     """
     if until not in STAGES:
         raise ValueError(f"until must be one of {STAGES}, got {until!r}")
+    # checked here, on the finished config, not in O4AConfig (overrides arrive one at a time)
+    if config.navigation.stop_on == "reach" and config.reach.num_steps == 0:
+        raise ValueError(
+            "navigation.stop_on='reach' needs the reach head: set o4a.reach.num_steps > 0"
+        )
     names = dataset.world_names
     unknown = set(roles) - set(names)
     if unknown:

@@ -355,6 +355,19 @@ def test_pipeline_stops_after_the_requested_stage_and_resumes(tmp_path):
     chex.assert_trees_all_equal(full.backbone, local.backbone)
     with pytest.raises(ValueError, match="until"):
         run(until="graphs")
+    # the reach stop test without the reach head is refused before any work; the head trains
+    # after p+ and refuses to resume under another objective
+    nav = dataclasses.replace(exp.o4a.navigation, stop_on="reach")
+    with pytest.raises(ValueError, match="reach head"):
+        pipeline.run(ds, {"m": "train"}, dataclasses.replace(exp.o4a, navigation=nav), key)
+    reach = train.ReachConfig(num_steps=2, batch_size=4, chunk_size=2)
+    with_r = pipeline.run(
+        ds, {"m": "train"}, dataclasses.replace(exp.o4a, reach=reach), key, tmp_path, ["m"]
+    )
+    assert with_r.reach is not None and full.reach is None
+    other = dataclasses.replace(reach, window=1)
+    with pytest.raises(pipeline.StaleCheckpointError, match="reach"):
+        pipeline.run(ds, {"m": "train"}, dataclasses.replace(exp.o4a, reach=other), key, tmp_path)
     assert len(list((tmp_path / "geodesic").glob("*"))) > 1  # checkpoints + inputs.json
     # p+ with another objective is refused too; a longer p+ schedule resumes
     edge = dataclasses.replace(
@@ -511,6 +524,11 @@ def test_set_overrides_preset_fields_and_names_bad_ones(tmp_path, capsys):
         configs.override(exp, "o4a.local.margin_neg=0.5")
     with pytest.raises(ValueError, match="FIELD.PATH=VALUE"):
         configs.override(exp, "o4a.local.margin_neg")
+    # one assignment at a time, in either order: the stop test before the head it needs
+    reach = configs.override(exp, "o4a.reach.num_steps=0")  # no head, as in the other presets
+    reach = configs.override(reach, "o4a.navigation.stop_on=reach")
+    reach = configs.override(reach, "o4a.reach.num_steps=5")
+    assert (reach.o4a.navigation.stop_on, reach.o4a.reach.num_steps) == ("reach", 5)
     # on the command line: the local stage runs the overridden step count
     out = tmp_path / "run"
     base = ["indoor-nav", "--preset", "tiny", "--out", str(out), "--seeds", "0", "--no-progress"]
