@@ -129,7 +129,10 @@ class O4AAgent:
 
     def __post_init__(self):
         if self.config.stop_on == "reach" and self.reach is None:
-            raise ValueError("NavigationConfig.stop_on='reach' needs the agent's reach head r")
+            raise ValueError(
+                "NavigationConfig.stop_on='reach' needs the agent's reach head r: train it "
+                "with o4a.reach.num_steps > 0 (train.ReachConfig)"
+            )
         if self.config.scan_threshold > 0 and self.scan_action is None:
             raise ValueError("NavigationConfig.scan_threshold > 0 needs the agent's scan_action")
 
@@ -207,22 +210,24 @@ class O4AAgent:
         p = p + jnp.where(free_actions, 0.0, self.config.blocked_penalty)
         return jnp.argmin(jnp.where(moves, p, jnp.inf)).astype(jnp.int32)
 
-    def patient_choice(self, params, state: O4AState, x, p, free_actions):
-        """(action, state) with ``config.stop_patience``: STOP once the stop test has held at
-        that many consecutive steps (this one included), else the move of least P."""
-        near = self.goal_distance(params, state, x) < self.config.stop_threshold
-        count = jnp.where(near, state.near_count + 1, 0).astype(jnp.int32)
+    def decide(self, state: O4AState, d: jax.Array, p: jax.Array, free_actions: jax.Array):
+        """(action, state) from the goal distance ``d`` (:meth:`goal_distance`) and the
+        actions' potentials ``p``: STOP once ``d`` has been below the threshold at
+        ``config.stop_patience`` consecutive steps (this one included; 1: Algorithm 1's
+        :meth:`choose`), else the move of least P."""
+        count = jnp.where(d < self.config.stop_threshold, state.near_count + 1, 0)
+        count = count.astype(jnp.int32)
         stop = count >= self.config.stop_patience
         action = jnp.where(stop, jnp.int32(self.stop_action), self.best_move(p, free_actions))
         return action, state.replace(near_count=count)
 
-    def scan(self, params: O4AParams, state: O4AState, x: jax.Array, action: jax.Array):
+    def scan(self, state: O4AState, d: jax.Array, action: jax.Array):
         """(action, state) once ``config.scan_threshold``'s scan has had its say: a scan starts
-        when the goal distance is below the scan threshold (and not below the STOP threshold:
+        when the goal distance ``d`` is below the scan threshold (and STOP was not chosen:
         STOP wins) with none under way or cooling down, and turns ``scan_steps`` times."""
         cfg = self.config
         stopping = action == self.stop_action
-        close = self.goal_distance(params, state, x) < cfg.scan_threshold
+        close = d < cfg.scan_threshold
         start = (state.scan_left == 0) & (state.cooldown == 0) & close & ~stopping
         left = jnp.where(start, jnp.int32(cfg.scan_steps), state.scan_left)
         turning = (left > 0) & ~stopping
@@ -239,12 +244,10 @@ class O4AAgent:
         x = self.encode(params, obs)
         state = self.visit(state, x)
         p = self.candidate_potentials(params, state, x)
-        if self.config.stop_patience > 1:
-            action, state = self.patient_choice(params, state, x, p, free_actions)
-        else:
-            action = self.choose(params, state, x, p, free_actions)
+        d = self.goal_distance(params, state, x)  # once a step: the STOP test and the scan's
+        action, state = self.decide(state, d, p, free_actions)
         if self.config.scan_threshold > 0:
-            action, state = self.scan(params, state, x, action)
+            action, state = self.scan(state, d, action)
         return action, state
 
 

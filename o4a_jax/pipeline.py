@@ -176,19 +176,13 @@ class O4AModel:
     ) -> O4AAgent:
         """Algorithm 1 with this model's networks (``navigation``: other settings than the
         config's; ``scan_action``: the world's turn, for ``navigation.scan_threshold``).
-        Raises ValueError if the stop test is ``"reach"`` and there is no r."""
+        The agent raises ValueError if the stop test is ``"reach"`` and there is no r."""
         backbone, _, dynamics, geodesic = self.networks()
-        navigation = navigation or self.config.navigation
-        if navigation.stop_on == "reach" and self.reach is None:
-            raise ValueError(
-                "stop_on='reach' needs a reach head, and this model has none: train it with "
-                "o4a.reach.num_steps > 0 (train.ReachConfig)"
-            )
         return O4AAgent(
             backbone=backbone,
             dynamics=dynamics,
             geodesic=geodesic,
-            config=navigation,
+            config=navigation or self.config.navigation,
             num_actions=self.num_actions,
             code_dim=self.config.backbone.code_dim,
             stop_action=stop_action,
@@ -645,7 +639,7 @@ def run(
 
     pair_fn = _pair_fn(head)
 
-    def partial_model(dynamics_params, graphs, geodesic=None):
+    def partial_model(dynamics_params, graphs, geodesic=None, reach=None):
         return O4AModel(
             config=cfg,
             num_actions=num_actions,
@@ -657,6 +651,7 @@ def run(
             graphs=graphs,
             timings=timings,
             history=history,
+            reach=reach,
         )
 
     if until == "local":
@@ -750,6 +745,4 @@ def run(
         timings["reach_s"] = time.perf_counter() - t0
     if workdir is not None:
         write_json_atomic(workdir / "timings.json", timings)
-    model = partial_model(dynamics_params, graphs, geodesic)
-    model.reach = reach
-    return model
+    return partial_model(dynamics_params, graphs, geodesic, reach)
