@@ -575,11 +575,14 @@ def oracle_inputs(model: pipeline.O4AModel, graphs: dict[str, graph_lib.Graph]) 
     return pipeline.inputs_fingerprint(model.backbone, **oracle_settings(graphs))
 
 
-def fit_checked_geodesic(cfg, graphs, graph_inputs: str, key, folder: Path) -> dict:
+def fit_checked_geodesic(
+    cfg, graphs, graph_inputs: str, key, folder: Path, model: pipeline.O4AModel | None = None
+) -> dict:
     """``pipeline.fit_geodesic`` into ``folder`` (resumed), refusing checkpoints of another
-    graph or p+ objective."""
+    graph or p+ objective; ``model``'s f gives the guess term its guesses (when it is on)."""
     pipeline.check_stage_inputs(folder, pipeline.geodesic_inputs(cfg, graph_inputs))
-    return pipeline.fit_geodesic(cfg, graphs, key, folder)
+    dynamics = (model.networks()[2], model.dynamics) if model is not None else None
+    return pipeline.fit_geodesic(cfg, graphs, key, folder, dynamics=dynamics)
 
 
 def oracle_run(
@@ -608,7 +611,12 @@ def oracle_run(
     scenes = run.scenes
     t0 = time.perf_counter()
     geodesic = fit_checked_geodesic(
-        exp.o4a, graphs, oracle_inputs(model, graphs), run.k_geo, checkpoints / "geodesic_oracle"
+        exp.o4a,
+        graphs,
+        oracle_inputs(model, graphs),
+        run.k_geo,
+        checkpoints / "geodesic_oracle",
+        model,
     )
     timings["oracle_geodesic_s"] = time.perf_counter() - t0
     oracle_model = dataclasses.replace(model, geodesic=geodesic)

@@ -283,7 +283,7 @@ def rank_run(exp, out: Path, specs: list[str], samples: int, f_specs: list[str] 
         t0 = time.perf_counter()
         p_plus[tag] = (
             make_geodesic_regressor(cfg.heads, code_dim),
-            orc.fit_checked_geodesic(cfg, graphs, graph_inputs, run.k_geo, folder),
+            orc.fit_checked_geodesic(cfg, graphs, graph_inputs, run.k_geo, folder, model),
         )
         timings[f"fit{tag}_s"] = time.perf_counter() - t0
     # the same graph over PoseFeatures of the true poses: p+ on a code that is smooth in pose
@@ -294,8 +294,10 @@ def rank_run(exp, out: Path, specs: list[str], samples: int, f_specs: list[str] 
         )
         for w, n in enumerate(names)
     }
-    cfg = dataclasses.replace(
-        exp.o4a, backbone=dataclasses.replace(exp.o4a.backbone, code_dim=POSE_DIM)
+    cfg = dataclasses.replace(  # no f over pose features: no guess term
+        exp.o4a,
+        backbone=dataclasses.replace(exp.o4a.backbone, code_dim=POSE_DIM),
+        geodesic=dataclasses.replace(exp.o4a.geodesic, guess_weight=0.0),
     )
     pose_inputs = pipeline.inputs_fingerprint(features="pose", **orc.oracle_settings(graphs))
     t0 = time.perf_counter()

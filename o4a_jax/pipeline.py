@@ -30,6 +30,7 @@ from o4a_jax.navigate import NavigationConfig, O4AAgent, O4AParams
 from o4a_jax.nets import (
     BackboneConfig,
     HeadsConfig,
+    Network,
     ResNetConfig,
     make_backbone,
     make_forward_dynamics,
@@ -249,7 +250,17 @@ def world_graph(
 
 
 def best_local_start(
-    cfg: O4AConfig, backbone, head, opt, local_step, local_data, key, eval_fn, report, mesh=None
+    cfg: O4AConfig,
+    backbone,
+    head,
+    opt,
+    local_step,
+    local_data,
+    key,
+    eval_fn,
+    report,
+    mesh=None,
+    forward=None,
 ):
     """The local state, after ``cfg.local_restart_steps``, of the initialisation (of
     ``cfg.local_restarts``) with the lowest val loss; restart 0 is the single-start run's."""
@@ -258,7 +269,7 @@ def best_local_start(
     best, best_val = None, float("inf")
     for r in range(cfg.local_restarts):
         k_init = key if r == 0 else jax.random.fold_in(key, 1_000_003 + r)
-        start = train.init_local_state(backbone, head, opt, k_init)
+        start = train.init_local_state(backbone, head, opt, k_init, forward)
         result = train.fit(
             "local", start, local_step, local_data, key, fit_cfg, eval_fn=eval_fn, mesh=mesh
         )
@@ -306,12 +317,30 @@ def inputs_fingerprint(*trees, **settings) -> str:
 
 def geodesic_inputs(config: O4AConfig, graph_fingerprint: str) -> str:
     """What p+'s checkpoints are trained from: the graph (``graph_fingerprint``) and p+'s own
-    objective (batch, input noise, edge weight, goal cap); not its step count, so a longer
-    schedule still resumes."""
+    objective (batch, input noise, edge and guess weights, goal cap); not its step count, so a
+    longer schedule still resumes. With the guess term on, also what f is trained from and
+    its size and schedule (f is a deterministic function of them, and it is trained after
+    this check): p+ is then fitted to f's guesses."""
+    geodesic = dataclasses.asdict(config.geodesic)
+    settings = {}
+    if config.geodesic.guess_weight > 0:
+        settings["dynamics"] = {
+            "inputs": dynamics_inputs(config, graph_fingerprint),
+            "hidden": config.heads.dynamics_hidden,
+            "fit": dataclasses.asdict(config.dynamics_fit),
+            "batch": config.dynamics_batch_size,
+            "shift_noise": config.dynamics_shift_noise,
+            "edges": config.dynamics_edges,
+            "on_navigated": config.dynamics_on_navigated,
+            "optim": dataclasses.asdict(config.optim),
+        }
+    else:  # the fingerprint of runs from before the guess term existed
+        del geodesic["guess_weight"]
     return inputs_fingerprint(
         graph=graph_fingerprint,
-        geodesic=dataclasses.asdict(config.geodesic),
+        geodesic=geodesic,
         graph_max_goals=config.graph_max_goals,
+        **settings,
     )
 
 
@@ -377,12 +406,39 @@ def edge_data(graphs: Sequence[graph_lib.Graph], which: str = "all") -> train.Ed
     return train.EdgeData(jnp.asarray(src), jnp.asarray(act, jnp.int32), jnp.asarray(dst))
 
 
-def _geodesic_data(graphs: Sequence[graph_lib.Graph], max_goals: int, key) -> train.GeodesicData:
+def edge_guesses(
+    dynamics: Network, dynamics_params: Any, graph: graph_lib.Graph, batch: int = 8192
+) -> np.ndarray:
+    """(E, n) f's guess f(x_u, a) of every edge u -> v of ``graph`` (a: the edge's action), in
+    batches of ``batch`` edges: what the guess term of p+ (``GeodesicConfig.guess_weight``)
+    fits p+ on."""
+    apply = jax.jit(jax.vmap(lambda x, a: dynamics.apply({"params": dynamics_params}, x, a)))
+    out = [
+        np.asarray(
+            apply(
+                jnp.asarray(graph.codes[graph.src[i : i + batch]]),
+                jnp.asarray(graph.action[i : i + batch], jnp.int32),
+            )
+        )
+        for i in range(0, graph.num_edges, batch)
+    ]
+    return np.concatenate(out) if out else np.zeros((0, graph.codes.shape[1]), np.float32)
+
+
+def _geodesic_data(
+    graphs: Sequence[graph_lib.Graph],
+    max_goals: int,
+    key,
+    guesses: Sequence[np.ndarray] | None = None,
+) -> train.GeodesicData:
     """Stacks worlds' distance tables toward goal vertices (all vertices, or ``max_goals`` of
     them drawn from ``key``) and their edges, padded to common sizes, for vmapped p+ training.
-    Every vertex is a first argument of p+ whatever the cap: the cap only thins the goals."""
+    Every vertex is a first argument of p+ whatever the cap: the cap only thins the goals.
+    ``guesses``: per graph, :func:`edge_guesses` (for the guess term); None: none."""
     u_max = max(g.num_nodes for g in graphs)
     e_max = max(g.num_edges for g in graphs)
+    if guesses is not None and [len(x) for x in guesses] != [g.num_edges for g in graphs]:
+        raise ValueError("guesses must hold one guess per edge of each graph")
     per_world = []
     for i, g in enumerate(graphs):
         if g.num_nodes > max_goals:
@@ -393,7 +449,9 @@ def _geodesic_data(graphs: Sequence[graph_lib.Graph], max_goals: int, key) -> tr
         per_world.append((g, goals.astype(np.int32), graph_lib.shortest_paths_to(g, goals)))
     g_max = max(len(s) for _, s, _ in per_world)
     fields = {k: [] for k in train.GeodesicData.__dataclass_fields__}
-    for g, goals, d in per_world:
+    for i, (g, goals, d) in enumerate(per_world):
+        guess = guesses[i] if guesses is not None else np.zeros((g.num_edges, 0), np.float32)
+        fields["edge_guess"].append(np.pad(guess, ((0, e_max - g.num_edges), (0, 0))))
         fields["codes"].append(np.pad(g.codes, ((0, u_max - g.num_nodes), (0, 0))))
         fields["num_nodes"].append(g.num_nodes)
         fields["goals"].append(np.pad(goals, (0, g_max - len(goals))))
@@ -494,14 +552,24 @@ def fit_geodesic(
     key: jax.Array,
     checkpoint_dir: str | Path | None = None,
     progress_fn: ProgressFn | None = None,
+    dynamics: tuple[Network, Any] | None = None,
 ) -> dict[str, Any]:
-    """Stage 3: one p+ per graph (Eq. 4.2.3, plus ``config.geodesic.edge_weight``'s edge term),
+    """Stage 3: one p+ per graph (Eq. 4.2.3, plus ``config.geodesic``'s edge and guess terms),
     all trained at once by vmap over worlds; world name -> p+'s params. Any graph over codes
     of ``config``'s size will do: :func:`run`'s learned graphs, or another graph over the same
-    codes (e.g. a simulator's oracle graph, to measure what a perfect f-dagger would give)."""
+    codes (e.g. a simulator's oracle graph, to measure what a perfect f-dagger would give).
+    ``dynamics``: f and its params, whose guesses the guess term fits p+ on (needed then)."""
     names = list(graphs)
     regressor = make_geodesic_regressor(config.heads, config.backbone.code_dim)
-    data = _geodesic_data([graphs[w] for w in names], config.graph_max_goals, key)
+    guesses = None
+    if config.geodesic.guess_weight > 0:
+        if dynamics is None:
+            raise ValueError(
+                "geodesic.guess_weight > 0 fits p+ on f's guesses: pass fit_geodesic's "
+                "dynamics (f and its params)"
+            )
+        guesses = [edge_guesses(*dynamics, graphs[w]) for w in names]
+    data = _geodesic_data([graphs[w] for w in names], config.graph_max_goals, key, guesses)
     opt = config.optim.make(config.geodesic_fit.num_steps)
     step = train.make_geodesic_step(regressor, config.geodesic, opt)
 
@@ -602,7 +670,9 @@ def run(
         local_ds.obs, local_ds.action, local_ds.world, local_ds.transitions()
     )
     opt = cfg.optim.make(cfg.local_fit.num_steps)
-    local_step = train.make_local_step(backbone, head, cfg.local, num_actions, opt, mesh)
+    # the local forward term's model g (LocalConfig.forward_weight), f's architecture
+    forward = dynamics if cfg.local.forward_weight > 0 else None
+    local_step = train.make_local_step(backbone, head, cfg.local, num_actions, opt, mesh, forward)
     eval_fn = None
     if by_role["val"]:
         val_mask = np.isin(dataset.world, [names.index(w) for w in by_role["val"]])
@@ -610,12 +680,24 @@ def run(
         val_data = train.make_local_data(
             val_ds.obs, val_ds.action, val_ds.world, val_ds.transitions()
         )
-        eval_fn = train.make_local_eval(backbone, head, cfg.local, num_actions, val_data, k_val)
-    state = train.init_local_state(backbone, head, opt, k_local)
+        eval_fn = train.make_local_eval(
+            backbone, head, cfg.local, num_actions, val_data, k_val, forward=forward
+        )
+    state = train.init_local_state(backbone, head, opt, k_local, forward)
     resuming = workdir is not None and any((workdir / "local").glob("*"))
     if cfg.local_restarts > 1 and eval_fn is not None and not resuming:
         state = best_local_start(
-            cfg, backbone, head, opt, local_step, local_data, k_local, eval_fn, report, mesh
+            cfg,
+            backbone,
+            head,
+            opt,
+            local_step,
+            local_data,
+            k_local,
+            eval_fn,
+            report,
+            mesh,
+            forward,
         )
     result = train.fit(
         "local",
@@ -727,6 +809,7 @@ def run(
         k_geo,
         checkpoint_dir=workdir / "geodesic" if workdir else None,
         progress_fn=report,
+        dynamics=(dynamics, dynamics_params),
     )
     timings["geodesic_s"] = time.perf_counter() - t0
 

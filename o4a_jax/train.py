@@ -260,6 +260,14 @@ class LocalConfig:
       augment: image augmentations applied on the device to every camera image of a training
         batch, independently per image (thesis Fig. 4.6); None: none. Keep ``flip`` at 0: a
         mirror swaps ROTATE_LEFT and ROTATE_RIGHT.
+      forward_weight: weight of a forward term beside the siamese loss: a forward model g
+        (f's architecture, ``HeadsConfig.dynamics_hidden``) trained with h to predict the
+        code of each anchor's successor from the anchor's code and recorded action, the
+        squared d_h error reaching h too. The siamese loss leaves where a code sits inside its
+        successor's m+ ball free, so which way a code moves under an action is unshaped and
+        f, fitted afterwards, cannot predict it (its error stays near 0.7 of a step); this
+        term shapes h so that it can. Needs ``make_local_step``'s ``forward``. 0: none (the
+        thesis). Not in the thesis: an addition of ours.
     """
 
     batch_size: int = 256
@@ -272,8 +280,11 @@ class LocalConfig:
     locomotion_weight: float = 1.0
     stop_on_self: bool = True
     augment: augment_lib.AugmentConfig | None = None
+    forward_weight: float = 0.0
 
     def __post_init__(self):
+        if self.forward_weight < 0:
+            raise ValueError(f"LocalConfig.forward_weight must be >= 0, got {self.forward_weight}")
         if self.augment is not None and self.augment.flip > 0:
             raise ValueError("LocalConfig.augment.flip must be 0: a mirror swaps the rotations")
         if not 0 < self.margin_pos < self.margin_neg:
@@ -402,13 +413,17 @@ def local_loss(
     key: jax.Array,
     train: bool,
     mesh: jax.sharding.Mesh | None = None,
+    forward: Network | None = None,
 ):
     """The joint loss of h and f-dagger on one sampled batch; returns (loss, (stats, metrics)).
 
     With a ``mesh`` the batch is split over its devices (batch norm still sees the global
     batch: XLA computes its statistics across devices). ``config.augment`` acts in training
-    only (``train=True``).
+    only (``train=True``). ``forward``: the forward term's model g (its params under
+    ``params["forward"]``), needed when ``config.forward_weight`` > 0.
     """
+    if config.forward_weight > 0 and forward is None:
+        raise ValueError("LocalConfig.forward_weight > 0 needs the forward model g (forward=)")
     augment = train and config.augment is not None
     if augment:  # without augmentations the batch key stays the key (same batches as before)
         key, k_aug = jax.random.split(key)
@@ -447,7 +462,6 @@ def local_loss(
     d_pos = losses.local_distance(x_t, x_pos)
     d_neg = losses.local_distance(x_t[:, None], x_neg)
     metrics = {
-        "loss": loss,
         "siamese": siamese.mean(),
         "locomotion_ce": loc,
         "action_acc": acc[0].mean(),
@@ -455,6 +469,16 @@ def local_loss(
         "d_pos": d_pos.mean(),
         "d_neg": d_neg.mean(),
     }
+    if config.forward_weight > 0:
+        guess = jax.vmap(lambda x, a: forward.apply({"params": params["forward"]}, x, a))(
+            x_t, data.action[anchor]
+        )
+        err = jnp.sum(jnp.square(guess - x_pos), -1)  # d_h(g(x_t, a_t), x_t+1)^2
+        loss = loss + config.forward_weight * err.mean()
+        metrics["forward_sq"] = err.mean()
+        # g's mean error over the mean step: 1 is no better than guessing "no move"
+        metrics["forward_ratio"] = jnp.mean(jnp.sqrt(err)) / jnp.maximum(d_pos.mean(), 1e-6)
+    metrics["loss"] = loss
     return loss, (batch_stats, metrics)
 
 
@@ -465,8 +489,10 @@ def make_local_step(
     num_actions: int,
     optimizer: optax.GradientTransformation,
     mesh: jax.sharding.Mesh | None = None,
+    forward: Network | None = None,
 ) -> StepFn:
-    """The train step of (h, f-dagger); data-parallel over ``mesh`` when given."""
+    """The train step of (h, f-dagger) (and g, the forward term's model, when ``forward`` is
+    given: :func:`local_loss`); data-parallel over ``mesh`` when given."""
     shard_lib.check_divisible(config.batch_size, mesh, "LocalConfig.batch_size")
 
     def step(state: TrainState, data: LocalData, key: jax.Array):
@@ -482,20 +508,32 @@ def make_local_step(
             key,
             True,
             mesh,
+            forward,
         )
         return _apply_gradients(state, grads, optimizer, batch_stats), metrics
 
     return step
 
 
-def make_local_eval(backbone, head, config, num_actions, data: LocalData, key, num_batches=4):
+def make_local_eval(
+    backbone, head, config, num_actions, data: LocalData, key, num_batches=4, forward=None
+):
     """``state -> metrics`` on fixed validation batches (eval-mode batch norm)."""
 
     @jax.jit
     def evaluate(params, batch_stats, data):
         def one(k):
             _, (_, m) = local_loss(
-                backbone, head, config, num_actions, params, batch_stats, data, k, False
+                backbone,
+                head,
+                config,
+                num_actions,
+                params,
+                batch_stats,
+                data,
+                k,
+                False,
+                forward=forward,
             )
             return m
 
@@ -508,10 +546,13 @@ def make_local_eval(backbone, head, config, num_actions, data: LocalData, key, n
     return eval_fn
 
 
-def init_local_state(backbone, head, optimizer, key) -> TrainState:
+def init_local_state(backbone, head, optimizer, key, forward: Network | None = None) -> TrainState:
+    """h's and f-dagger's (and, given ``forward``, g's) initial params and optimizer state."""
     k_b, k_h = jax.random.split(key)
     variables = backbone.init(k_b)
     params = {"backbone": variables["params"], "head": head.init(k_h)["params"]}
+    if forward is not None:  # its own key: h's and f-dagger's initialisations stay as they were
+        params["forward"] = forward.init(jax.random.fold_in(key, 2))["params"]
     return TrainState(jnp.int32(0), params, optimizer.init(params), variables["batch_stats"])
 
 
@@ -636,6 +677,9 @@ class GeodesicData:
     edge_src: jax.Array  # (E, ) int32 the graph's edges, for the edge term
     edge_dst: jax.Array  # (E, ) int32
     num_edges: jax.Array  # () int32, real edges
+    # (E, n) f's guess f(x_src, action) of each edge's destination, for the guess term; (E, 0)
+    # when the term is off
+    edge_guess: jax.Array
 
 
 @dataclasses.dataclass(frozen=True)
@@ -650,15 +694,23 @@ class GeodesicConfig:
         on the graph's own codes. Algorithm 1 compares p+ between a state's next states, so
         what it needs is this local order; squared error on raw d_G (tens of units) is met by
         fits whose errors exceed one move's change. 0: Eq. 4.2.3 alone (the thesis).
+      guess_weight: weight of a guess term beside Eq. 4.2.3: for a graph edge u -> v with
+        action a and a goal g, the squared error of p+(f(x_u, a), x_g) against d_G(v -> g).
+        Algorithm 1 feeds p+ f's guesses, not codes of real views; fitted to real codes alone,
+        p+ is asked off its training inputs (f's guesses sit nearer x_u than the true next code
+        does). The guesses come from the run's trained f (``pipeline.fit_geodesic``'s
+        ``dynamics``). 0: none (the thesis). Not in the thesis: an addition of ours.
     """
 
     batch_size: int = 256
     input_noise: float = 0.1
     edge_weight: float = 0.0
+    guess_weight: float = 0.0
 
     def __post_init__(self):
-        if self.edge_weight < 0:
-            raise ValueError(f"GeodesicConfig.edge_weight must be >= 0, got {self.edge_weight}")
+        for name in ("edge_weight", "guess_weight"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"GeodesicConfig.{name} must be >= 0, got {getattr(self, name)}")
 
 
 def make_geodesic_step(
@@ -693,6 +745,25 @@ def make_geodesic_step(
             edge = jnp.sum(jnp.where(valid, err, 0.0)) / jnp.maximum(valid.sum(), 1)
             metrics["edge_loss"] = edge
             loss = loss + config.edge_weight * edge
+        if config.guess_weight > 0:
+            if data.edge_guess.shape[-1] != data.codes.shape[-1]:
+                raise ValueError(
+                    "GeodesicConfig.guess_weight > 0 needs f's guesses of the edges "
+                    "(pipeline.fit_geodesic's dynamics)"
+                )
+            k_ge, k_gg, k_gn = jax.random.split(jax.random.fold_in(key, 1), 3)
+            e = jax.random.randint(k_ge, (b,), 0, data.num_edges)
+            row = jax.random.randint(k_gg, (b,), 0, data.num_goals)
+            target = data.dist[row, data.edge_dst[e]]
+            valid = jnp.isfinite(target)
+            x_g = data.codes[data.goals[row]]
+            x_g = x_g + config.input_noise * jax.random.normal(k_gn, x_g.shape)
+            err = losses.geodesic_loss(
+                p_plus(data.edge_guess[e], x_g), jnp.where(valid, target, 0.0)
+            )
+            guess = jnp.sum(jnp.where(valid, err, 0.0)) / jnp.maximum(valid.sum(), 1)
+            metrics["guess_loss"] = guess
+            loss = loss + config.guess_weight * guess
         return loss, metrics
 
     def step(state: TrainState, data: GeodesicData, key):

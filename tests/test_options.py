@@ -61,6 +61,65 @@ def test_locomotion_weight_scales_the_head_loss():
     )
 
 
+def test_local_forward_weight_adds_a_forward_term_that_reaches_h():
+    from o4a_jax.nets import make_forward_dynamics
+
+    backbone, head, _, _, data = _local_setup()
+    forward = make_forward_dynamics(HeadsConfig(dynamics_hidden=(8,)), 4, 9)
+    state = train.init_local_state(backbone, head, optax.sgd(0.1), jax.random.key(0), forward)
+    key = jax.random.key(1)
+
+    def run(weight):
+        cfg = train.LocalConfig(batch_size=8, forward_weight=weight)
+        grad_fn = jax.jit(
+            jax.grad(
+                lambda p: train.local_loss(
+                    backbone,
+                    head,
+                    cfg,
+                    9,
+                    p,
+                    state.batch_stats,
+                    data,
+                    key,
+                    True,
+                    forward=forward,
+                ),
+                has_aux=True,
+            )
+        )
+        return grad_fn(state.params)
+
+    g0, (_, m0) = run(0.0)
+    g1, (_, m1) = run(2.0)
+    assert "forward_sq" not in m0 and float(m1["forward_sq"]) > 0
+    np.testing.assert_allclose(
+        float(m1["loss"]) - float(m0["loss"]), 2.0 * float(m1["forward_sq"]), rtol=1e-5
+    )
+    assert float(m1["siamese"]) == float(m0["siamese"])  # same batch, same codes
+    # the term trains g and moves h's gradient (the squared error reaches the backbone)
+    assert not np.allclose(jax.tree.leaves(g0["forward"])[0], jax.tree.leaves(g1["forward"])[0])
+    assert any(
+        not np.allclose(a, b)
+        for a, b in zip(
+            jax.tree.leaves(g0["backbone"]), jax.tree.leaves(g1["backbone"]), strict=True
+        )
+    )
+    cfg = train.LocalConfig(batch_size=8, forward_weight=1.0)
+    try:
+        train.local_loss(backbone, head, cfg, 9, state.params, state.batch_stats, data, key, True)
+    except ValueError as e:
+        assert "forward" in str(e)
+    else:
+        raise AssertionError("the forward term without its model must be refused")
+    try:
+        train.LocalConfig(forward_weight=-1.0)
+    except ValueError as e:
+        assert "forward_weight" in str(e)
+    else:
+        raise AssertionError("a negative forward weight must be refused")
+
+
 def test_margins_enter_the_siamese_loss():
     a = _local_metrics(margin_pos=1.0, margin_neg=2.0)
     b = _local_metrics(margin_pos=1.0, margin_neg=10.0)
@@ -215,13 +274,76 @@ def test_geodesic_edge_weight_adds_the_edge_term():
     assert float(out["edge_loss"]) == 0.0 and float(out["point_loss"]) == 0.0
 
 
-def test_geodesic_config_rejects_a_negative_edge_weight():
+class _ShiftDynamics:
+    """A stand-in f(x, a) = x + a on 1-D codes: on the corridor, action 1 guesses the next
+    vertex's code exactly and action 0 guesses the vertex itself."""
+
+    def apply(self, variables, x, a):
+        return x + a
+
+
+def test_edge_guesses_apply_f_to_each_edge_source_and_action():
+    g = _two_node_graph()  # codes (3, 2), actions 3, 4, 5 on edges 0->1, 1->2, 0->2
+    guesses = pipeline.edge_guesses(_ShiftDynamics(), None, g, batch=2)  # two batches
+    np.testing.assert_allclose(guesses, g.codes[g.src] + g.action[:, None])
+
+
+def test_geodesic_guess_weight_fits_p_plus_on_f_guesses_of_the_edge_ends():
+    data = _corridor_data()  # codes 0..5, edges u -> u + 1
+    state = train.TrainState(jnp.int32(0), {"w": jnp.float32(1.0)}, optax.sgd(0.0).init({}), {})
+
+    def guess_loss(action):
+        guesses = np.asarray(data.codes[data.edge_src]) + action  # f(x_u, a) = x_u + a
+        with_guess = dataclasses.replace(data, edge_guess=jnp.asarray(guesses))
+        cfg = train.GeodesicConfig(batch_size=64, input_noise=0.0, guess_weight=2.0)
+        out = train.make_geodesic_step(_ScaledDistance(), cfg, optax.sgd(0.0))(
+            state, with_guess, jax.random.key(1)
+        )[1]
+        np.testing.assert_allclose(out["loss"], out["point_loss"] + 2.0 * out["guess_loss"])
+        return float(out["guess_loss"])
+
+    # p+ = g - x is exact on the codes; f's guess of v scores as v when it is v's code ...
+    assert guess_loss(1.0) == 0.0
+    # ... and one unit off (squared error 1) when f guesses u instead of v
+    assert guess_loss(0.0) == 1.0
+    cfg = train.GeodesicConfig(batch_size=8, guess_weight=1.0)
+    step = train.make_geodesic_step(_ScaledDistance(), cfg, optax.sgd(0.0))
     try:
-        train.GeodesicConfig(edge_weight=-1.0)
+        step(state, data, jax.random.key(1))  # no guesses in the data
     except ValueError as e:
-        assert "edge_weight" in str(e)
+        assert "guesses" in str(e)
     else:
-        raise AssertionError("a negative edge weight must be refused")
+        raise AssertionError("the guess term without f's guesses must be refused")
+
+
+def test_fit_geodesic_guess_term_needs_f_and_enters_the_fingerprint():
+    g = _two_node_graph()
+    cfg = dataclasses.replace(pipeline.O4AConfig(), geodesic=train.GeodesicConfig(guess_weight=1.0))
+    try:
+        pipeline.fit_geodesic(cfg, {"w": g}, jax.random.key(0))
+    except ValueError as e:
+        assert "dynamics" in str(e)
+    else:
+        raise AssertionError("the guess term without f must be refused")
+    off = pipeline.geodesic_inputs(pipeline.O4AConfig(), "graph")
+    on = pipeline.geodesic_inputs(cfg, "graph")
+    longer_f = dataclasses.replace(
+        cfg, dynamics_fit=dataclasses.replace(cfg.dynamics_fit, num_steps=7)
+    )
+    assert len({off, on, pipeline.geodesic_inputs(longer_f, "graph")}) == 3
+    # with the term off, f's schedule is not p+'s input
+    off_longer_f = dataclasses.replace(longer_f, geodesic=train.GeodesicConfig())
+    assert pipeline.geodesic_inputs(off_longer_f, "graph") == off
+
+
+def test_geodesic_config_rejects_a_negative_edge_or_guess_weight():
+    for name in ("edge_weight", "guess_weight"):
+        try:
+            train.GeodesicConfig(**{name: -1.0})
+        except ValueError as e:
+            assert name in str(e)
+        else:
+            raise AssertionError(f"a negative {name} must be refused")
 
 
 def test_o4a_config_rejects_unknown_edges():
