@@ -5,8 +5,9 @@
 # one move, indoor_rank_gpu.md). Trains through the heads (exported), then
 # `experiments.indoor_nav_sweep --pick` (validation episodes; the best own-STOP setting on the
 # test episodes). Results: $OUT/card.txt,
-# $OUT/log.txt, $OUT/nav_sweep.{json,md}. Environment: S, P, X (more --set items, e.g. the
-# reach head's), NAV (the --nav specs), SEEDS (default 0), LIMIT.
+# $OUT/log.txt, $OUT/nav_sweep_seedS.{json,md} per seed S. Environment: S, P, X (more --set
+# items, e.g. the reach head's), NAV (the --nav specs), SEEDS (default 0; several run one after
+# the other), LIMIT.
 # Run from the repo root with .whl/ carried (experiments/prepare_gpu_wheels.sh builds it).
 set -u
 . experiments/jobs/_setup.sh  # wheels, PYTHONPATH, OUT, $OUT/card.txt
@@ -23,13 +24,21 @@ radius=3,stop=1.5 radius=3,geodesic_stop=1,stop=3 radius=3,geodesic_stop=1,stop=
 radius=3,geodesic_stop=1,stop=6 radius=2.2,geodesic_stop=1,stop=4.5"}
 X=${X:-}
 SEEDS=${SEEDS:-0}
+# one seed after the other, each seed's results copied out as soon as they exist (a call that
+# runs out of time keeps the seeds it finished); later seeds reuse the first's compiled
+# programs through JAX's persistent compilation cache
+export JAX_COMPILATION_CACHE_DIR=/tmp/jax_cache JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=0.5
 d=/tmp/run t0=$(date +%s)
 timeout "${LIMIT:-520}" bash -c "
-  python3 -m experiments.cli indoor-nav --preset quick --seeds $SEEDS --out $d --stage heads \
-    --no-progress --set $S $P $X &&
-  echo heads_done_at=\$(( \$(date +%s) - $t0 ))s &&
-  python3 -m experiments.indoor_nav_sweep --preset quick --out $d --seeds $SEEDS --pick \
-    --nav $NAV --set $S $P $X && cp $d/nav_sweep.json $d/nav_sweep.md $OUT/
+  for s in $SEEDS; do
+    python3 -m experiments.cli indoor-nav --preset quick --seeds \$s --out $d --stage heads \
+      --no-progress --set $S $P $X &&
+    echo seed_\${s}_heads_done_at=\$(( \$(date +%s) - $t0 ))s &&
+    python3 -m experiments.indoor_nav_sweep --preset quick --out $d --seeds \$s --pick \
+      --nav $NAV --set $S $P $X &&
+    cp $d/nav_sweep.json $OUT/nav_sweep_seed\$s.json && cp $d/nav_sweep.md $OUT/nav_sweep_seed\$s.md &&
+    echo seed_\${s}_done_at=\$(( \$(date +%s) - $t0 ))s || exit 1
+  done
 " > "$OUT/log.txt" 2>&1
 echo "rc=$? wall=$(( $(date +%s) - t0 ))s" | tee -a "$OUT/card.txt"
-grep -v -i "warn\|warp" "$OUT/log.txt" | tail -30
+grep -v -i "warn\|warp" "$OUT/log.txt" | grep "done_at\|^| \|rc=" | tail -30
