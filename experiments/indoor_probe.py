@@ -326,24 +326,33 @@ def probe_dynamics(f, codes, action, traj, moves=(1, 2, 3)) -> dict:
     (FORWARD, ROTATE_LEFT, ROTATE_RIGHT); ``f(codes (N, n), actions (N,)) -> (N, n)``.
 
     ``dynamics_residual_ratio``: median ||f(x_t, a_t) - x_t+1|| over median ||x_t - x_t+1||
-    (1: no better than predicting no move). ``dynamics_action_accuracy``: the share where
+    (1: no better than predicting no move). ``dynamics_cosine``: the median cosine between f's
+    displacement f(x_t, a_t) - x_t and the step x_t+1 - x_t; ``dynamics_length_ratio``: the
+    median of their lengths' ratio (a squared-error fit shrinks its displacement toward the
+    predictable part of the step: cosine and length both below 1, with a residual left however
+    the guess is scaled). ``dynamics_action_accuracy``: the share where
     f(x_t, a_t) lands strictly nearer x_t+1 than f(x_t, a) of every other move a; Algorithm 1 tells
     actions apart only through f, so this bounds how often its choice can be right.
     """
     i = np.flatnonzero((traj[:-1] == traj[1:]) & np.isin(action[:-1], moves))
+    keys = ("residual_ratio", "action_accuracy", "cosine", "length_ratio")
     if not i.size:
-        return {"dynamics_residual_ratio": float("nan"), "dynamics_action_accuracy": float("nan")}
+        return {f"dynamics_{k}": float("nan") for k in keys}
     x, y = codes[i], codes[i + 1]
     dist = np.stack(
         [np.linalg.norm(np.asarray(f(x, np.full(i.size, a, np.int32))) - y, axis=1) for a in moves]
     )
     row = np.searchsorted(moves, action[i])
+    move, step, eps = np.asarray(f(x, action[i])) - x, y - x, 1e-12
+    m_len, s_len = np.linalg.norm(move, axis=1), np.linalg.norm(step, axis=1)
     own = dist[row, np.arange(i.size)]
     others = dist.copy()
     others[row, np.arange(i.size)] = np.inf
     return {
         "dynamics_residual_ratio": float(np.median(own) / np.median(np.linalg.norm(x - y, axis=1))),
         "dynamics_action_accuracy": float(np.mean(own < others.min(0))),  # ties are misses
+        "dynamics_cosine": float(np.median((move * step).sum(1) / np.maximum(m_len * s_len, eps))),
+        "dynamics_length_ratio": float(np.median(m_len / np.maximum(s_len, eps))),
     }
 
 
@@ -421,6 +430,9 @@ COLUMNS = (
     ("p_plus_graph_local_sign", "p+ local sign vs d_G"),
     ("geodesic_local_sign", "p+ local sign"),
     ("dynamics_action_accuracy", "f action accuracy"),
+    ("dynamics_residual_ratio", "f residual / step"),
+    ("dynamics_cosine", "f move vs step (cosine)"),
+    ("dynamics_length_ratio", "f move / step length"),
 )
 
 

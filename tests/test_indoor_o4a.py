@@ -221,9 +221,19 @@ def test_probe_dynamics_tells_a_model_of_the_moves_from_none():
         return x + table[a]
 
     right = probe.probe_dynamics(exact, codes, action, traj)
-    assert right == {"dynamics_residual_ratio": 0.0, "dynamics_action_accuracy": 1.0}
+    assert right == {
+        "dynamics_residual_ratio": 0.0,
+        "dynamics_action_accuracy": 1.0,
+        "dynamics_cosine": 1.0,
+        "dynamics_length_ratio": 1.0,
+    }
     still = probe.probe_dynamics(lambda x, a: x, codes, action, traj)
     assert still["dynamics_residual_ratio"] == 1.0 and still["dynamics_action_accuracy"] == 0.0
+    assert still["dynamics_length_ratio"] == 0.0
+    # a squared-error fit's shrinkage: half of each step, the right way
+    half = probe.probe_dynamics(lambda x, a: x + 0.5 * table[a], codes, action, traj)
+    assert half["dynamics_cosine"] == 1.0 and half["dynamics_length_ratio"] == 0.5
+    assert half["dynamics_residual_ratio"] == 0.5 and half["dynamics_action_accuracy"] == 1.0
 
 
 def test_oracle_graph_joins_what_one_action_reaches():
