@@ -1,13 +1,14 @@
 #!/bin/bash
 # One device call (under 9 minutes, install included): O4A's rows per Algorithm 1 setting
-# (repulsor radius, STOP threshold, buffer, the oracle's STOP) on the quick preset's run, seed 0,
+# (repulsor radius, STOP threshold, buffer, the oracle's STOP) on the quick preset's run (SEEDS),
 # the CPU diagnostic's settings (S) plus P (default: the p+ 512 wide on a 2048 batch that orders
 # one move, indoor_rank_gpu.md). Trains through the heads (exported), then
 # `experiments.indoor_nav_sweep --pick` (validation episodes; the best own-STOP setting on the
 # test episodes). Results: $OUT/card.txt,
 # $OUT/log.txt, $OUT/nav_sweep_seedS.{json,md} per seed S. Environment: S, P, X (more --set
 # items, e.g. the reach head's), NAV (the --nav specs), SEEDS (default 0; several run one after
-# the other), LIMIT.
+# the other), LIMIT. Round 10's forward term, for instance: S with o4a.closure_max_distance=0.55
+# and X="o4a.local.forward_weight=1.0" (indoor_terms_cpu.md).
 # Run from the repo root with .whl/ carried (experiments/prepare_gpu_wheels.sh builds it).
 set -u
 . experiments/jobs/_setup.sh  # wheels, PYTHONPATH, OUT, $OUT/card.txt
