@@ -339,15 +339,15 @@ def probe_dynamics(f, codes, action, traj, moves=(1, 2, 3)) -> dict:
     if not i.size:
         return {f"dynamics_{k}": float("nan") for k in keys}
     x, y = codes[i], codes[i + 1]
-    dist = np.stack(
-        [np.linalg.norm(np.asarray(f(x, np.full(i.size, a, np.int32))) - y, axis=1) for a in moves]
-    )
-    row = np.searchsorted(moves, action[i])
-    move, step, eps = np.asarray(f(x, action[i])) - x, y - x, 1e-12
+    # f's guess for every move, (len(moves), N, n): the own action's guess is one of them
+    guess = np.stack([np.asarray(f(x, np.full(i.size, a, np.int32))) for a in moves])
+    dist = np.linalg.norm(guess - y, axis=2)
+    row, col = np.searchsorted(moves, action[i]), np.arange(i.size)
+    move, step, eps = guess[row, col] - x, y - x, 1e-12
     m_len, s_len = np.linalg.norm(move, axis=1), np.linalg.norm(step, axis=1)
-    own = dist[row, np.arange(i.size)]
+    own = dist[row, col]
     others = dist.copy()
-    others[row, np.arange(i.size)] = np.inf
+    others[row, col] = np.inf
     return {
         "dynamics_residual_ratio": float(np.median(own) / np.median(np.linalg.norm(x - y, axis=1))),
         "dynamics_action_accuracy": float(np.mean(own < others.min(0))),  # ties are misses

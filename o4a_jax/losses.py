@@ -61,6 +61,12 @@ def retrieval_loss(
     return optax.softmax_cross_entropy_with_integer_labels(-d2 / temperature, target)
 
 
+def masked_mean(values: jax.Array, mask: jax.Array) -> jax.Array:
+    """The mean of ``values`` where ``mask`` holds (0 where it holds nowhere): the batch mean
+    of a loss whose samples may have no target (an unreachable goal's infinite d_G, say)."""
+    return jnp.sum(jnp.where(mask, values, 0.0)) / jnp.maximum(jnp.sum(mask), 1)
+
+
 def geodesic_loss(predicted: jax.Array, shortest_path: jax.Array) -> jax.Array:
     """Eq. 4.2.3: squared error of p+ against the graph's shortest-path length d_G."""
     return jnp.square(predicted - shortest_path)

@@ -406,22 +406,27 @@ def edge_data(graphs: Sequence[graph_lib.Graph], which: str = "all") -> train.Ed
     return train.EdgeData(jnp.asarray(src), jnp.asarray(act, jnp.int32), jnp.asarray(dst))
 
 
+@functools.partial(jax.jit, static_argnums=0)
+def _guess_batch(apply: Callable[..., Any], params: Any, x: jax.Array, a: jax.Array) -> jax.Array:
+    # f's params are an argument, not a closure: one compile per f and shape, for every graph
+    return jax.vmap(lambda x, a: apply({"params": params}, x, a))(x, a)
+
+
 def edge_guesses(
     dynamics: Network, dynamics_params: Any, graph: graph_lib.Graph, batch: int = 8192
 ) -> np.ndarray:
     """(E, n) f's guess f(x_u, a) of every edge u -> v of ``graph`` (a: the edge's action), in
     batches of ``batch`` edges: what the guess term of p+ (``GeodesicConfig.guess_weight``)
-    fits p+ on."""
-    apply = jax.jit(jax.vmap(lambda x, a: dynamics.apply({"params": dynamics_params}, x, a)))
-    out = [
-        np.asarray(
-            apply(
-                jnp.asarray(graph.codes[graph.src[i : i + batch]]),
-                jnp.asarray(graph.action[i : i + batch], jnp.int32),
-            )
-        )
-        for i in range(0, graph.num_edges, batch)
-    ]
+    fits p+ on. A batch is padded to a power of two (at most ``batch``), so graphs of any
+    size share a few compiled shapes."""
+    out = []
+    for i in range(0, graph.num_edges, batch):
+        src, act = graph.src[i : i + batch], graph.action[i : i + batch]
+        size = min(batch, 1 << (len(src) - 1).bit_length())
+        pad = size - len(src)
+        x = np.pad(graph.codes[src], ((0, pad), (0, 0)))
+        a = np.pad(np.asarray(act, np.int32), (0, pad))
+        out.append(np.asarray(_guess_batch(dynamics.apply, dynamics_params, x, a))[: len(src)])
     return np.concatenate(out) if out else np.zeros((0, graph.codes.shape[1]), np.float32)
 
 

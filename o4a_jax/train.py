@@ -731,7 +731,7 @@ def make_geodesic_step(
         x_v = x_v + config.input_noise * jax.random.normal(k_n1, x_v.shape)
         x_g = x_g + config.input_noise * jax.random.normal(k_n2, x_g.shape)
         err = losses.geodesic_loss(p_plus(x_v, x_g), jnp.where(valid, target, 0.0))
-        loss = jnp.sum(jnp.where(valid, err, 0.0)) / jnp.maximum(valid.sum(), 1)
+        loss = losses.masked_mean(err, valid)
         metrics = {"point_loss": loss}
         if config.edge_weight > 0:
             e = jax.random.randint(k_e, (b,), 0, data.num_edges)
@@ -742,7 +742,7 @@ def make_geodesic_step(
             x_g = data.codes[data.goals[row]]
             pred = p_plus(data.codes[u], x_g) - p_plus(data.codes[v], x_g)
             err = losses.geodesic_loss(pred, jnp.where(valid, d_u - d_v, 0.0))
-            edge = jnp.sum(jnp.where(valid, err, 0.0)) / jnp.maximum(valid.sum(), 1)
+            edge = losses.masked_mean(err, valid)
             metrics["edge_loss"] = edge
             loss = loss + config.edge_weight * edge
         if config.guess_weight > 0:
@@ -761,7 +761,7 @@ def make_geodesic_step(
             err = losses.geodesic_loss(
                 p_plus(data.edge_guess[e], x_g), jnp.where(valid, target, 0.0)
             )
-            guess = jnp.sum(jnp.where(valid, err, 0.0)) / jnp.maximum(valid.sum(), 1)
+            guess = losses.masked_mean(err, valid)
             metrics["guess_loss"] = guess
             loss = loss + config.guess_weight * guess
         return loss, metrics

@@ -34,3 +34,10 @@ def test_retrieval_loss_by_hand():
     np.testing.assert_allclose(losses.retrieval_loss(pred, cands, 1, 1.0), 100.0, rtol=1e-4)
     ring = jnp.array([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0]])  # all equally near: log C
     np.testing.assert_allclose(losses.retrieval_loss(pred, ring, 2, 0.5), np.log(3), rtol=1e-6)
+
+
+def test_masked_mean_averages_only_where_the_mask_holds():
+    values = jnp.array([1.0, 3.0, jnp.inf, 5.0])  # a masked-out sample may be inf
+    mask = jnp.array([True, True, False, False])
+    assert float(losses.masked_mean(values, mask)) == 2.0
+    assert float(losses.masked_mean(values, jnp.zeros(4, bool))) == 0.0  # no sample: 0, not NaN

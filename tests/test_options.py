@@ -284,8 +284,19 @@ class _ShiftDynamics:
 
 def test_edge_guesses_apply_f_to_each_edge_source_and_action():
     g = _two_node_graph()  # codes (3, 2), actions 3, 4, 5 on edges 0->1, 1->2, 0->2
-    guesses = pipeline.edge_guesses(_ShiftDynamics(), None, g, batch=2)  # two batches
+    f = _ShiftDynamics()
+    guesses = pipeline.edge_guesses(f, None, g, batch=2)  # two batches
     np.testing.assert_allclose(guesses, g.codes[g.src] + g.action[:, None])
+    # 3 edges pad to 4; a graph of 4 edges then reuses that compiled shape
+    np.testing.assert_allclose(pipeline.edge_guesses(f, None, g, batch=4), guesses)
+    compiled = pipeline._guess_batch._cache_size()
+    four = dataclasses.replace(
+        g, src=np.r_[g.src, 1], dst=np.r_[g.dst, 2], action=np.r_[g.action, 6].astype(np.int32)
+    )
+    np.testing.assert_allclose(
+        pipeline.edge_guesses(f, None, four, batch=4), four.codes[four.src] + four.action[:, None]
+    )
+    assert pipeline._guess_batch._cache_size() == compiled
 
 
 def test_geodesic_guess_weight_fits_p_plus_on_f_guesses_of_the_edge_ends():

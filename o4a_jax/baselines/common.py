@@ -336,7 +336,3 @@ def fit_pair_model(
         progress_fn=progress_fn,
     )
     return deployed_params(result.best), result.history
-
-
-def masked_mean(values: jax.Array, mask: jax.Array) -> jax.Array:
-    return jnp.sum(jnp.where(mask, values, 0.0)) / jnp.maximum(jnp.sum(mask), 1)

@@ -33,7 +33,7 @@ import optax
 from flax import struct
 
 from o4a_jax import data as data_lib
-from o4a_jax import train
+from o4a_jax import losses, train
 from o4a_jax.baselines import common
 from o4a_jax.baselines import topological as topo
 from o4a_jax.nets import BackboneConfig, HeadsConfig
@@ -211,12 +211,12 @@ def make_loss(model: common.PairModel, config: SPTMConfig) -> common.LossFn:
             valid = jnp.concatenate([valid, hard_ok[:, None]], 1)
             hard_share = hard_ok.mean()
         pos_ce = optax.sigmoid_binary_cross_entropy(pos, jnp.ones_like(pos)).mean()
-        neg_ce = common.masked_mean(
+        neg_ce = losses.masked_mean(
             optax.sigmoid_binary_cross_entropy(neg, jnp.zeros_like(neg)), valid
         )
         loss = pos_ce + neg_ce
         pos_acc = jnp.mean(pos > 0)
-        neg_acc = common.masked_mean((neg < 0).astype(jnp.float32), valid)
+        neg_acc = losses.masked_mean((neg < 0).astype(jnp.float32), valid)
         metrics = {
             "loss": loss,
             "balanced_error": 1.0 - 0.5 * (pos_acc + neg_acc),  # selects the kept parameters

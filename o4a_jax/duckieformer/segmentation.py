@@ -27,6 +27,7 @@ import optax
 from flax import struct
 
 from o4a_jax import augment as aug
+from o4a_jax import losses
 from o4a_jax.duckieformer.controller import patch_labels
 from o4a_jax.nets.common import MLP, Network
 from o4a_jax.nets.patch_cnn import PatchCNNConfig, make_patch_cnn
@@ -173,7 +174,7 @@ def patch_cross_entropy(logits: jax.Array, targets: jax.Array) -> jax.Array:
     targets = jnp.broadcast_to(targets, logits.shape[:-1])
     valid = targets >= 0
     ce = optax.softmax_cross_entropy_with_integer_labels(logits, jnp.maximum(targets, 0))
-    return jnp.sum(jnp.where(valid, ce, 0.0)) / jnp.maximum(valid.sum(), 1)
+    return losses.masked_mean(ce, valid)
 
 
 def confusion_matrix(pred: jax.Array, target: jax.Array, num_classes: int) -> jax.Array:
