@@ -315,6 +315,31 @@ def inputs_fingerprint(*trees, **settings) -> str:
     return digest.hexdigest()
 
 
+def local_inputs(config: O4AConfig, key: jax.Array, samples: dict[str, int], obs_shape) -> str:
+    """What h's and f-dagger's checkpoints are trained from: the stage's key, the train
+    worlds' sample counts and image shape (the data is regenerated from the run's key), the
+    local objective, h's and f-dagger's (and the forward term's g's) architecture, the
+    optimiser and the restarts; not the step count or chunking, so a longer schedule still
+    resumes. Checkpoints from before this check have no record and resume as they are."""
+    heads = {"locomotion_hidden": config.heads.locomotion_hidden}
+    heads["pair_features"] = config.heads.pair_features
+    if config.local.forward_weight > 0:
+        heads["dynamics_hidden"] = config.heads.dynamics_hidden
+    restarts = {"count": config.local_restarts}
+    if config.local_restarts > 1:
+        restarts["steps"] = config.local_restart_steps
+    return inputs_fingerprint(
+        jax.random.key_data(key),
+        samples=samples,
+        obs_shape=list(obs_shape),
+        local=dataclasses.asdict(config.local),
+        backbone=dataclasses.asdict(config.backbone),
+        heads=heads,
+        optim=dataclasses.asdict(config.optim),
+        restarts=restarts,
+    )
+
+
 def geodesic_inputs(config: O4AConfig, graph_fingerprint: str) -> str:
     """What p+'s checkpoints are trained from: the graph (``graph_fingerprint``) and p+'s own
     objective (batch, input noise, edge and guess weights, goal cap); not its step count, so a
@@ -368,13 +393,19 @@ def reach_inputs(config: O4AConfig, graph_fingerprint: str) -> str:
     )
 
 
+def has_stage_checkpoints(stage_dir: Path) -> bool:
+    """Whether ``stage_dir`` holds a step's checkpoint (orbax's numbered folders), not only
+    the stage's ``inputs.json``."""
+    return stage_dir.is_dir() and any(p.name[0].isdigit() for p in stage_dir.iterdir())
+
+
 def check_stage_inputs(stage_dir: Path, fingerprint: str) -> None:
     """Records ``fingerprint`` as what ``stage_dir``'s checkpoints are trained from, or raises
     StaleCheckpointError if they exist and were trained from something else (h trained on,
     the graph settings changed): resuming them would pair new codes with heads fitted to old
     ones. Checkpoints written before fingerprints existed are accepted as they are."""
     record = stage_dir / "inputs.json"
-    has_checkpoints = stage_dir.is_dir() and any(p.name[0].isdigit() for p in stage_dir.iterdir())
+    has_checkpoints = has_stage_checkpoints(stage_dir)
     if record.is_file():
         before = json.loads(record.read_text()).get("fingerprint")
         if has_checkpoints and before != fingerprint:
@@ -688,8 +719,11 @@ def run(
         eval_fn = train.make_local_eval(
             backbone, head, cfg.local, num_actions, val_data, k_val, forward=forward
         )
+    if workdir is not None:  # h trained from other data or objective: fail now, by name
+        samples = {w: int((local_ds.world == names.index(w)).sum()) for w in by_role["train"]}
+        check_stage_inputs(workdir / "local", local_inputs(cfg, k_local, samples, obs_shape))
     state = train.init_local_state(backbone, head, opt, k_local, forward)
-    resuming = workdir is not None and any((workdir / "local").glob("*"))
+    resuming = workdir is not None and has_stage_checkpoints(workdir / "local")
     if cfg.local_restarts > 1 and eval_fn is not None and not resuming:
         state = best_local_start(
             cfg,

@@ -365,6 +365,23 @@ def test_pipeline_stops_after_the_requested_stage_and_resumes(tmp_path):
     chex.assert_trees_all_equal(full.backbone, local.backbone)
     with pytest.raises(ValueError, match="until"):
         run(until="graphs")
+    # h and f-dagger under another objective (the forward term adds g to their params) or
+    # from another key are refused by name, before a params tree mismatch could say it
+    for o4a, k in (
+        (
+            dataclasses.replace(exp.o4a, local=dataclasses.replace(exp.o4a.local, margin_neg=3.0)),
+            key,
+        ),
+        (
+            dataclasses.replace(
+                exp.o4a, local=dataclasses.replace(exp.o4a.local, forward_weight=1.0)
+            ),
+            key,
+        ),
+        (exp.o4a, jax.random.key(2)),
+    ):
+        with pytest.raises(pipeline.StaleCheckpointError, match="/local: its checkpoints"):
+            pipeline.run(ds, {"m": "train"}, o4a, k, tmp_path, ["m"], until="local")
     # the reach stop test without the reach head is refused before any work; the head trains
     # after p+ and refuses to resume under another objective
     nav = dataclasses.replace(exp.o4a.navigation, stop_on="reach")

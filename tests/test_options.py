@@ -466,6 +466,17 @@ def test_local_restarts_continue_the_start_with_the_lowest_val_loss():
         raise AssertionError("restart steps that are not a multiple of the chunk must be refused")
 
 
+def test_a_stage_with_only_its_inputs_record_has_no_checkpoints(tmp_path):
+    # the local stage writes inputs.json before its first step: a fresh run with restarts
+    # must not read that record as a run to resume (and skip the restarts)
+    stage = tmp_path / "local"
+    assert not pipeline.has_stage_checkpoints(stage)
+    pipeline.check_stage_inputs(stage, "abc")
+    assert (stage / "inputs.json").is_file() and not pipeline.has_stage_checkpoints(stage)
+    (stage / "100").mkdir()
+    assert pipeline.has_stage_checkpoints(stage)
+
+
 def test_dynamics_fingerprint_names_the_retrieval_term_only_when_it_is_on():
     off = pipeline.O4AConfig()
     assert pipeline.dynamics_inputs(off, "g") == "g"  # earlier checkpoints still resume
