@@ -15,6 +15,7 @@ o4a.navigation.stop_threshold=1.0 o4a.navigation.repulsor_radius=1.0"}
 P=${P:-"o4a.heads.geodesic_hidden=[512,512,512,512,512] o4a.geodesic.batch_size=2048 \
 o4a.geodesic_fit.num_steps=30000 o4a.geodesic.edge_weight=10"}
 d=/tmp/run t0=$(date +%s)
+rm -rf "$d"  # a warm machine keeps /tmp: never resume another call's run
 timeout "${LIMIT:-530}" bash -c "
   python3 -m experiments.cli indoor-nav --preset quick --seeds 0 --out $d --stage all \
     --no-progress --set $S $P && cp $d/results.json $d/results.md $OUT/ &&

@@ -29,7 +29,10 @@ SEEDS=${SEEDS:-0}
 # runs out of time keeps the seeds it finished); later seeds reuse the first's compiled
 # programs through JAX's persistent compilation cache
 export JAX_COMPILATION_CACHE_DIR=/tmp/jax_cache JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=0.5
+# a fresh workdir per call: a warm machine keeps /tmp between calls, and a run of other
+# settings in the same seed's folder would resume (or, since the stage records, refuse) it
 d=/tmp/run t0=$(date +%s)
+rm -rf "$d"
 timeout "${LIMIT:-520}" bash -c "
   for s in $SEEDS; do
     python3 -m experiments.cli indoor-nav --preset quick --seeds \$s --out $d --stage heads \

@@ -17,6 +17,7 @@ o4a.navigation.stop_threshold=1.0 o4a.navigation.repulsor_radius=1.0 o4a.geodesi
 SPECS_A=${SPECS_A:-"steps=30000,edge_weight=10 width=512,batch=2048,steps=30000,edge_weight=10"}
 SPECS_B=${SPECS_B-"width=1024,depth=8,batch=1024,steps=30000,edge_weight=10"}
 d=/tmp/run t0=$(date +%s)
+rm -rf "$d"  # a warm machine keeps /tmp: never resume another call's run
 F=${F:-}
 rank() {  # tag, specs[, f specs]
   python3 -m experiments.indoor_rank --preset quick --out $d --seeds 0 --p-plus $2 \
