@@ -137,6 +137,16 @@ def sweep_run(
     model = load_model(exported, exp.o4a, names)
     k_eval = jax.random.split(jax.random.key(exp.seed), 3)[2]  # the run's evaluation key
     timings = {}
+    evaluators = {}  # settings that differ only in m_r and the stop threshold share a compile
+
+    def evaluator(nav: navigate.NavigationConfig, oracle_stop: bool):
+        shape = dataclasses.replace(nav, repulsor_radius=0.0, stop_threshold=0.0)
+        if (shape, oracle_stop) not in evaluators:
+            agent = model.agent(navigation=shape, stop_action=STOP, scan_action=ROTATE_LEFT)
+            evaluators[shape, oracle_stop] = navigate.make_evaluate(
+                world, agent, exp.max_steps, oracle_stop=oracle_stop
+            )
+        return evaluators[shape, oracle_stop]
 
     def rows_of(tag: str | None, split: str) -> list[dict]:  # tag None: Random
         key = k_eval if split == "test" else jax.random.fold_in(k_eval, VALIDATION_FOLD)
@@ -145,9 +155,13 @@ def sweep_run(
             method, rows = "random", evaluate_method("random", None, world, params, names, exp, key)
         else:
             method, (nav, oracle_stop) = method_name(tag), settings[tag]
-            agent = model.agent(navigation=nav, stop_action=STOP, scan_action=ROTATE_LEFT)
-            evaluate = navigate.make_evaluate(world, agent, exp.max_steps, oracle_stop=oracle_stop)
-            rows = bin_rows(method, evaluate, model.agent_params, world, params, names, exp, key)
+            values = navigate.NavigationSettings.of(nav)
+
+            def params_for(name):
+                return model.agent_params(name).replace(settings=values)
+
+            evaluate = evaluator(nav, oracle_stop)
+            rows = bin_rows(method, evaluate, params_for, world, params, names, exp, key)
         timings[f"eval_{method}_{split}_s"] = time.perf_counter() - t0
         return [dict(r, split=split) for r in rows]
 

@@ -95,11 +95,28 @@ class NavigationConfig:
 
 
 @struct.dataclass
+class NavigationSettings:
+    """Algorithm 1's numeric settings as data, to override ``NavigationConfig``'s through
+    :class:`O4AParams`: one compiled rollout then serves every value (a sweep of m_r or the
+    stop threshold recompiles nothing), and a settings axis can be vmapped. Give () float32
+    arrays (:meth:`of` builds them): a Python float is weakly typed and traces anew."""
+
+    repulsor_radius: jax.Array
+    stop_threshold: jax.Array
+
+    @classmethod
+    def of(cls, config: NavigationConfig) -> NavigationSettings:
+        return cls(jnp.float32(config.repulsor_radius), jnp.float32(config.stop_threshold))
+
+
+@struct.dataclass
 class O4AParams:
     backbone: Any  # {"params", "batch_stats"} of h
     dynamics: Any  # params of f
     geodesic: Any  # params of p+ for the world being navigated
     reach: Any = None  # params of the reach head r (stop_on="reach"), else None
+    # m_r and the stop threshold as data; None: the agent's NavigationConfig's (constants)
+    settings: NavigationSettings | None = None
 
 
 @struct.dataclass
@@ -136,6 +153,13 @@ class O4AAgent:
         if self.config.scan_threshold > 0 and self.scan_action is None:
             raise ValueError("NavigationConfig.scan_threshold > 0 needs the agent's scan_action")
 
+    def settings(self, params: O4AParams) -> NavigationSettings:
+        """m_r and the stop threshold: ``params.settings`` where given, else the config's."""
+        if params.settings is not None:
+            return params.settings
+        cfg = self.config
+        return NavigationSettings(cfg.repulsor_radius, cfg.stop_threshold)
+
     def encode(self, params: O4AParams, obs: jax.Array) -> jax.Array:
         """x = h(o) for one observation (K, H, W, 3)."""
         return self.backbone.apply(params.backbone, obs[None])[0]
@@ -162,7 +186,7 @@ class O4AAgent:
                 x_a,
                 state.x_goal,
                 state.buffer,
-                cfg.repulsor_radius,
+                self.settings(params).repulsor_radius,
                 cfg.use_attractor,
                 cfg.use_repulsors,
             )
@@ -200,7 +224,7 @@ class O4AAgent:
         """Algorithm 1's choice at code ``x`` from the actions' potentials ``p`` (A,): STOP
         once the goal distance (:meth:`goal_distance`) is below the threshold, else the move
         of least P (:meth:`best_move`)."""
-        at_goal = self.goal_distance(params, state, x) < self.config.stop_threshold
+        at_goal = self.goal_distance(params, state, x) < self.settings(params).stop_threshold
         return jnp.where(at_goal, jnp.int32(self.stop_action), self.best_move(p, free_actions))
 
     def best_move(self, p: jax.Array, free_actions: jax.Array) -> jax.Array:
@@ -210,12 +234,20 @@ class O4AAgent:
         p = p + jnp.where(free_actions, 0.0, self.config.blocked_penalty)
         return jnp.argmin(jnp.where(moves, p, jnp.inf)).astype(jnp.int32)
 
-    def decide(self, state: O4AState, d: jax.Array, p: jax.Array, free_actions: jax.Array):
+    def decide(
+        self,
+        state: O4AState,
+        d: jax.Array,
+        p: jax.Array,
+        free_actions: jax.Array,
+        threshold: float | jax.Array | None = None,
+    ):
         """(action, state) from the goal distance ``d`` (:meth:`goal_distance`) and the
-        actions' potentials ``p``: STOP once ``d`` has been below the threshold at
-        ``config.stop_patience`` consecutive steps (this one included; 1: Algorithm 1's
-        :meth:`choose`), else the move of least P."""
-        count = jnp.where(d < self.config.stop_threshold, state.near_count + 1, 0)
+        actions' potentials ``p``: STOP once ``d`` has been below ``threshold`` (default the
+        config's stop threshold) at ``config.stop_patience`` consecutive steps (this one
+        included; 1: Algorithm 1's :meth:`choose`), else the move of least P."""
+        threshold = self.config.stop_threshold if threshold is None else threshold
+        count = jnp.where(d < threshold, state.near_count + 1, 0)
         count = count.astype(jnp.int32)
         stop = count >= self.config.stop_patience
         action = jnp.where(stop, jnp.int32(self.stop_action), self.best_move(p, free_actions))
@@ -245,7 +277,7 @@ class O4AAgent:
         state = self.visit(state, x)
         p = self.candidate_potentials(params, state, x)
         d = self.goal_distance(params, state, x)  # once a step: the STOP test and the scan's
-        action, state = self.decide(state, d, p, free_actions)
+        action, state = self.decide(state, d, p, free_actions, self.settings(params).stop_threshold)
         if self.config.scan_threshold > 0:
             action, state = self.scan(state, d, action)
         return action, state

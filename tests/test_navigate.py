@@ -157,6 +157,40 @@ def test_geodesic_stop_test_reads_p_plus_not_d_h():
         NavigationConfig(stop_on="pose")
 
 
+def test_settings_in_params_override_the_config_in_one_compile():
+    w, p = maze()
+    backbone, dynamics, geodesic, params = tiny_o4a(w)
+    obs = w.observe(w.reset_to(8), p)
+    goal = w.goal_observation(jnp.int32(10), p)
+    free = jnp.ones(9, bool)
+    agent = O4AAgent(backbone, dynamics, geodesic, NavigationConfig(), 9, 4)
+    # a visited buffer, so that m_r moves the potentials
+    state = agent.init(params, goal, jax.random.key(0))
+    for o in (w.observe(w.reset_to(i), p) for i in (7, 8, 9)):
+        state = agent.visit(state, agent.encode(params, o))
+    x = agent.encode(params, obs)
+    d = float(agent.goal_distance(params, state, x))
+
+    @jax.jit
+    @chex.assert_max_traces(n=1)
+    def run(params):
+        return agent.candidate_potentials(params, state, x), agent.act(params, state, obs, free)
+
+    for radius, threshold in [(1.0, d - 0.1), (3.0, d + 0.1)]:
+        cfg = NavigationConfig(repulsor_radius=radius, stop_threshold=threshold)
+        static = dataclasses.replace(agent, config=cfg)
+        want_p = static.candidate_potentials(params, state, x)
+        want_a, _ = static.act(params, state, obs, free)
+        got_p, (got_a, _) = run(params.replace(settings=navigate.NavigationSettings.of(cfg)))
+        np.testing.assert_allclose(got_p, want_p, rtol=1e-6)
+        assert int(got_a) == int(want_a)
+        assert (int(got_a) == env.STOP) == (threshold > d)  # the traced threshold decides
+    p_1 = run(params.replace(settings=navigate.NavigationSettings.of(NavigationConfig())))[0]
+    three = navigate.NavigationSettings(jnp.float32(3.0), jnp.float32(0.5))
+    p_3 = run(params.replace(settings=three))[0]
+    assert not np.allclose(p_1, p_3)  # the traced radius reaches the repulsors
+
+
 def test_evaluate_jits_once_per_shape():
     w, p = maze()
     backbone, dynamics, geodesic, params = tiny_o4a(w)
