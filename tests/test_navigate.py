@@ -132,19 +132,25 @@ def test_o4a_agent_respects_free_actions_and_stop_threshold():
     assert int(action) == env.STOP
 
 
-def test_geodesic_stop_test_reads_p_plus_not_d_h():
-    w, p = maze()
+def at_cell_8(w, p):
+    """The tiny O4A agent (default settings) at cell 8 with goal cell 10, every action free:
+    (agent, params, obs, goal image, free actions)."""
     backbone, dynamics, geodesic, params = tiny_o4a(w)
     obs = w.observe(w.reset_to(8), p)
     goal = w.goal_observation(jnp.int32(10), p)
-    free = jnp.ones(9, bool)
     agent = O4AAgent(backbone, dynamics, geodesic, NavigationConfig(), 9, 4)
+    return agent, params, obs, goal, jnp.ones(9, bool)
+
+
+def test_geodesic_stop_test_reads_p_plus_not_d_h():
+    w, p = maze()
+    agent, params, obs, goal, free = at_cell_8(w, p)
     state = agent.init(params, goal, jax.random.key(0))
     x = agent.encode(params, obs)
     d_h = float(agent.goal_distance(params, state, x))
     geo = dataclasses.replace(agent, config=NavigationConfig(stop_on="geodesic"))
     d_p = float(geo.goal_distance(params, state, x))
-    want = float(geodesic.apply({"params": params.geodesic}, x, state.x_goal))
+    want = float(agent.geodesic.apply({"params": params.geodesic}, x, state.x_goal))
     assert d_p == want and d_p != d_h  # p+'s estimate, not the codes' distance
     # a threshold between the two distances: one test stops, the other moves on
     mid = (d_h + d_p) / 2
@@ -159,11 +165,7 @@ def test_geodesic_stop_test_reads_p_plus_not_d_h():
 
 def test_settings_in_params_override_the_config_in_one_compile():
     w, p = maze()
-    backbone, dynamics, geodesic, params = tiny_o4a(w)
-    obs = w.observe(w.reset_to(8), p)
-    goal = w.goal_observation(jnp.int32(10), p)
-    free = jnp.ones(9, bool)
-    agent = O4AAgent(backbone, dynamics, geodesic, NavigationConfig(), 9, 4)
+    agent, params, obs, goal, free = at_cell_8(w, p)
     # a visited buffer, so that m_r moves the potentials
     state = agent.init(params, goal, jax.random.key(0))
     for o in (w.observe(w.reset_to(i), p) for i in (7, 8, 9)):
