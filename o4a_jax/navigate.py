@@ -240,13 +240,12 @@ class O4AAgent:
         d: jax.Array,
         p: jax.Array,
         free_actions: jax.Array,
-        threshold: float | jax.Array | None = None,
+        threshold: float | jax.Array,
     ):
         """(action, state) from the goal distance ``d`` (:meth:`goal_distance`) and the
-        actions' potentials ``p``: STOP once ``d`` has been below ``threshold`` (default the
-        config's stop threshold) at ``config.stop_patience`` consecutive steps (this one
+        actions' potentials ``p``: STOP once ``d`` has been below ``threshold`` (the stop
+        threshold of :meth:`settings`) at ``config.stop_patience`` consecutive steps (this one
         included; 1: Algorithm 1's :meth:`choose`), else the move of least P."""
-        threshold = self.config.stop_threshold if threshold is None else threshold
         count = jnp.where(d < threshold, state.near_count + 1, 0)
         count = count.astype(jnp.int32)
         stop = count >= self.config.stop_patience
