@@ -16,7 +16,7 @@ from o4a_jax.nets.patch_cnn import PatchCNNConfig
 from o4a_jax.nets.vit import ViTConfig
 from o4a_jax.pipeline import O4AConfig
 from o4a_jax.train import FitConfig, GeodesicConfig, LocalConfig, OptimConfig, ReachConfig
-from sims.indoor import DIFFICULTY_BINS, IndoorConfig
+from sims.indoor import DIFFICULTY_BINS, IndoorConfig, SceneConfig
 from sims.indoor import ExploreConfig as IndoorExploreConfig
 from sims.maze.explore import ExploreConfig
 from sims.render import RenderConfig
@@ -721,6 +721,7 @@ class IndoorNavExperiment:
       scenes: procedural scene names or map_server YAML paths (``PATH.yaml[@x0,y0,x1,y1]``
         crops to that box, metres).
       world: the indoor world's static settings (cameras, image size, sensors, goal pool).
+      scene: how the plans become scenes (wall height, the rooms' paints, wall features).
       explore: exploration data (thesis: 30,000 observations per scene, 70/30 split).
       o4a: the O4A pipeline's settings (ResNet backbone, margins, schedules, navigation).
       methods: rows of the table, among ``INDOOR_METHODS``.
@@ -733,6 +734,7 @@ class IndoorNavExperiment:
 
     scenes: tuple[str, ...] = INDOOR_SCENES
     world: IndoorConfig = IndoorConfig()
+    scene: SceneConfig = SceneConfig()
     explore: IndoorExploreConfig = IndoorExploreConfig()
     o4a: O4AConfig = O4AConfig()
     methods: tuple[str, ...] = INDOOR_METHODS

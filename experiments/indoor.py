@@ -12,9 +12,10 @@ import time
 
 
 def _scene(args):
-    from sims.indoor import load_scene
+    from sims.indoor import SceneConfig, load_scene
 
-    return load_scene(args.scene, resolution=args.map_resolution, seed=args.seed)
+    config = SceneConfig() if args.wall_decor is None else SceneConfig(wall_decor=args.wall_decor)
+    return load_scene(args.scene, resolution=args.map_resolution, seed=args.seed, config=config)
 
 
 def _add_scene_args(p: argparse.ArgumentParser) -> None:
@@ -30,6 +31,12 @@ def _add_scene_args(p: argparse.ArgumentParser) -> None:
         help="cell size for map files, metres (default 0.1)",
     )
     p.add_argument("--seed", type=int, default=0, help="seed of the pose / data / appearance")
+    p.add_argument(
+        "--wall-decor",
+        type=float,
+        default=None,
+        help="wall features per metre of wall (default: SceneConfig's; 0: plain walls)",
+    )
     p.add_argument("--res", type=int, default=96, help="camera image size, pixels (default 96)")
 
 

@@ -47,6 +47,7 @@ from experiments.indoor_o4a import (
     bin_rows,
     evaluate_method,
     load_model,
+    scene_inputs,
 )
 from experiments.indoor_oracle import oracle_table, run_world, tool_experiment, tool_parser
 from experiments.indoor_rank import parse_spec
@@ -134,7 +135,7 @@ def sweep_run(
             "`o4a indoor-nav --stage all` (or heads) and the same preset and --set"
         )
     _, _, names, world, params = run_world(exp)
-    model = load_model(exported, exp.o4a, names)
+    model = load_model(exported, exp.o4a, names, scene_inputs(exp.scene))
     k_eval = jax.random.split(jax.random.key(exp.seed), 3)[2]  # the run's evaluation key
     timings = {}
     evaluators = {}  # settings that differ only in m_r and the stop threshold share a compile

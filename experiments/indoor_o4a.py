@@ -55,7 +55,16 @@ from o4a_jax import data as data_lib
 from o4a_jax import metrics, navigate, pipeline
 from o4a_jax.baselines.random_agent import RandomAgent
 from o4a_jax.checkpoint import write_json_atomic, write_text_atomic
-from sims.indoor import ROTATE_LEFT, STOP, FloorPlanError, Scene, explore, load_scene, make_indoor
+from sims.indoor import (
+    ROTATE_LEFT,
+    STOP,
+    FloorPlanError,
+    Scene,
+    SceneConfig,
+    explore,
+    load_scene,
+    make_indoor,
+)
 
 METRIC_KEYS = ("sr", "ssr", "spl", "soft_spl", "cft", "dtg", "mean_steps", "stop_rate")
 STAGES = ("local", "heads", "eval", "all", "probe")
@@ -78,9 +87,14 @@ def parse_scene_spec(spec: str) -> tuple[str, tuple[float, float, float, float] 
 
 
 def load_scenes(
-    train: list[str], test: list[str], resolution: float, seed: int = 0
+    train: list[str],
+    test: list[str],
+    resolution: float,
+    seed: int = 0,
+    config: SceneConfig | None = None,
 ) -> tuple[list[Scene], dict[str, str]]:
-    """The scenes (train first, then test) and name -> role ("train" / "test").
+    """The scenes (train first, then test) and name -> role ("train" / "test"), built by
+    ``config`` (walls, appearance; None: ``SceneConfig()``).
 
     Raises:
       ValueError: a malformed or missing map file (naming it), or a name given twice.
@@ -92,7 +106,7 @@ def load_scenes(
             if path.endswith((".yaml", ".yml", ".txt")) and not Path(path).is_file():
                 raise FileNotFoundError(f"scene {spec!r}: no such map file {path}")
             try:
-                scene = load_scene(path, resolution=resolution, seed=seed, crop=crop)
+                scene = load_scene(path, resolution=resolution, seed=seed, config=config, crop=crop)
             except (FloorPlanError, OSError) as e:
                 raise ValueError(f"scene {spec!r}: {e}") from None
             name = scene.name if crop is None else f"{scene.name}@{','.join(map(str, crop))}"
@@ -292,11 +306,24 @@ def evaluate_baseline(
     }
 
 
-def export_model(model: pipeline.O4AModel, folder: Path) -> None:
+PLAIN_SCENES = SceneConfig()  # how every run's scenes were built before SceneConfig was a field
+
+
+def scene_inputs(config: SceneConfig) -> dict | None:
+    """The scene settings that differ from ``PLAIN_SCENES`` (None if none): what h's
+    checkpoints and an export record of the scenes, so that a model trained on scenes built
+    otherwise (``--set scene.wall_decor=0.5``) is refused by name, while runs of the default
+    scenes, earlier ones included, resume as they did."""
+    plain = dataclasses.asdict(PLAIN_SCENES)
+    changed = {k: v for k, v in dataclasses.asdict(config).items() if v != plain[k]}
+    return json.loads(json.dumps(changed)) if changed else None  # as model.json reads back
+
+
+def export_model(model: pipeline.O4AModel, folder: Path, scene: dict | None = None) -> None:
     """What navigation needs (h, f-dagger, f, every scene's p+, r if trained) as safetensors
     files of at most 16 MiB (about 50 MB in all for ResNet-18) plus ``model.json``: small
     enough to travel to a fresh device for the ``eval`` stage, which then needs neither data
-    nor training."""
+    nor training. ``scene``: the scenes' :func:`scene_inputs`, recorded."""
     tree = {
         "backbone": model.backbone,
         "locomotion": model.locomotion,
@@ -312,15 +339,32 @@ def export_model(model: pipeline.O4AModel, folder: Path) -> None:
         "scenes": list(model.geodesic),
         "timings_s": model.timings,
     }
+    if scene:
+        meta["scene"] = scene
     write_json_atomic(folder / "model.json", meta)
 
 
-def load_model(folder: Path, config: pipeline.O4AConfig, scenes: list[str]) -> pipeline.O4AModel:
-    """The model :func:`export_model` wrote; raises ValueError if it lacks one of ``scenes``."""
+def load_model(
+    folder: Path, config: pipeline.O4AConfig, scenes: list[str], scene: dict | None = None
+) -> pipeline.O4AModel:
+    """The model :func:`export_model` wrote, for scenes built as ``scene`` (their
+    :func:`scene_inputs`).
+
+    Raises:
+      ValueError: the export lacks a p+ for one of ``scenes``.
+      pipeline.StaleCheckpointError: it was trained on scenes built otherwise.
+    """
     meta = json.loads((folder / "model.json").read_text())
     missing = sorted(set(scenes) - set(meta["scenes"]))
     if missing:
         raise ValueError(f"{folder}: the exported model has no p+ for scenes {missing}")
+    if meta.get("scene") != scene:
+        raise pipeline.StaleCheckpointError(
+            f"{folder}: the exported model was trained on scenes built with "
+            f"{meta.get('scene') or 'the plain settings'} (SceneConfig fields that differ from "
+            f"the plain scenes), these are built with {scene or 'the plain settings'}: "
+            "train again in a new --out, or set scene.* as the run did"
+        )
     tree = load_params(folder / "o4a")
     return pipeline.O4AModel(
         config=config,
@@ -363,7 +407,7 @@ def run_seed(
     if learned_baselines and baselines is None:
         raise ValueError(f"{learned_baselines} need their settings: pass baselines=")
     out.mkdir(parents=True, exist_ok=True)
-    scenes, roles = load_scenes(train_scenes, test_scenes, exp.map_resolution, exp.seed)
+    scenes, roles = load_scenes(train_scenes, test_scenes, exp.map_resolution, exp.seed, exp.scene)
     names = [s.name for s in scenes]
     world, params = make_indoor(scenes, exp.world)
     key = jax.random.key(exp.seed)
@@ -380,7 +424,7 @@ def run_seed(
         timings["data_s"] = time.perf_counter() - t0
     model = None
     if from_export:
-        model = load_model(exported, exp.o4a, names)
+        model = load_model(exported, exp.o4a, names, scene_inputs(exp.scene))
     elif learned:
         bar = progress.StageProgress(exp.o4a, out / "metrics.jsonl", enabled=show_progress)
         model = pipeline.run(
@@ -392,6 +436,7 @@ def run_seed(
             geodesic_worlds=names,
             progress_fn=bar,
             until=_UNTIL[stage],
+            data_inputs=scene_inputs(exp.scene),
         )
         bar.close()
         timings.update(model.timings)
@@ -405,7 +450,7 @@ def run_seed(
         graphs = {n: [g.num_nodes, g.num_edges] for n, g in model.graphs.items()}
         write_json_atomic(out / f"train_{stage}.json", {"timings_s": timings, "graphs": graphs})
         if stage != "local":
-            export_model(model, exported)
+            export_model(model, exported, scene_inputs(exp.scene))
     result = {"timings_s": timings, "rows": {}}
     if evaluating:
         for method in methods:
@@ -559,7 +604,9 @@ def run(
     seeds = list(seeds) if seeds else [exp.seed]
     if len(set(seeds)) != len(seeds):
         raise ValueError(f"seeds must be distinct, got {seeds}")
-    load_scenes(train_scenes, test_scenes, exp.map_resolution)  # fail early on bad maps
+    load_scenes(
+        train_scenes, test_scenes, exp.map_resolution, config=exp.scene
+    )  # fail early on bad maps
     t_start = time.perf_counter()
     use_compile_cache(out / ".xla_cache")
     timings, rows, probes = {}, [], []

@@ -52,7 +52,13 @@ from flax import struct
 
 from experiments import configs
 from experiments import indoor_probe as probe
-from experiments.indoor_o4a import bin_rows, evaluate_method, group_by_world, load_scenes
+from experiments.indoor_o4a import (
+    bin_rows,
+    evaluate_method,
+    group_by_world,
+    load_scenes,
+    scene_inputs,
+)
 from experiments.provenance import cpu_model, device_name, git_commit
 from o4a_jax import data as data_lib
 from o4a_jax import graph as graph_lib
@@ -532,7 +538,7 @@ class TrainedRun:
 def run_world(exp: configs.IndoorNavExperiment):
     """(scenes, roles, names, world, params): a run's scenes as ``o4a indoor-nav`` loads them
     (its ``--scenes``, no test scenes) and the indoor world over them."""
-    scenes, roles = load_scenes(list(exp.scenes), [], exp.map_resolution, exp.seed)
+    scenes, roles = load_scenes(list(exp.scenes), [], exp.map_resolution, exp.seed, exp.scene)
     world, params = make_indoor(scenes, exp.world)
     return scenes, roles, [s.name for s in scenes], world, params
 
@@ -552,7 +558,13 @@ def load_trained_run(exp: configs.IndoorNavExperiment, out: Path, timings: dict)
     dataset = group_by_world(explore(k_data, world, params, exp.explore, tuple(names)))
     timings["data_s"] = time.perf_counter() - t0
     model = pipeline.run(
-        dataset, roles, exp.o4a, k_train, workdir=checkpoints, geodesic_worlds=names
+        dataset,
+        roles,
+        exp.o4a,
+        k_train,
+        workdir=checkpoints,
+        geodesic_worlds=names,
+        data_inputs=scene_inputs(exp.scene),
     )  # resumes every stage: nothing trains
     t0 = time.perf_counter()
     graphs = oracle_graphs(model, dataset, names)

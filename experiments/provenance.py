@@ -79,3 +79,12 @@ def cpu_model() -> str:
     except OSError:
         pass
     return platform.processor() or platform.machine()
+
+
+def result_paths(out: Path) -> tuple[Path, Path]:
+    """(OUT.json, OUT.md) for a tool's ``--out OUT``: the suffixes are appended, so a name
+    with dots (``runs/decor0.5``) keeps them; an OUT given as ``x.json`` or ``x.md`` names the
+    pair ``x.json``, ``x.md``."""
+    out = Path(out)
+    base = out.with_suffix("") if out.suffix in (".json", ".md") else out
+    return base.with_name(base.name + ".json"), base.with_name(base.name + ".md")

@@ -315,12 +315,20 @@ def inputs_fingerprint(*trees, **settings) -> str:
     return digest.hexdigest()
 
 
-def local_inputs(config: O4AConfig, key: jax.Array, samples: dict[str, int], obs_shape) -> str:
+def local_inputs(
+    config: O4AConfig,
+    key: jax.Array,
+    samples: dict[str, int],
+    obs_shape,
+    data: dict | None = None,
+) -> str:
     """What h's and f-dagger's checkpoints are trained from: the stage's key, the train
-    worlds' sample counts and image shape (the data is regenerated from the run's key), the
-    local objective, h's and f-dagger's (and the forward term's g's) architecture, the
-    optimiser and the restarts; not the step count or chunking, so a longer schedule still
-    resumes. Checkpoints from before this check have no record and resume as they are."""
+    worlds' sample counts and image shape (the data is regenerated from the run's key), what
+    else made the data (``data``: the caller's, e.g. the scenes' appearance; None records
+    nothing), the local objective, h's and f-dagger's (and the forward term's g's)
+    architecture, the optimiser and the restarts; not the step count or chunking, so a longer
+    schedule still resumes. Checkpoints from before this check have no record and resume as
+    they are."""
     heads = {"locomotion_hidden": config.heads.locomotion_hidden}
     heads["pair_features"] = config.heads.pair_features
     if config.local.forward_weight > 0:
@@ -328,10 +336,12 @@ def local_inputs(config: O4AConfig, key: jax.Array, samples: dict[str, int], obs
     restarts = {"count": config.local_restarts}
     if config.local_restarts > 1:
         restarts["steps"] = config.local_restart_steps
+    extra = {"data": data} if data else {}
     return inputs_fingerprint(
         jax.random.key_data(key),
         samples=samples,
         obs_shape=list(obs_shape),
+        **extra,
         local=dataclasses.asdict(config.local),
         backbone=dataclasses.asdict(config.backbone),
         heads=heads,
@@ -638,6 +648,7 @@ def run(
     progress_fn: ProgressFn | None = None,
     mesh: jax.sharding.Mesh | None = None,
     until: str = "geodesic",
+    data_inputs: dict | None = None,
 ) -> O4AModel:
     """Trains O4A on a multi-world dataset.
 
@@ -655,6 +666,9 @@ def run(
         (graphs and f too) or ``"geodesic"`` (everything: p+, then the reach head r when
         ``config.reach.num_steps`` > 0). Splits a long run into device calls that each
         resume from the checkpoints of the one before.
+      data_inputs: what made ``dataset`` beyond the run's key and its sample counts (JSON
+        values, e.g. the scenes' appearance settings): recorded with h's checkpoints, and a
+        resume from data made otherwise is refused (:func:`local_inputs`).
 
     Returns:
       The trained O4AModel (stages after ``until`` left empty: ``dynamics`` None, no p+,
@@ -721,7 +735,8 @@ def run(
         )
     if workdir is not None:  # h trained from other data or objective: fail now, by name
         samples = {w: int((local_ds.world == names.index(w)).sum()) for w in by_role["train"]}
-        check_stage_inputs(workdir / "local", local_inputs(cfg, k_local, samples, obs_shape))
+        record = local_inputs(cfg, k_local, samples, obs_shape, data_inputs)
+        check_stage_inputs(workdir / "local", record)
     state = train.init_local_state(backbone, head, opt, k_local, forward)
     resuming = workdir is not None and has_stage_checkpoints(workdir / "local")
     if cfg.local_restarts > 1 and eval_fn is not None and not resuming:

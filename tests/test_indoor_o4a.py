@@ -65,7 +65,14 @@ def test_tiny_preset_end_to_end_and_eval_from_the_export(tmp_path):
     seed_dir = out / "seed_0"
     files = [p for p in (seed_dir / "model").iterdir()]
     assert files and all(p.stat().st_size <= 16 * 2**20 for p in files)
-    exported = nav.load_model(seed_dir / "model", exp.o4a, list(exp.scenes))
+    exported = nav.load_model(
+        seed_dir / "model", exp.o4a, list(exp.scenes), nav.scene_inputs(exp.scene)
+    )
+    # an export is refused for scenes built otherwise (here: with wall features)
+    decor = nav.scene_inputs(dataclasses.replace(exp.scene, wall_decor=0.5))
+    assert decor == {"wall_decor": 0.5} and nav.scene_inputs(exp.scene) is None
+    with pytest.raises(pipeline.StaleCheckpointError, match="scenes built with"):
+        nav.load_model(seed_dir / "model", exp.o4a, list(exp.scenes), decor)
     assert exported.reach is not None  # the tiny preset trains the reach head: it travels too
     assert exported.agent(nav_lib.NavigationConfig(stop_on="reach")).reach is not None
     # an eval call finds the exported model: no data, no training, the same O4A rows
@@ -265,7 +272,7 @@ def untrained_export(folder, exp: configs.IndoorNavExperiment) -> None:
     model.locomotion = locomotion.init(ks[1])["params"]
     model.dynamics = dynamics.init(ks[2])["params"]
     model.geodesic = dict.fromkeys(exp.scenes, geodesic.init(ks[3])["params"])
-    nav.export_model(model, folder)
+    nav.export_model(model, folder, nav.scene_inputs(exp.scene))
 
 
 def test_tiny_baselines_end_to_end_tuned_on_validation_episodes(tmp_path):
@@ -365,6 +372,10 @@ def test_pipeline_stops_after_the_requested_stage_and_resumes(tmp_path):
     chex.assert_trees_all_equal(full.backbone, local.backbone)
     with pytest.raises(ValueError, match="until"):
         run(until="graphs")
+    # data made otherwise (the caller's record of it, e.g. the scenes' appearance) is refused;
+    # no record is what runs from before it wrote
+    with pytest.raises(pipeline.StaleCheckpointError, match="/local: its checkpoints"):
+        run(until="local", data_inputs={"wall_decor": 0.5})
     # h and f-dagger under another objective (the forward term adds g to their params) or
     # from another key are refused by name, before a params tree mismatch could say it
     for o4a, k in (
@@ -596,6 +607,18 @@ def test_oracle_density_rows_on_the_tiny_preset(tmp_path):
     assert all(r["method"] == "pose_graph_descent" for r in descent)
     assert all(r["episodes"] == exp.episodes and 0 <= r["sr"] <= r["ssr"] <= 1 for r in descent)
     assert "| 4 | " in out.with_suffix(".md").read_text().split("oracle STOP")[-1]
+    # --pixels: the raw images' localisation per scene, and descent localised by them, here on
+    # scenes with wall features (any preset field through --set)
+    argv = ["--preset", "tiny", "--trajectories", "4", "--descent", "--pixels", "--out"]
+    decor = tmp_path / "decor0.5"
+    assert indoor_density.main(argv + [str(decor), "--set", "scene.wall_decor=0.5"]) == 0
+    record = json.loads((tmp_path / "decor0.5.json").read_text())  # the dotted name is kept
+    assert record["set"] == ["scene.wall_decor=0.5"]
+    keys = ("localisation_right", "localisation_fine", "localisation_over_2m")
+    assert all(0 <= r[f"pixels_{k}"] <= 1 for r in record["rows"] for k in keys)
+    methods = sorted({r["method"] for r in record["descent_rows"]})
+    assert methods == ["pixel_graph_descent", "pose_graph_descent"]
+    assert "the raw images |" in (tmp_path / "decor0.5.md").read_text()
     with pytest.raises(ValueError, match="empty"):
         indoor_density.main(["--preset", "tiny", "--trajectories", "1", "--out", str(out)])
 

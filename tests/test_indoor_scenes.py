@@ -10,6 +10,7 @@ import pytest
 from sims.indoor import (
     FloorPlanError,
     ProcgenConfig,
+    SceneConfig,
     build_scene,
     dijkstra,
     distance_field,
@@ -129,6 +130,47 @@ def test_procedural_scenes(style):
             assert reach[plan.rooms == room].any(), (seed, room)
         assert len(scene.boxes) < 80
     assert not np.array_equal(generate(0, config)[0].cells, generate(1, config)[0].cells)
+
+
+def test_wall_features():
+    """Wall features repaint stretches of the rooms' walls and nothing else: with
+    ``wall_decor`` 0 every room's walls keep one paint; the floors, the geometry and the free
+    space are the same either way, and the same seed gives the same features."""
+    from scipy import ndimage
+
+    from sims.indoor.scene import MAP_FLOOR, MAP_WALL
+
+    plan, obstacles = generate(2, ProcgenConfig(style="apartment"))
+    plain = build_scene(plan, obstacles, seed=2, config=SceneConfig(wall_decor=0.0))
+    decor = build_scene(plan, obstacles, seed=2, config=SceneConfig(wall_decor=0.5))
+    assert np.array_equal(
+        decor.maps, build_scene(plan, obstacles, seed=2, config=decor.config).maps
+    )
+    assert np.array_equal(plain.maps[MAP_FLOOR], decor.maps[MAP_FLOOR])
+    # each cell's room, as the painter assigns it (walls: the room they face)
+    rooms = plan.rooms.copy()
+    _, (ri, ci) = ndimage.distance_transform_edt(rooms < 0, return_indices=True)
+    rooms = rooms[ri, ci]
+
+    def paints(maps, room):
+        cells = maps[MAP_WALL][rooms == room]
+        return {tuple(c) for c in cells}
+
+    changed = np.any(plain.maps[MAP_WALL] != decor.maps[MAP_WALL], axis=-1)
+    assert changed.mean() > 0.02  # features exist
+    for room in np.unique(rooms):
+        assert len(paints(plain.maps, room)) == 1  # one paint a room without features
+        assert len(paints(decor.maps, room)) >= 1
+    # the features lie on the walls: a good part of the cells in front of a wall changed
+    front = plan.free & ndimage.binary_dilation(~plan.free, structure=np.ones((3, 3), bool))
+    assert (changed & front).sum() > 0.1 * front.sum()
+    # the features change neither geometry nor free space
+    assert np.array_equal(plain.boxes, decor.boxes)
+    assert np.array_equal(plain.occupied, decor.occupied)
+    with pytest.raises(ValueError, match="wall_decor"):
+        SceneConfig(wall_decor=-1.0)
+    with pytest.raises(ValueError, match="decor_length"):
+        SceneConfig(decor_length=(1.0, 0.5))
 
 
 def test_packaged_real_plans():

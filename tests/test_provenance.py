@@ -1,5 +1,7 @@
 """Provenance: a results file names the commit its process started from."""
 
+from pathlib import Path
+
 from experiments import provenance
 
 
@@ -24,3 +26,15 @@ def test_commit_is_read_at_start_not_at_the_end_of_a_run(tmp_path, monkeypatch):
     assert provenance.git_commit(tmp_path) == "b" * 40
     monkeypatch.setenv("O4A_GIT_COMMIT", "c" * 40)
     assert provenance.git_commit() == "c" * 40 == provenance.git_commit(tmp_path)
+
+
+def test_result_paths_keep_dotted_names():
+    from experiments.provenance import result_paths
+
+    assert result_paths(Path("runs/decor0.5")) == (
+        Path("runs/decor0.5.json"),
+        Path("runs/decor0.5.md"),
+    )
+    assert result_paths(Path("runs/decor0.0")) != result_paths(Path("runs/decor0.5"))
+    assert result_paths(Path("r/x.json")) == (Path("r/x.json"), Path("r/x.md"))
+    assert result_paths(Path("r/x.md")) == (Path("r/x.json"), Path("r/x.md"))

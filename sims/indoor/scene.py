@@ -10,6 +10,7 @@ the renderer samples at the hit point, so one wall box is painted per room on ea
 
 from __future__ import annotations
 
+import colorsys
 import dataclasses
 import os
 from pathlib import Path
@@ -72,6 +73,12 @@ class SceneConfig:
       ceiling: add a ceiling plane at wall height.
       wall_pattern_scale: period of the wall patterns (bands, stripes); wainscot height.
       floor_tile: checker period of tiled floors.
+      wall_decor: wall features (doors, shelves, pictures, curtains: a stretch of wall in its own
+        saturated colour and pattern) per metre of each room's walls, corridors included; 0
+        (the default) keeps every room's walls in one paint. At 0.5 the quick preset's raw
+        32-px images localise no better (nearest image of another trajectory within 0.5 m and
+        30 degrees: 0.85-0.90 against 0.90-0.93 plain), ``indoor_scene_decor_cpu.md``.
+      decor_length: (min, max) length of one wall feature along the wall, metres.
     """
 
     wall_height: float = 2.5
@@ -80,6 +87,15 @@ class SceneConfig:
     ceiling: bool = True
     wall_pattern_scale: float = 0.9
     floor_tile: float = 0.5
+    wall_decor: float = 0.0
+    decor_length: tuple[float, float] = (0.4, 1.6)
+
+    def __post_init__(self):
+        if not self.wall_decor >= 0:
+            raise ValueError(f"SceneConfig.wall_decor must be >= 0, got {self.wall_decor}")
+        lo, hi = self.decor_length
+        if not 0 < lo <= hi:
+            raise ValueError(f"SceneConfig.decor_length must be 0 < min <= max, got {lo, hi}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -200,7 +216,40 @@ def _appearance(plan: FloorPlan, seed: int, config: SceneConfig) -> np.ndarray:
     maps[MAP_WALL, ..., 3] = wall_pat[rooms]
     maps[MAP_FLOOR, ..., :3] = np.round(floor_rgb[rooms] * 255)
     maps[MAP_FLOOR, ..., 3] = floor_pat[rooms]
+    if config.wall_decor > 0:
+        # its own stream: the paints above stay those of the plain scene
+        _decorate(
+            maps[MAP_WALL], rooms, free, plan.resolution, config, np.random.default_rng([seed, 2])
+        )
     return maps
+
+
+def _decorate(wall_map, rooms, free, res, config: SceneConfig, rng) -> None:
+    """Paints wall features into the wall map (H, W, 4) in place, room by room.
+
+    The renderer samples the wall map just in front of the wall it hits, so a feature is a
+    square of cells of the room's own label centred on a free cell next to a wall: it covers
+    that stretch of wall (around a corner too) from the floor to the top, and never the far side
+    of a partition, which belongs to the next room.
+    """
+    front = free & ndimage.binary_dilation(~free, structure=np.ones((3, 3), bool))
+    h, w = free.shape
+    for r in range(int(rooms.max()) + 1):
+        cells = np.argwhere(front & (rooms == r))
+        if not len(cells):
+            continue
+        for _ in range(rng.poisson(config.wall_decor * len(cells) * res)):
+            rc = cells[rng.integers(len(cells))]
+            half = max(1, int(round(rng.uniform(*config.decor_length) / (2 * res))))
+            r0, r1 = max(rc[0] - half, 0), min(rc[0] + half + 1, h)
+            c0, c1 = max(rc[1] - half, 0), min(rc[1] + half + 1, w)
+            mine = rooms[r0:r1, c0:c1] == r
+            hsv = (rng.uniform(), rng.uniform(0.35, 0.9), rng.uniform(0.3, 0.95))
+            wall_map[r0:r1, c0:c1, :3][mine] = np.round(np.asarray(colorsys.hsv_to_rgb(*hsv)) * 255)
+            wall_map[r0:r1, c0:c1, 3][mine] = rng.choice(
+                [PATTERN_NONE, PATTERN_HBANDS, PATTERN_VSTRIPES, PATTERN_CHECKER, PATTERN_WAINSCOT],
+                p=[0.4, 0.15, 0.15, 0.15, 0.15],
+            )
 
 
 def build_scene(
