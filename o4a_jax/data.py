@@ -120,6 +120,19 @@ def validate(ds: Dataset) -> None:
         raise DatasetError("pose holds non-finite values")
 
 
+def every_nth_step(ds: Dataset, stride: int) -> Dataset:
+    """The samples at every ``stride``-th step of each trajectory (steps 0, stride, ...), with
+    their steps divided by ``stride``, so that consecutive kept samples of a trajectory stay
+    transitions (``Dataset.transitions``); a kept sample's action is still the one recorded
+    at it, not a move to the next kept sample. ``stride`` 1 returns ``ds``."""
+    if stride < 1:
+        raise ValueError(f"every_nth_step needs a stride >= 1, got {stride}")
+    if stride == 1:
+        return ds
+    kept = ds.select(ds.step % stride == 0)
+    return dataclasses.replace(kept, step=(kept.step // stride).astype(kept.step.dtype))
+
+
 def concatenate(datasets: Sequence[Dataset]) -> Dataset:
     """Joins datasets of different worlds, renumbering worlds and trajectories."""
     if not datasets:

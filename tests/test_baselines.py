@@ -430,6 +430,26 @@ def sptm_worlds(networks):
     return out
 
 
+def test_sptm_memory_stride_keeps_every_nth_sample(networks):
+    """A strided memory holds every n-th sample of each trajectory, still chained in time."""
+    steer, steer_params, model, params = networks
+    w, p = tiny_maze(LOOP)
+    ds = maze_data(w, p, "m", jax.random.key(0))
+    graphs = {}
+    for stride in (1, 3):
+        cfg = sptm.SPTMConfig(BACKBONE, HEADS, graph=sptm.SPTMGraphConfig(memory_stride=stride))
+        trained = sptm.SPTMModel(cfg, model, params, [])
+        graphs[stride] = trained.world_graph(ds, steer, steer_params).graph
+    kept = int(np.sum(ds.step % 3 == 0))
+    assert graphs[1].num_nodes == len(ds) and graphs[3].num_nodes == kept
+    # the temporal edges join consecutive kept samples of a trajectory, both ways
+    chained = np.flatnonzero(data_lib.every_nth_step(ds, 3).transitions())
+    pairs = set(zip(graphs[3].src.tolist(), graphs[3].dst.tolist(), strict=True))
+    assert chained.size and all((i, i + 1) in pairs and (i + 1, i) in pairs for i in chained)
+    with pytest.raises(ValueError, match="memory_stride"):
+        sptm.SPTMGraphConfig(memory_stride=0)
+
+
 def test_sptm_localisation_and_waypoints_follow_table_4_2():
     cfg = sptm.SPTMNavigationConfig(num_neighbours=3, local_threshold=0.6, window=(1, 3))
     agent = sptm.SPTMAgent(None, None, cfg)

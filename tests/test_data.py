@@ -49,6 +49,17 @@ def test_transitions():
     assert tr.tolist() == [True] * 4 + [False] + [True] * 4 + [False]
 
 
+def test_every_nth_step_keeps_trajectories_as_transitions():
+    ds = make()  # two trajectories of steps 0-4
+    kept = data.every_nth_step(ds, 2)
+    assert kept.step.tolist() == [0, 1, 2, 0, 1, 2]
+    np.testing.assert_array_equal(kept.obs, ds.obs[[0, 2, 4, 5, 7, 9]])
+    assert kept.transitions().tolist() == [True, True, False, True, True, False]
+    assert data.every_nth_step(ds, 1) is ds
+    with pytest.raises(ValueError, match="stride"):
+        data.every_nth_step(ds, 0)
+
+
 @pytest.mark.parametrize(
     "field, value, message",
     [

@@ -49,15 +49,22 @@ class SPTMGraphConfig:
         many steps apart.
       shortcut_window: dT_w: the aligned pairs (i + s, j + s), s in [-dT_w // 2, dT_w - dT_w //
         2), whose median score must also reach s_shortcut (1: no smoothing).
+      memory_stride: the memory keeps every this-many-th sample of each trajectory (1: every
+        sample, the thesis's). The agent scores each memory image at every step, so its cost
+        per step scales with the memory; with a stride the temporal edges join samples that
+        many steps apart, and dT_l, dT_w and the waypoint window count kept samples.
     """
 
     shortcut_threshold: float = 0.7
     min_shortcut_gap: int = 5
     shortcut_window: int = 10
+    memory_stride: int = 1
 
     def __post_init__(self):
-        if self.min_shortcut_gap < 0 or self.shortcut_window < 1:
-            raise ValueError(f"SPTMGraphConfig needs dT_l >= 0 and dT_w >= 1, got {self}")
+        if self.min_shortcut_gap < 0 or self.shortcut_window < 1 or self.memory_stride < 1:
+            raise ValueError(
+                f"SPTMGraphConfig needs dT_l >= 0, dT_w >= 1 and memory_stride >= 1, got {self}"
+            )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -435,7 +442,9 @@ class SPTMModel:
         steer_params: dict,
         encode_batch: int = 1024,
     ) -> topo.WorldGraph:
-        """The memory graph of one world's data (all its samples) and its next-hop table."""
+        """The memory graph of one world's data (every ``graph.memory_stride``-th sample of each
+        trajectory) and its next-hop table."""
+        ds = data_lib.every_nth_step(ds, self.config.graph.memory_stride)
         w = topo.encode_world(ds, self.model, self.params, steer, steer_params, encode_batch)
         scores = topo.pair_scores(self.score_fn(), self.params["head"], w.codes, w.codes)
         graph = build_memory_graph(
