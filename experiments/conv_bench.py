@@ -34,7 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from experiments.configs import indoor_quick, maze_paper, maze_quick
-from experiments.provenance import cpu_model, git_commit, write_text_atomic
+from experiments.provenance import cpu_model, git_commit, result_paths, write_text_atomic
 from o4a_jax.checkpoint import write_json_atomic
 from o4a_jax.nets import BackboneConfig, make_backbone
 from o4a_jax.nets.conv import conv2d, conv2d_reference, resolve_conv_impl
@@ -560,8 +560,9 @@ def main(argv=None):
         "notes": NOTES,
     }
     out = Path(args.out)
-    write_json_atomic(out.with_suffix(".json"), result)
-    write_text_atomic(out.with_suffix(".md"), markdown(result))
+    json_path, md_path = result_paths(out)
+    write_json_atomic(json_path, result)
+    write_text_atomic(md_path, markdown(result))
     print(markdown(result))
 
 

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import jax
 
-from experiments.provenance import device_name, git_commit
+from experiments.provenance import device_name, git_commit, result_paths
 from experiments.provenance import write_text_atomic as _write_atomic
 
 RESULTS = Path(__file__).resolve().parent / "results" / "duckietown_render_bench"
@@ -109,8 +109,8 @@ def main(argv=None) -> int:
     commit = git_commit(Path(__file__).resolve().parents[1])
     out = Path(args.out)
     old = (
-        json.loads(out.with_suffix(".json").read_text())["rows"]
-        if out.with_suffix(".json").is_file()
+        json.loads(result_paths(out)[0].read_text())["rows"]
+        if result_paths(out)[0].is_file()
         else []
     )
     # other devices' rows are kept; rows of the older layout (no images column) are dropped
@@ -160,8 +160,8 @@ def main(argv=None) -> int:
                 row.update(meta)
                 rows.append(row)
                 print(json.dumps(row), flush=True)
-    _write_atomic(out.with_suffix(".json"), json.dumps({"rows": rows}, indent=2) + "\n")
-    _write_atomic(out.with_suffix(".md"), markdown(rows))
+    _write_atomic(result_paths(out)[0], json.dumps({"rows": rows}, indent=2) + "\n")
+    _write_atomic(result_paths(out)[1], markdown(rows))
     print(f"wrote {out}.json / .md ({time.perf_counter() - start:.0f} s)")
     return 0
 

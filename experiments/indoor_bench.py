@@ -39,7 +39,7 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 
-from experiments.provenance import cpu_model, device_name, git_commit
+from experiments.provenance import cpu_model, device_name, git_commit, result_paths
 from experiments.provenance import write_text_atomic as _write_atomic
 
 RESULTS = Path(__file__).resolve().parent / "results" / "indoor_sim_bench"
@@ -250,8 +250,8 @@ def write(out: Path, rows: list[dict], old: list[dict], meta: dict) -> None:
     ] + rows
     merged.sort(key=lambda r: (r["device"], r["part"], r["resolution"], r["num_envs"]))
     doc = {"benchmark": "indoor_sim", "rows": merged, **meta}
-    _write_atomic(out.with_suffix(".json"), json.dumps(doc, indent=1) + "\n")
-    _write_atomic(out.with_suffix(".md"), markdown(merged))
+    _write_atomic(result_paths(out)[0], json.dumps(doc, indent=1) + "\n")
+    _write_atomic(result_paths(out)[1], markdown(merged))
 
 
 def plan(parts, resolutions, envs):
@@ -297,7 +297,7 @@ def main(argv=None) -> int:
     envs = [int(v) for v in args.envs.split(",")]
     resolutions = [int(v) for v in args.res.split(",")]
     out = Path(args.out)
-    json_path = out.with_suffix(".json")
+    json_path = result_paths(out)[0]
     old = json.loads(json_path.read_text()).get("rows", []) if json_path.is_file() else []
     done = {(r["device"], r.get("part"), r["num_envs"], r["resolution"]) for r in old}
     meta = {"device": device, "cpu": cpu_model(), "commit": commit}
@@ -348,7 +348,7 @@ def main(argv=None) -> int:
             flush=True,
         )
     write(out, rows, old, {**meta, "wall_s": round(time.perf_counter() - started, 1)})
-    print(f"wrote {json_path} and {out.with_suffix('.md')}")
+    print(f"wrote {json_path} and {result_paths(out)[1]}")
     return 0
 
 

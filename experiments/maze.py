@@ -20,7 +20,7 @@ import jax
 import numpy as np
 
 from experiments import configs, figures, maze_baselines, progress
-from experiments.provenance import device_name, git_commit
+from experiments.provenance import device_name, git_commit, result_paths
 from o4a_jax import data as data_lib
 from o4a_jax import graph as graph_lib
 from o4a_jax import metrics, navigate, pipeline, sharding
@@ -318,13 +318,14 @@ def merge_runs(run_dirs: list[Path], out: Path) -> dict:
     }
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    write_json_atomic(out.with_suffix(".json"), record)
+    json_path, md_path = result_paths(out)
+    write_json_atomic(json_path, record)
     md = results_table(rows, f"O4A on the mazes ({record['preset']} preset, {record['device']})")
     md += "\nMerged from one run per call: " + "; ".join(
         f"seeds {m['seeds']} at {m['git_commit'][:7]} on {m['device']}, {m['wall_clock_s']:.0f} s"
         for m in record["merged_from"]
     )
-    write_text_atomic(out.with_suffix(".md"), md + ".\n")
+    write_text_atomic(md_path, md + ".\n")
     return record
 
 
@@ -481,7 +482,7 @@ def add_parser(subparsers) -> None:
 def merge_main(args: argparse.Namespace) -> int:
     record = merge_runs(args.runs, args.out)
     print(results_table(record["rows"], f"O4A on the mazes ({record['preset']}, merged)"))
-    print(f"wrote {args.out.with_suffix('.json')} and {args.out.with_suffix('.md')}")
+    print("wrote {} and {}".format(*result_paths(args.out)))
     return 0
 
 

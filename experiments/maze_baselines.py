@@ -25,7 +25,7 @@ import numpy as np
 
 from experiments import baseline_methods, configs
 from experiments.baseline_methods import PreparedMethod
-from experiments.provenance import cpu_model, device_name, git_commit
+from experiments.provenance import cpu_model, device_name, git_commit, result_paths
 from o4a_jax import baselines, metrics, navigate, pipeline
 from o4a_jax import data as data_lib
 from o4a_jax.checkpoint import write_json_atomic, write_text_atomic
@@ -293,7 +293,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         "rows": rows,
         "sweeps": sweeps,
     }
-    write_json_atomic(args.results.with_suffix(".json"), record)
+    json_path, md_path = result_paths(args.results)
+    write_json_atomic(json_path, record)
     header = (
         f"### Baselines on the mazes ({args.preset} preset, seeds {list(args.seeds)}, "
         f"{cpu_model()})\n\n`{command}` at commit {git_commit()}; {wall:.0f} s wall clock; "
@@ -301,7 +302,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "at the end (times measured under that load)."
     )
     text = table_md(rows, header)
-    write_text_atomic(args.results.with_suffix(".md"), text)
+    write_text_atomic(md_path, text)
     print(text)
     return 0
 

@@ -37,7 +37,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from experiments import configs
-from experiments.provenance import cpu_model, device_name, git_commit
+from experiments.provenance import cpu_model, device_name, git_commit, result_paths
 from o4a_jax import baselines, pipeline
 from o4a_jax import data as data_lib
 from o4a_jax import graph as graph_lib
@@ -353,15 +353,16 @@ def main(argv: list[str] | None = None) -> int:
         "config": dataclasses.asdict(bench),
         "rows": rows,
     }
-    write_json_atomic(args.out.with_suffix(".json"), record)
+    json_path, md_path, png_path = result_paths(args.out, ".json", ".md", ".png")
+    write_json_atomic(json_path, record)
     header = (
         f"### Graph memory and planning latency vs O4A's p+ ({bench.maze}, "
         f"{bench.image_size} px, {cpu_model()})\n\n`{command}` at commit {git_commit()}; "
         f"{wall:.0f} s wall clock; 1-minute load average {load_start[0]:.1f} at the start, "
         f"{os.getloadavg()[0]:.1f} at the end (latencies measured under that load)."
     )
-    write_text_atomic(args.out.with_suffix(".md"), table_md(rows, header))
-    plot(rows, args.out.with_suffix(".png"))
+    write_text_atomic(md_path, table_md(rows, header))
+    plot(rows, png_path)
     print(table_md(rows, header))
     return 0
 

@@ -81,10 +81,11 @@ def cpu_model() -> str:
     return platform.processor() or platform.machine()
 
 
-def result_paths(out: Path) -> tuple[Path, Path]:
-    """(OUT.json, OUT.md) for a tool's ``--out OUT``: the suffixes are appended, so a name
-    with dots (``runs/decor0.5``) keeps them; an OUT given as ``x.json`` or ``x.md`` names the
-    pair ``x.json``, ``x.md``."""
+def result_paths(out: Path, *suffixes: str) -> tuple[Path, ...]:
+    """(OUT.json, OUT.md) for a tool's ``--out OUT`` (or OUT + each of ``suffixes``): the
+    suffixes are appended, so a name with dots (``runs/decor0.5``) keeps them; an OUT given
+    as ``x.json`` or ``x.md`` names the pair ``x.json``, ``x.md``."""
     out = Path(out)
+    suffixes = suffixes or (".json", ".md")
     base = out.with_suffix("") if out.suffix in (".json", ".md") else out
-    return base.with_name(base.name + ".json"), base.with_name(base.name + ".md")
+    return tuple(base.with_name(base.name + suffix) for suffix in suffixes)

@@ -18,7 +18,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from experiments.provenance import device_name, git_commit, write_text_atomic
+from experiments.provenance import device_name, git_commit, result_paths, write_text_atomic
 from o4a_jax import sharding, train
 from o4a_jax.checkpoint import write_json_atomic
 from o4a_jax.nets import BackboneConfig, HeadsConfig, make_backbone, make_locomotion_head
@@ -81,7 +81,7 @@ def main(argv=None) -> int:
         rows[-1]["efficiency"] = rows[-1]["throughput"] / (rows[-1]["devices"] * base)
         print(json.dumps(rows[-1]), flush=True)
     command = "python -m experiments.scaling_bench " + " ".join(argv or [])
-    write_json_atomic(args.out.with_suffix(".json"),
+    write_json_atomic(result_paths(args.out)[0],
                       {"command": command, "git_commit": git_commit(), "rows": rows})  # fmt: skip
     lines = ["| devices | device | workload | images/s | efficiency |", "|---|---|---|---|---|"]
     lines += [
@@ -90,7 +90,7 @@ def main(argv=None) -> int:
         for r in rows
     ]
     write_text_atomic(
-        args.out.with_suffix(".md"), f"# Scaling\n\n`{command}`\n\n" + "\n".join(lines) + "\n"
+        result_paths(args.out)[1], f"# Scaling\n\n`{command}`\n\n" + "\n".join(lines) + "\n"
     )
     print("\n".join(lines))
     return 0

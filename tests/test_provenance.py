@@ -38,3 +38,4 @@ def test_result_paths_keep_dotted_names():
     assert result_paths(Path("runs/decor0.0")) != result_paths(Path("runs/decor0.5"))
     assert result_paths(Path("r/x.json")) == (Path("r/x.json"), Path("r/x.md"))
     assert result_paths(Path("r/x.md")) == (Path("r/x.json"), Path("r/x.md"))
+    assert result_paths(Path("r/m0.5"), ".png") == (Path("r/m0.5.png"),)
