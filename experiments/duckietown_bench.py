@@ -108,11 +108,8 @@ def main(argv=None) -> int:
     )
     commit = git_commit(Path(__file__).resolve().parents[1])
     out = Path(args.out)
-    old = (
-        json.loads(result_paths(out)[0].read_text())["rows"]
-        if result_paths(out)[0].is_file()
-        else []
-    )
+    json_path, md_path = result_paths(out)
+    old = json.loads(json_path.read_text())["rows"] if json_path.is_file() else []
     # other devices' rows are kept; rows of the older layout (no images column) are dropped
     rows = [r for r in old if r["device"] != device and "images" in r]
     maps = args.maps.split(",")
@@ -160,8 +157,8 @@ def main(argv=None) -> int:
                 row.update(meta)
                 rows.append(row)
                 print(json.dumps(row), flush=True)
-    _write_atomic(result_paths(out)[0], json.dumps({"rows": rows}, indent=2) + "\n")
-    _write_atomic(result_paths(out)[1], markdown(rows))
+    _write_atomic(json_path, json.dumps({"rows": rows}, indent=2) + "\n")
+    _write_atomic(md_path, markdown(rows))
     print(f"wrote {out}.json / .md ({time.perf_counter() - start:.0f} s)")
     return 0
 

@@ -250,8 +250,9 @@ def write(out: Path, rows: list[dict], old: list[dict], meta: dict) -> None:
     ] + rows
     merged.sort(key=lambda r: (r["device"], r["part"], r["resolution"], r["num_envs"]))
     doc = {"benchmark": "indoor_sim", "rows": merged, **meta}
-    _write_atomic(result_paths(out)[0], json.dumps(doc, indent=1) + "\n")
-    _write_atomic(result_paths(out)[1], markdown(merged))
+    json_path, md_path = result_paths(out)
+    _write_atomic(json_path, json.dumps(doc, indent=1) + "\n")
+    _write_atomic(md_path, markdown(merged))
 
 
 def plan(parts, resolutions, envs):
@@ -297,7 +298,7 @@ def main(argv=None) -> int:
     envs = [int(v) for v in args.envs.split(",")]
     resolutions = [int(v) for v in args.res.split(",")]
     out = Path(args.out)
-    json_path = result_paths(out)[0]
+    json_path, md_path = result_paths(out)
     old = json.loads(json_path.read_text()).get("rows", []) if json_path.is_file() else []
     done = {(r["device"], r.get("part"), r["num_envs"], r["resolution"]) for r in old}
     meta = {"device": device, "cpu": cpu_model(), "commit": commit}
@@ -348,7 +349,7 @@ def main(argv=None) -> int:
             flush=True,
         )
     write(out, rows, old, {**meta, "wall_s": round(time.perf_counter() - started, 1)})
-    print(f"wrote {json_path} and {result_paths(out)[1]}")
+    print(f"wrote {json_path} and {md_path}")
     return 0
 
 

@@ -82,9 +82,7 @@ def density_rows(
                 }
             )
             if pixels:
-                loc_rng = np.random.default_rng([exp.seed, w, 4])  # the --stage probe draw
-                found = probe.probe_localisation(ds.obs[sel], pose, traj, loc_rng, dtype=np.float32)
-                rows[-1].update({f"pixels_{k}": v for k, v in found.items()})
+                rows[-1].update(probe.pixel_localisation(ds.obs[sel], pose, traj, exp.seed, w))
         if descent:
             found = pose_graph_rows(graphs, ds, world, params, list(names), exp, k_eval)
             if pixels:

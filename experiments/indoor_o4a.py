@@ -408,6 +408,7 @@ def run_seed(
         raise ValueError(f"{learned_baselines} need their settings: pass baselines=")
     out.mkdir(parents=True, exist_ok=True)
     scenes, roles = load_scenes(train_scenes, test_scenes, exp.map_resolution, exp.seed, exp.scene)
+    scene_record = scene_inputs(exp.scene)  # what h's checkpoints and the export record
     names = [s.name for s in scenes]
     world, params = make_indoor(scenes, exp.world)
     key = jax.random.key(exp.seed)
@@ -424,7 +425,7 @@ def run_seed(
         timings["data_s"] = time.perf_counter() - t0
     model = None
     if from_export:
-        model = load_model(exported, exp.o4a, names, scene_inputs(exp.scene))
+        model = load_model(exported, exp.o4a, names, scene_record)
     elif learned:
         bar = progress.StageProgress(exp.o4a, out / "metrics.jsonl", enabled=show_progress)
         model = pipeline.run(
@@ -436,7 +437,7 @@ def run_seed(
             geodesic_worlds=names,
             progress_fn=bar,
             until=_UNTIL[stage],
-            data_inputs=scene_inputs(exp.scene),
+            data_inputs=scene_record,
         )
         bar.close()
         timings.update(model.timings)
@@ -450,7 +451,7 @@ def run_seed(
         graphs = {n: [g.num_nodes, g.num_edges] for n, g in model.graphs.items()}
         write_json_atomic(out / f"train_{stage}.json", {"timings_s": timings, "graphs": graphs})
         if stage != "local":
-            export_model(model, exported, scene_inputs(exp.scene))
+            export_model(model, exported, scene_record)
     result = {"timings_s": timings, "rows": {}}
     if evaluating:
         for method in methods:
@@ -604,9 +605,8 @@ def run(
     seeds = list(seeds) if seeds else [exp.seed]
     if len(set(seeds)) != len(seeds):
         raise ValueError(f"seeds must be distinct, got {seeds}")
-    load_scenes(
-        train_scenes, test_scenes, exp.map_resolution, config=exp.scene
-    )  # fail early on bad maps
+    # fail early on bad maps
+    load_scenes(train_scenes, test_scenes, exp.map_resolution, config=exp.scene)
     t_start = time.perf_counter()
     use_compile_cache(out / ".xla_cache")
     timings, rows, probes = {}, [], []

@@ -143,6 +143,15 @@ def probe_localisation(
     }
 
 
+def pixel_localisation(obs, pose, traj, seed: int, world: int) -> dict:
+    """:func:`probe_localisation` on the raw images ``obs`` (N, K, H, W, 3), keys prefixed
+    ``pixels_``, with the queries ``--stage probe`` draws for world ``world`` (so the raw
+    images and h's codes answer the same ones): does h localise better than its input?"""
+    rng = np.random.default_rng([seed, world, 4])
+    found = probe_localisation(obs, pose, traj, rng, dtype=np.float32)
+    return {f"pixels_{k}": v for k, v in found.items()}
+
+
 def consecutive_median(features: np.ndarray, traj: np.ndarray) -> float:
     """Median distance between the features (N, n) of consecutive samples of a trajectory
     (one action apart); nan without any."""
@@ -386,11 +395,7 @@ def probe_model(model, dataset, scenes: list[Scene], seed: int, pairs: int = 100
         row = {"scene": name, "seed": seed, **probe_codes(codes, pose, traj, rng, pairs)}
         loc_rng = np.random.default_rng([seed, w, 4])  # leaves the other rows' draws as they were
         row.update(probe_localisation(codes, pose, traj, loc_rng))
-        # the same queries on the raw images: does h localise better than its input does?
-        pixels = probe_localisation(
-            dataset.obs[sel], pose, traj, np.random.default_rng([seed, w, 4]), dtype=np.float32
-        )
-        row.update({f"pixels_{k}": v for k, v in pixels.items()})
+        row.update(pixel_localisation(dataset.obs[sel], pose, traj, seed, w))
         if name in model.graphs:
             g = model.graphs[name]
             row.update(probe_graph(g, pose, traj, scene, rng))

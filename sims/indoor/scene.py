@@ -77,7 +77,8 @@ class SceneConfig:
         saturated colour and pattern) per metre of each room's walls, corridors included; 0
         (the default) keeps every room's walls in one paint. At 0.5 the quick preset's raw
         32-px images localise no better (nearest image of another trajectory within 0.5 m and
-        30 degrees: 0.85-0.90 against 0.90-0.93 plain), ``indoor_scene_decor_cpu.md``.
+        30 degrees: 0.85-0.90 against 0.90-0.93 plain), ``indoor_decor0.5_cpu.md`` beside
+        ``indoor_decor0.0_cpu.md``.
       decor_length: (min, max) length of one wall feature along the wall, metres.
     """
 
