@@ -11,7 +11,9 @@ The episodes are the baselines' validation episodes (``indoor_o4a.VALIDATION_FOL
 from the test episodes) unless ``--test-episodes``: a setting chosen here and reported on the
 test episodes is not chosen on them. ``--pick`` does that: the setting of best mean validation
 SR (then SPL) among those that call their own STOP (not ``oracle_stop``) is evaluated on the
-test episodes as well, beside Random's, as the baselines' free values are tuned.
+test episodes as well, beside Random's, as the baselines' free values are tuned; so is every
+``oracle_stop`` SPEC, which chooses nothing: what the potential reaches on the test episodes
+whatever the stop test, so a gap between the splits can be told from the stop test's.
 
     python -m experiments.indoor_nav_sweep --preset quick --out runs/indoor_quick --seeds 0 \\
         --nav radius=2 radius=2,stop=1.5 oracle_stop=1 --set ...   # the run's own --set
@@ -122,7 +124,8 @@ def sweep_run(
     rows with the run's settings (method ``o4a``), per SPEC (``o4a[SPEC]``) and Random's, each
     row's ``split`` naming its episodes. With ``pick``, the setting of best mean validation SR
     (then SPL; the first of ties) among those that call their own STOP is evaluated on the test
-    episodes too (``split`` ``"test"``, beside Random's), and returned as ``picked``."""
+    episodes too (``split`` ``"test"``, beside Random's and every oracle-STOP SPEC's), and
+    returned as ``picked``."""
     if pick and test_episodes:
         raise ValueError("--pick chooses on the validation episodes: drop --test-episodes")
     parsed = [(s, parse_spec(s, NAV_KEYS, "--nav")) for s in specs]  # fail before any work
@@ -175,7 +178,8 @@ def sweep_run(
             own_stop, lambda v: [r for r in rows if r["method"] == method_name(v["spec"])], "val"
         )
         picked = chosen["spec"]
-        rows += rows_of(picked, "test") + rows_of(None, "test")
+        bounds = [t for t, (_, oracle_stop) in settings.items() if oracle_stop]
+        rows += [r for tag in [picked, *bounds, None] for r in rows_of(tag, "test")]
     return {"rows": rows, "timings_s": timings, "picked": picked}
 
 
@@ -237,7 +241,7 @@ def main(argv: list[str] | None = None) -> int:
         chosen = ", ".join(f"{k}: `{v or 'the run'}`" for k, v in picked.items())
         text += (
             "\nTest episodes, the setting of best mean validation SR (then SPL) among those "
-            f"calling their own STOP ({chosen}):\n\n"
+            f"calling their own STOP ({chosen}), and the oracle-STOP settings:\n\n"
             + oracle_table([r for r in rows if r["split"] == "test"], bins)
         )
     write_text_atomic(args.out / "nav_sweep.md", text)

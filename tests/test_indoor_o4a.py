@@ -148,17 +148,18 @@ def test_tiny_preset_end_to_end_and_eval_from_the_export(tmp_path):
     assert (seed_dir / "checkpoints" / "dynamics_retrieval-1").is_dir()
     # Algorithm 1's settings on the export, on validation episodes; with the oracle's STOP
     # every episode that reaches the goal succeeds; --pick passes over oracle_stop (it calls
-    # no STOP of its own), so the run's settings go to the test episodes: the eval stage's rows
+    # no STOP of its own), so the run's settings go to the test episodes: the eval stage's rows;
+    # the oracle-STOP setting goes there too, as a bound
     argv = ["--preset", "tiny", "--out", str(out), "--pick", "--nav", "oracle_stop=1"]
     assert indoor_nav_sweep.main(argv) == 0
     swept = json.loads((out / "nav_sweep.json").read_text())
     assert swept["picked"] == {"seed_0": ""}
     rows = swept["rows"]
     oracle_stop = [r for r in rows if r["method"] == "o4a[oracle_stop=1]"]
-    assert {r["split"] for r in oracle_stop} == {"validation"}
-    assert len(oracle_stop) == len(after) and all(r["sr"] == r["ssr"] for r in oracle_stop)
+    assert [r["split"] for r in oracle_stop] == ["validation"] * len(after) + ["test"] * len(after)
+    assert all(r["sr"] == r["ssr"] for r in oracle_stop)
     test = [r for r in rows if r["split"] == "test"]
-    assert {r["method"] for r in test} == {"o4a", "random"}
+    assert {r["method"] for r in test} == {"o4a", "o4a[oracle_stop=1]", "random"}
     own = [r for r in test if r["method"] == "o4a"]
     assert [(r["sr"], r["spl"], r["dtg"]) for r in own] == [
         (r["sr"], r["spl"], r["dtg"]) for r in after
