@@ -753,16 +753,51 @@ def add_parser(subparsers) -> None:
         nargs="+",
         default=[],
         metavar="FIELD=VALUE",
-        help="override preset fields, e.g. o4a.local.margin_neg=2.0 o4a.local.augment=null",
+        help="override preset fields, e.g. o4a.local.margin_neg=2.0 o4a.local.augment=null; "
+        "baselines.FIELD=VALUE sets the preset's baselines (configs.BaselinesConfig), e.g. "
+        "baselines.sptm.graph.memory_stride=5",
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=main)
 
 
+BASELINES_PREFIX = "baselines."  # --set baselines.FIELD=VALUE: the BaselinesConfig's fields
+
+
+def baselines_override(
+    preset: str, assignments: list[str], methods: tuple[str, ...]
+) -> configs.BaselinesConfig | None:
+    """The preset's baselines with ``--set baselines.FIELD=VALUE`` items applied (the prefix
+    dropped), or None when there are none (``run`` then takes the preset's).
+
+    Raises:
+      ValueError: no learned baseline is among ``methods`` (the items would change nothing),
+        or the preset has no baselines.
+    """
+    if not assignments:
+        return None
+    learned = sorted(set(methods) & set(baseline_methods.LEARNED))
+    if not learned:
+        raise ValueError(
+            f"--set {assignments[0]}: no learned baseline among the methods {list(methods)} "
+            f"(add one of {list(baseline_methods.LEARNED)} to --methods)"
+        )
+    if preset not in configs.INDOOR_BASELINE_PRESETS:
+        raise ValueError(f"--set {assignments[0]}: no indoor baseline preset named {preset!r}")
+    baselines = configs.INDOOR_BASELINE_PRESETS[preset]()
+    for assignment in assignments:
+        baselines = configs.override(baselines, assignment[len(BASELINES_PREFIX) :])
+    return baselines
+
+
 def main(args: argparse.Namespace) -> int:
     exp = configs.INDOOR_PRESETS[args.preset]()
+    mine = [a for a in args.set if a.startswith(BASELINES_PREFIX)]
     for assignment in args.set:
-        exp = configs.override(exp, assignment)
+        if not assignment.startswith(BASELINES_PREFIX):
+            exp = configs.override(exp, assignment)
+    methods = tuple(args.methods) if args.methods else exp.methods
+    baselines = baselines_override(args.preset, mine, methods)
     if args.episodes is not None:
         exp = dataclasses.replace(exp, episodes=args.episodes)
     rows = run(
@@ -775,6 +810,7 @@ def main(args: argparse.Namespace) -> int:
         methods=tuple(args.methods) if args.methods else None,
         seeds=args.seeds,
         show_progress=not args.no_progress,
+        baselines=baselines,
         overrides=tuple(args.set),
     )
     if args.stage == "probe":

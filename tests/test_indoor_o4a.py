@@ -282,7 +282,9 @@ def test_tiny_baselines_end_to_end_tuned_on_validation_episodes(tmp_path):
     untrained_export(seed_dir / "model", configs.indoor_tiny())
     base = ["indoor-nav", "--preset", "tiny", "--out", str(out), "--seeds", "0", "--no-progress"]
     methods = ("gcbc", "sptm", "ving")
-    assert cli.main(base + ["--stage", "eval", "--methods", *methods]) == 0
+    # --set baselines.*: the preset's baselines with SPTM's memory thinned to every 2nd sample
+    stride = ["--set", "baselines.sptm.graph.memory_stride=2"]
+    assert cli.main(base + ["--stage", "eval", "--methods", *methods, *stride]) == 0
     assert not (seed_dir / "train_eval.json").exists()  # O4A came from the export
     exp, cfg = configs.indoor_tiny(), configs.indoor_baselines_tiny()
     bins = ("easy", "medium", "hard", "very_hard")
@@ -314,8 +316,9 @@ def test_tiny_baselines_end_to_end_tuned_on_validation_episodes(tmp_path):
         assert (seed_dir / "checkpoints" / method).is_dir()
     samples = exp.explore.num_trajectories // 2 * exp.explore.steps  # one scene's own data
     assert {s: g["nodes"] for s, g in records["sptm"]["graphs"].items()} == dict.fromkeys(
-        exp.scenes, samples
+        exp.scenes, samples // 2
     )
+    assert records["sptm"]["config"]["sptm"]["graph"]["memory_stride"] == 2
     assert set(records["ving"]["graphs"]) == set(exp.scenes)
     assert all(1 <= g["nodes"] <= samples for g in records["ving"]["graphs"].values())
     # the validation episodes are other draws than the test episodes (O4A's)
@@ -338,6 +341,11 @@ def test_tiny_baselines_end_to_end_tuned_on_validation_episodes(tmp_path):
     assert "Chosen on validation episodes" in (out / "results.md").read_text()
     with pytest.raises(ValueError, match="no indoor baseline preset"):
         nav.run(exp, list(exp.scenes), [], tmp_path / "x", preset="custom", methods=("sptm",))
+    # a baselines item that would change nothing, or names no field, is refused by name
+    with pytest.raises(ValueError, match="no learned baseline among the methods"):
+        nav.baselines_override("tiny", ["baselines.sptm.graph.memory_stride=2"], ("o4a",))
+    with pytest.raises(ValueError, match="has no field 'nope'"):
+        nav.baselines_override("tiny", ["baselines.nope=1"], ("sptm",))
 
 
 def test_tune_picks_the_best_validation_sr_then_spl_first_of_ties():
