@@ -70,15 +70,29 @@ def device_name(label: str = "auto") -> str:
     return dev.device_kind
 
 
-def cpu_model() -> str:
-    """The CPU's model name (``lscpu``'s "Model name"), read from /proc/cpuinfo."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.lower().startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
+def cpu_model(cpuinfo: str | None = None) -> str:
+    """The CPU's model name (``lscpu``'s "Model name") with its family and model numbers, read
+    from /proc/cpuinfo (or ``cpuinfo``'s text): ``"AMD EPYC (family 25, model 1)"``. A bare
+    name like "AMD EPYC" covers CPUs of twofold different speed; the family tells a Zen 3 from
+    a Zen 4."""
+    if cpuinfo is None:
+        try:
+            cpuinfo = Path("/proc/cpuinfo").read_text()
+        except OSError:
+            cpuinfo = ""
+    fields = {}
+    for line in cpuinfo.splitlines():
+        key, sep, value = line.partition(":")
+        if not sep:
+            if fields:
+                break  # the first processor's block is enough
+            continue
+        fields.setdefault(key.strip().lower(), value.strip())
+    name = fields.get("model name")
+    if not name:
+        return platform.processor() or platform.machine()
+    numbers = [f"{k} {fields[k]}" for k in ("cpu family", "model") if fields.get(k)]
+    return f"{name} ({', '.join(numbers).replace('cpu family', 'family')})" if numbers else name
 
 
 def result_paths(out: Path, *suffixes: str) -> tuple[Path, ...]:

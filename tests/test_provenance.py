@@ -39,3 +39,11 @@ def test_result_paths_keep_dotted_names():
     assert result_paths(Path("r/x.json")) == (Path("r/x.json"), Path("r/x.md"))
     assert result_paths(Path("r/x.md")) == (Path("r/x.json"), Path("r/x.md"))
     assert result_paths(Path("r/m0.5"), ".png") == (Path("r/m0.5.png"),)
+
+
+def test_cpu_model_names_the_family_and_model():
+    text = "processor\t: 0\ncpu family\t: 25\nmodel\t\t: 1\nmodel name\t: AMD EPYC\n\n"
+    text += "processor\t: 1\ncpu family\t: 26\n"  # the first block's numbers are taken
+    assert provenance.cpu_model(text) == "AMD EPYC (family 25, model 1)"
+    assert provenance.cpu_model("model name\t: Intel(R) Xeon(R)\n") == "Intel(R) Xeon(R)"
+    assert provenance.cpu_model("")  # no cpuinfo: the platform's name, never empty
