@@ -5,7 +5,8 @@
 # one move, indoor_rank_gpu.md). Trains through the heads (exported), then
 # `experiments.indoor_nav_sweep --pick` (validation episodes; the best own-STOP setting on the
 # test episodes). Results: $OUT/card.txt,
-# $OUT/log.txt, $OUT/nav_sweep_seedS.{json,md} per seed S. Environment: S, P, X (more --set
+# $OUT/log.txt, $OUT/nav_sweep_seedS.{json,md} and the export's model_seedS.json (its stage
+# timings) per seed S. Environment: S, P, X (more --set
 # items, e.g. the reach head's), NAV (the --nav specs), SEEDS (default 0; several run one after
 # the other), LIMIT. Round 10's forward term, for instance: S with o4a.closure_max_distance=0.55
 # and X="o4a.local.forward_weight=1.0" (indoor_terms_cpu.md).
@@ -41,6 +42,7 @@ timeout "${LIMIT:-520}" bash -c "
     python3 -m experiments.indoor_nav_sweep --preset quick --out $d --seeds \$s --pick \
       --nav $NAV --set $S $P $X &&
     cp $d/nav_sweep.json $OUT/nav_sweep_seed\$s.json && cp $d/nav_sweep.md $OUT/nav_sweep_seed\$s.md &&
+    cp $d/seed_\$s/model/model.json $OUT/model_seed\$s.json &&
     echo seed_\${s}_done_at=\$(( \$(date +%s) - $t0 ))s || exit 1
   done
 " > "$OUT/log.txt" 2>&1
