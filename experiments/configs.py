@@ -799,9 +799,15 @@ def indoor_paper() -> IndoorNavExperiment:
     not measured), f and p+ 30k each (thesis 330k), p+ targets from 256 Dijkstra sources per
     scene; 1,000 episodes per bin per scene, at most 500 steps.
 
-    Commands (one device call each, resuming from ``--out``): ``--stage local`` (again if the
-    first is cut at its time limit: checkpoints every 1,000 steps), ``--stage heads`` (exports
-    the model), ``--stage eval --methods M`` once per method. Not run yet.
+    Commands (one device call each, resuming from ``--out``): ``--stage local``, ``--stage
+    heads`` (exports the model), ``--stage eval --methods M`` once per method. Not run yet.
+    What travels between the calls: the local stage's hand-off (``seed_S/checkpoints/local/
+    handoff-*.safetensors``, ``handoff.json`` and ``inputs.json``: h and f-dagger in bfloat16,
+    22.5 MB), which ``--stage heads`` on a fresh machine resumes from without retraining. Its
+    orbax checkpoints (optimizer state too, about 135 MB in hundreds of files) cannot come back
+    from a device call (8 files, 64 MiB), so the local stage must finish within one call. The
+    export is about 69 MB in float32 (ResNet-18 45 MB, ten 256-wide p+ 2.1 MB each): over
+    what one call can carry back, and splitting it is still to do.
     Expected (thesis Table 4.3, O4A row): SR 0.95 / 0.93 / 0.90 / 0.85, SPL 0.65, CFT 0.96.
     """
     resnet = ResNetConfig(code_dim=256, compute_dtype="bfloat16")
@@ -818,7 +824,9 @@ def indoor_paper() -> IndoorNavExperiment:
         explore=IndoorExploreConfig(
             num_trajectories=len(scenes) * 60, steps=500, val_fraction=0.3, batch=120
         ),
-        o4a=dataclasses.replace(o4a, graph_max_goals=256),
+        # the local stage's hand-off in bfloat16 (22.5 MB, against 45 MB in float32): what the
+        # heads call carries beside the wheels within one device call's 64 MiB
+        o4a=dataclasses.replace(o4a, graph_max_goals=256, handoff_dtype="bfloat16"),
         episodes=1000,
         max_steps=500,
     )

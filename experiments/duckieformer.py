@@ -36,82 +36,19 @@ from experiments import configs
 from experiments import duckieformer_world as world
 from experiments.provenance import device_name, git_commit
 from o4a_jax import dino as dino_lib
-from o4a_jax.checkpoint import Checkpointer, write_json_atomic, write_text_atomic
+from o4a_jax.checkpoint import (
+    Checkpointer,
+    has_params,
+    load_params,
+    save_params,
+    write_json_atomic,
+    write_text_atomic,
+)
 from o4a_jax.duckieformer import segmentation as seg
 from o4a_jax.nets import vit as vit_lib
-from o4a_jax.nets.vit_weights import read_safetensors, write_safetensors
 from o4a_jax.train import fit
 
 RESULTS = Path(__file__).resolve().parent / "results"
-MAX_FILE_BYTES = 16 * 2**20
-
-
-# ---------------------------------------------------------------------------------------------
-# Parameter files: flat names, safetensors shards of at most 16 MiB.
-
-
-def _flatten(tree, prefix=""):
-    out = {}
-    for k, v in tree.items():
-        name = f"{prefix}{k}"
-        out.update(_flatten(v, name + "/") if isinstance(v, dict) else {name: np.asarray(v)})
-    return out
-
-
-def _unflatten(flat):
-    tree: dict = {}
-    for name, v in flat.items():
-        *path, leaf = name.split("/")
-        node = tree
-        for p in path:
-            node = node.setdefault(p, {})
-        node[leaf] = jnp.asarray(v, jnp.float32)
-    return tree
-
-
-def save_params(prefix: Path, tree, dtype="float32") -> list[Path]:
-    """Writes ``tree`` as ``prefix-000.safetensors``, ... (each <= 16 MiB) atomically."""
-    import ml_dtypes
-
-    flat = {
-        k: v.astype(ml_dtypes.bfloat16 if dtype == "bfloat16" else np.float32)
-        for k, v in _flatten(tree).items()
-    }
-    shards, current, size = [], {}, 0
-    for name, v in flat.items():
-        if current and size + v.nbytes > MAX_FILE_BYTES - 2**16:
-            shards.append(current)
-            current, size = {}, 0
-        current[name] = v
-        size += v.nbytes
-    shards.append(current)
-    prefix.parent.mkdir(parents=True, exist_ok=True)
-    for old in prefix.parent.glob(prefix.name + "-*.safetensors"):
-        old.unlink()
-    paths = []
-    for i, shard in enumerate(shards):
-        path = prefix.parent / f"{prefix.name}-{i:03d}.safetensors"
-        tmp = path.with_suffix(".tmp")
-        write_safetensors(tmp, shard)
-        tmp.replace(path)
-        paths.append(path)
-    return paths
-
-
-def load_params(prefix: Path):
-    paths = sorted(prefix.parent.glob(prefix.name + "-*.safetensors"))
-    if not paths:
-        raise FileNotFoundError(f"no parameter files {prefix}-*.safetensors")
-    flat = {}
-    for p in paths:
-        flat.update(read_safetensors(p))
-    return _unflatten(flat)
-
-
-def has_params(prefix: Path) -> bool:
-    return any(prefix.parent.glob(prefix.name + "-*.safetensors"))
-
-
 # ---------------------------------------------------------------------------------------------
 # Data.
 

@@ -47,14 +47,13 @@ import jax
 import numpy as np
 
 from experiments import baseline_methods, configs, progress
-from experiments.duckieformer import load_params, save_params
 from experiments.indoor_probe import probe_model, probe_table, radius_table
 from experiments.maze import use_compile_cache
 from experiments.provenance import device_name, git_commit
 from o4a_jax import data as data_lib
 from o4a_jax import metrics, navigate, pipeline
 from o4a_jax.baselines.random_agent import RandomAgent
-from o4a_jax.checkpoint import write_json_atomic, write_text_atomic
+from o4a_jax.checkpoint import load_params, save_params, write_json_atomic, write_text_atomic
 from sims.indoor import (
     ROTATE_LEFT,
     STOP,

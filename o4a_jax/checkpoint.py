@@ -1,4 +1,5 @@
-"""Orbax checkpoints for long runs: save every N steps, resume from the latest, config beside it."""
+"""Orbax checkpoints for long runs (save every N steps, resume from the latest, config beside
+it), atomic JSON / text writes, and parameter files: safetensors shards small enough to travel."""
 
 from __future__ import annotations
 
@@ -12,6 +13,8 @@ from pathlib import Path
 from typing import Any
 
 import jax
+import jax.numpy as jnp
+import numpy as np
 import orbax.checkpoint as ocp
 
 
@@ -126,3 +129,88 @@ class Checkpointer:
 
     def close(self) -> None:
         self._manager.close()
+
+
+# ---------------------------------------------------------------------------------------------
+# Parameter files: flat names, safetensors shards of at most 16 MiB (what a device call can
+# carry back one file at a time), read with numpy alone.
+
+MAX_FILE_BYTES = 16 * 2**20
+PARAM_DTYPES = ("float32", "bfloat16")
+
+
+def _flatten(tree, prefix=""):
+    out = {}
+    for k, v in tree.items():
+        name = f"{prefix}{k}"
+        out.update(_flatten(v, name + "/") if isinstance(v, dict) else {name: np.asarray(v)})
+    return out
+
+
+def _unflatten(flat):
+    tree: dict = {}
+    for name, v in flat.items():
+        *path, leaf = name.split("/")
+        node = tree
+        for p in path:
+            node = node.setdefault(p, {})
+        node[leaf] = jnp.asarray(v, jnp.float32)
+    return tree
+
+
+def save_params(prefix: Path, tree, dtype: str = "float32") -> list[Path]:
+    """Writes the nested dict ``tree`` as ``prefix-000.safetensors``, ``prefix-001...`` (each at
+    most 16 MiB, each written atomically; earlier shards of ``prefix`` are removed), every
+    array stored as ``dtype`` ("float32" or "bfloat16": half the bytes). Returns the paths."""
+    import ml_dtypes
+
+    from o4a_jax.nets.vit_weights import write_safetensors
+
+    if dtype not in PARAM_DTYPES:
+        raise ValueError(f"parameter files are {PARAM_DTYPES}, got dtype {dtype!r}")
+    as_dtype = ml_dtypes.bfloat16 if dtype == "bfloat16" else np.float32
+    flat = {k: v.astype(as_dtype) for k, v in _flatten(tree).items()}
+    shards, current, size = [], {}, 0
+    for name, v in flat.items():
+        if current and size + v.nbytes > MAX_FILE_BYTES - 2**16:
+            shards.append(current)
+            current, size = {}, 0
+        current[name] = v
+        size += v.nbytes
+    shards.append(current)
+    prefix = Path(prefix)
+    prefix.parent.mkdir(parents=True, exist_ok=True)
+    for old in prefix.parent.glob(prefix.name + "-*.safetensors"):
+        old.unlink()
+    paths = []
+    for i, shard in enumerate(shards):
+        path = prefix.parent / f"{prefix.name}-{i:03d}.safetensors"
+        tmp = path.with_suffix(".tmp")
+        write_safetensors(tmp, shard)
+        tmp.replace(path)
+        paths.append(path)
+    return paths
+
+
+def load_params(prefix: Path):
+    """The nested dict :func:`save_params` wrote under ``prefix``, every array float32.
+
+    Raises:
+      FileNotFoundError: no ``prefix-*.safetensors`` file.
+    """
+    from o4a_jax.nets.vit_weights import read_safetensors
+
+    prefix = Path(prefix)
+    paths = sorted(prefix.parent.glob(prefix.name + "-*.safetensors"))
+    if not paths:
+        raise FileNotFoundError(f"no parameter files {prefix}-*.safetensors")
+    flat = {}
+    for p in paths:
+        flat.update(read_safetensors(p))
+    return _unflatten(flat)
+
+
+def has_params(prefix: Path) -> bool:
+    """Whether :func:`save_params` wrote shards under ``prefix``."""
+    prefix = Path(prefix)
+    return any(prefix.parent.glob(prefix.name + "-*.safetensors"))

@@ -22,10 +22,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from o4a_jax import checkpoint as ckpt_lib
 from o4a_jax import data as data_lib
 from o4a_jax import graph as graph_lib
 from o4a_jax import train
-from o4a_jax.checkpoint import write_json_atomic
+from o4a_jax.checkpoint import PARAM_DTYPES, write_json_atomic
 from o4a_jax.navigate import NavigationConfig, O4AAgent, O4AParams
 from o4a_jax.nets import (
     BackboneConfig,
@@ -85,6 +86,11 @@ class O4AConfig:
       reach: the reach head r (``train.ReachConfig``), trained after p+ on the train worlds'
         codes when ``reach.num_steps`` > 0; the stop test ``navigation.stop_on="reach"``
         needs it. Default: none (the thesis).
+      handoff_dtype: how the local stage's hand-off stores h and f-dagger (``"float32"`` or
+        ``"bfloat16"``, half the bytes: the paper preset's ResNet-18 is 45 MB in float32, over
+        what one device call can carry beside the wheels). With ``"bfloat16"`` the stage's
+        result is rounded to it before anything uses it, so the later stages see the same h
+        whether they run in the same process or from the hand-off on another machine.
     """
 
     backbone: BackboneConfig | ResNetConfig = BackboneConfig()
@@ -108,8 +114,13 @@ class O4AConfig:
     graph_max_goals: int = 4096
     encode_batch: int = 1024
     reach: train.ReachConfig = train.ReachConfig()
+    handoff_dtype: str = "float32"
 
     def __post_init__(self):
+        if self.handoff_dtype not in PARAM_DTYPES:
+            raise ValueError(
+                f"handoff_dtype must be one of {PARAM_DTYPES}, got {self.handoff_dtype!r}"
+            )
         if self.dynamics_edges not in ("all", "chain"):
             raise ValueError(
                 f"dynamics_edges must be 'all' or 'chain', got {self.dynamics_edges!r}"
@@ -313,6 +324,77 @@ def inputs_fingerprint(*trees, **settings) -> str:
             digest.update(np.ascontiguousarray(a).tobytes())
     digest.update(json.dumps(settings, sort_keys=True, default=str).encode())
     return digest.hexdigest()
+
+
+def _fit_local(
+    cfg, backbone, head, opt, local_step, local_data, k_local, eval_fn, report, mesh, forward,
+    workdir,
+):  # fmt: skip
+    """Stage 1's fit (with ``cfg.local_restarts`` starts, resuming from orbax checkpoints in
+    ``workdir/local``): (h's variables, f-dagger's params) of the best validation step."""
+    state = train.init_local_state(backbone, head, opt, k_local, forward)
+    resuming = workdir is not None and has_stage_checkpoints(workdir / "local")
+    if cfg.local_restarts > 1 and eval_fn is not None and not resuming:
+        state = best_local_start(
+            cfg, backbone, head, opt, local_step, local_data, k_local, eval_fn, report, mesh,
+            forward,
+        )  # fmt: skip
+    result = train.fit(
+        "local",
+        state,
+        local_step,
+        local_data,
+        k_local,
+        cfg.local_fit,
+        eval_fn=eval_fn,
+        checkpoint_dir=str(workdir / "local") if workdir else None,
+        progress_fn=report,
+        mesh=mesh,
+    )
+    backbone_vars = {
+        "params": result.best["params"]["backbone"],
+        "batch_stats": result.best["batch_stats"],
+    }
+    return backbone_vars, result.best["params"]["head"]
+
+
+HANDOFF = "handoff"  # stage_dir/handoff-*.safetensors + handoff.json: the finished local stage
+
+
+def save_local_handoff(
+    stage_dir: Path, backbone_vars, head_params, fingerprint: str, num_steps: int, dtype: str
+) -> list[Path]:
+    """The finished local stage as safetensors shards of at most 16 MiB (``handoff-*``) and
+    ``handoff.json`` (what it was trained from, its step count, the dtype): what a later call
+    on a fresh machine needs to go on with the graph and the heads, without the orbax
+    checkpoints (optimizer state included, three times the size and hundreds of files)."""
+    tree = {"backbone": jax.device_get(backbone_vars), "head": jax.device_get(head_params)}
+    paths = ckpt_lib.save_params(stage_dir / HANDOFF, tree, dtype)
+    meta = {"fingerprint": fingerprint, "num_steps": int(num_steps), "dtype": dtype}
+    write_json_atomic(stage_dir / f"{HANDOFF}.json", meta)
+    return paths
+
+
+def load_local_handoff(stage_dir: Path, fingerprint: str, num_steps: int):
+    """(h's variables, f-dagger's params) from :func:`save_local_handoff`'s files in
+    ``stage_dir``, or None when there are none, or they were trained from other inputs or for
+    another step count (then the stage resumes from its orbax checkpoints, or trains)."""
+    meta_path = stage_dir / f"{HANDOFF}.json"
+    if not (meta_path.is_file() and ckpt_lib.has_params(stage_dir / HANDOFF)):
+        return None
+    meta = json.loads(meta_path.read_text())
+    if meta.get("fingerprint") != fingerprint or meta.get("num_steps") != num_steps:
+        return None
+    tree = ckpt_lib.load_params(stage_dir / HANDOFF)
+    backbone_vars = {"params": {}, "batch_stats": {}} | tree["backbone"]  # empty ones unsaved
+    return backbone_vars, tree["head"]
+
+
+def _round_to(dtype: str, tree):
+    """``tree`` as the hand-off stores it: rounded to bfloat16 (kept as float32), or as is."""
+    if dtype == "float32":
+        return tree
+    return jax.tree.map(lambda v: jnp.asarray(v, jnp.bfloat16).astype(jnp.float32), tree)
 
 
 def local_inputs(
@@ -737,39 +819,24 @@ def run(
         samples = {w: int((local_ds.world == names.index(w)).sum()) for w in by_role["train"]}
         record = local_inputs(cfg, k_local, samples, obs_shape, data_inputs)
         check_stage_inputs(workdir / "local", record)
-    state = train.init_local_state(backbone, head, opt, k_local, forward)
-    resuming = workdir is not None and has_stage_checkpoints(workdir / "local")
-    if cfg.local_restarts > 1 and eval_fn is not None and not resuming:
-        state = best_local_start(
-            cfg,
-            backbone,
-            head,
-            opt,
-            local_step,
-            local_data,
-            k_local,
-            eval_fn,
-            report,
-            mesh,
-            forward,
-        )
-    result = train.fit(
-        "local",
-        state,
-        local_step,
-        local_data,
-        k_local,
-        cfg.local_fit,
-        eval_fn=eval_fn,
-        checkpoint_dir=str(workdir / "local") if workdir else None,
-        progress_fn=report,
-        mesh=mesh,
-    )
-    backbone_vars = {
-        "params": result.best["params"]["backbone"],
-        "batch_stats": result.best["batch_stats"],
-    }
-    head_params = result.best["params"]["head"]
+    handoff = None
+    if workdir is not None:
+        handoff = load_local_handoff(workdir / "local", record, cfg.local_fit.num_steps)
+    if handoff is not None:  # the finished stage, e.g. carried from another machine
+        backbone_vars, head_params = handoff
+        steps = float(cfg.local_fit.num_steps)
+        report(cfg.local_fit.num_steps, {"local/resumed_from": steps, "local/from_handoff": 1.0})
+    else:
+        backbone_vars, head_params = _fit_local(
+            cfg, backbone, head, opt, local_step, local_data, k_local, eval_fn, report, mesh,
+            forward, workdir,
+        )  # fmt: skip
+        if workdir is not None:
+            save_local_handoff(
+                workdir / "local", backbone_vars, head_params, record, cfg.local_fit.num_steps,
+                cfg.handoff_dtype,
+            )  # fmt: skip
+        backbone_vars, head_params = _round_to(cfg.handoff_dtype, (backbone_vars, head_params))
     del local_data
     timings["local_s"] = time.perf_counter() - t0
 

@@ -5,6 +5,7 @@ aggregation against numpy, the scene list, map errors, the augmentation hook."""
 import dataclasses
 import functools
 import json
+import shutil
 
 import chex
 import jax
@@ -96,8 +97,8 @@ def test_tiny_preset_end_to_end_and_eval_from_the_export(tmp_path):
     resumed = {k.split("/")[0] for k in keys if k.endswith("/resumed_from")}
     assert resumed == {"local", "dynamics", "geodesic", "reach"}  # every network restored ...
     assert all(
-        k.endswith("/resumed_from") or k.startswith("graph/") for k in keys
-    )  # ... none trained
+        k.endswith(("/resumed_from", "/from_handoff")) or k.startswith("graph/") for k in keys
+    )  # ... none trained (h and f-dagger from the local stage's hand-off)
     assert [r["scene"] for r in probed["rows"]] == list(exp.scenes)
     for r in probed["rows"]:
         assert r["vertices"] > 0 and 0 <= r["graph_unreachable"] <= 1
@@ -376,9 +377,44 @@ def test_pipeline_stops_after_the_requested_stage_and_resumes(tmp_path):
     assert (tmp_path / "local").is_dir() and not (tmp_path / "dynamics").exists()
     history = []
     full = run(until="geodesic", progress_fn=lambda step, m: history.append(m))
-    assert "local/resumed_from" in history[0]  # h and f-dagger were not trained again
+    assert "local/from_handoff" in history[0]  # h and f-dagger were not trained again
     assert set(full.geodesic) == {"m"} and full.dynamics is not None
     chex.assert_trees_all_equal(full.backbone, local.backbone)
+    # on a fresh machine with the hand-off alone (no orbax checkpoints): the same h, not
+    # retrained; a longer schedule ignores it
+    moved = tmp_path / "moved"
+    (moved / "local").mkdir(parents=True)
+    for f in (tmp_path / "local").glob(f"{pipeline.HANDOFF}*"):
+        shutil.copy(f, moved / "local" / f.name)
+    history = []
+    carried = pipeline.run(
+        ds, {"m": "train"}, exp.o4a, key, moved, ["m"], until="local",
+        progress_fn=lambda step, m: history.append(m),
+    )  # fmt: skip
+    assert "local/from_handoff" in history[0]
+    chex.assert_trees_all_equal(carried.backbone, local.backbone)
+    chex.assert_trees_all_equal(carried.locomotion, local.locomotion)
+    steps = exp.o4a.local_fit.num_steps + 2
+    longer = dataclasses.replace(
+        exp.o4a, local_fit=dataclasses.replace(exp.o4a.local_fit, num_steps=steps)
+    )
+    assert pipeline.load_local_handoff(moved / "local", "x", steps - 2) is None  # other inputs
+    history = []
+    pipeline.run(
+        ds, {"m": "train"}, longer, key, moved, ["m"], until="local",
+        progress_fn=lambda step, m: history.append((step, m)),
+    )  # fmt: skip
+    assert any(step == steps and "local/loss" in m for step, m in history)  # trained
+    assert not any("local/from_handoff" in m for _, m in history)
+    # bfloat16 hand-off: half the bytes, and the run goes on with h rounded to it
+    half = dataclasses.replace(exp.o4a, handoff_dtype="bfloat16")
+    rounded = pipeline.run(ds, {"m": "train"}, half, key, tmp_path / "bf16", ["m"], until="local")
+    size = lambda d: sum(f.stat().st_size for f in d.glob(f"{pipeline.HANDOFF}-*"))  # noqa: E731
+    assert size(tmp_path / "bf16" / "local") < 0.6 * size(tmp_path / "local")
+    to_bf16 = lambda v: np.asarray(jnp.asarray(v, jnp.bfloat16), np.float32)  # noqa: E731
+    chex.assert_trees_all_equal(rounded.backbone, jax.tree.map(to_bf16, local.backbone))
+    with pytest.raises(ValueError, match="handoff_dtype"):
+        dataclasses.replace(exp.o4a, handoff_dtype="float16")
     with pytest.raises(ValueError, match="until"):
         run(until="graphs")
     # data made otherwise (the caller's record of it, e.g. the scenes' appearance) is refused;
