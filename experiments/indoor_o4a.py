@@ -792,9 +792,8 @@ def baselines_override(
 def main(args: argparse.Namespace) -> int:
     exp = configs.INDOOR_PRESETS[args.preset]()
     mine = [a for a in args.set if a.startswith(BASELINES_PREFIX)]
-    for assignment in args.set:
-        if not assignment.startswith(BASELINES_PREFIX):
-            exp = configs.override(exp, assignment)
+    for assignment in (a for a in args.set if a not in mine):
+        exp = configs.override(exp, assignment)
     methods = tuple(args.methods) if args.methods else exp.methods
     baselines = baselines_override(args.preset, mine, methods)
     if args.episodes is not None:
@@ -806,7 +805,7 @@ def main(args: argparse.Namespace) -> int:
         args.out,
         preset=args.preset,
         stage=args.stage,
-        methods=tuple(args.methods) if args.methods else None,
+        methods=methods,
         seeds=args.seeds,
         show_progress=not args.no_progress,
         baselines=baselines,

@@ -143,11 +143,18 @@ def probe_localisation(
     }
 
 
+def localisation_rng(seed: int, world: int) -> np.random.Generator:
+    """The localisation test's query draw for world ``world``: its own stream, so the other
+    probe rows' draws stay as they were, and h's codes and the raw images answer the same
+    queries."""
+    return np.random.default_rng([seed, world, 4])
+
+
 def pixel_localisation(obs, pose, traj, seed: int, world: int) -> dict:
     """:func:`probe_localisation` on the raw images ``obs`` (N, K, H, W, 3), keys prefixed
     ``pixels_``, with the queries ``--stage probe`` draws for world ``world`` (so the raw
     images and h's codes answer the same ones): does h localise better than its input?"""
-    rng = np.random.default_rng([seed, world, 4])
+    rng = localisation_rng(seed, world)
     found = probe_localisation(obs, pose, traj, rng, dtype=np.float32)
     return {f"pixels_{k}": v for k, v in found.items()}
 
@@ -393,8 +400,7 @@ def probe_model(model, dataset, scenes: list[Scene], seed: int, pairs: int = 100
         rng = np.random.default_rng([seed, w])
         variables = {"params": model.geodesic[name]}
         row = {"scene": name, "seed": seed, **probe_codes(codes, pose, traj, rng, pairs)}
-        loc_rng = np.random.default_rng([seed, w, 4])  # leaves the other rows' draws as they were
-        row.update(probe_localisation(codes, pose, traj, loc_rng))
+        row.update(probe_localisation(codes, pose, traj, localisation_rng(seed, w)))
         row.update(pixel_localisation(dataset.obs[sel], pose, traj, seed, w))
         if name in model.graphs:
             g = model.graphs[name]
