@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 
 from tqdm import tqdm
@@ -13,8 +14,9 @@ from o4a_jax.pipeline import O4AConfig
 class StageProgress:
     """A ``progress_fn(step, metrics)`` that draws one tqdm bar per stage and logs JSONL lines.
 
-    Each call appends ``{"step": ..., metrics...}`` to ``jsonl_path`` (flushed, so a killed run
-    keeps its curve).
+    Each call appends ``{"step": ..., "time_s": ..., metrics...}`` to ``jsonl_path`` (flushed,
+    so a killed run keeps its curve; ``time_s``: wall seconds since this object was made, so a
+    run stopped by a time limit still tells its step rate).
     """
 
     def __init__(self, config: O4AConfig, jsonl_path: Path, enabled: bool = True):
@@ -24,13 +26,15 @@ class StageProgress:
             "geodesic": config.geodesic_fit.num_steps,
         }
         self.enabled = enabled
+        self.t0 = time.perf_counter()
         self.bar: tqdm | None = None
         self.stage: str | None = None
         jsonl_path.parent.mkdir(parents=True, exist_ok=True)
         self.file = jsonl_path.open("a")
 
     def __call__(self, step: int, metrics: dict) -> None:
-        self.file.write(json.dumps({"step": step, **metrics}) + "\n")
+        elapsed = round(time.perf_counter() - self.t0, 3)
+        self.file.write(json.dumps({"step": step, "time_s": elapsed, **metrics}) + "\n")
         self.file.flush()
         stage = next(iter(metrics)).split("/")[0]
         if not self.enabled or stage not in self.totals:

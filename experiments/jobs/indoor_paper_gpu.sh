@@ -1,0 +1,55 @@
+#!/bin/bash
+# One stage of the indoor paper preset (Table 4.3 at the thesis's scale) as one device call of
+# under 9 minutes, install included. Each stage's files come back under $OUT and are what the
+# next call carries (at most 8 files of 16 MiB each come back; a call carries 64 MiB, the
+# wheels' 21 MB included):
+#   STAGE=local  trains h + f-dagger; back: the hand-off (handoff-*.safetensors, 22.5 MB in
+#                bfloat16, handoff.json, inputs.json) and train_local.json (the stage timings).
+#   STAGE=heads  needs the hand-off in $FROM (default runs/paper_handoff, carried); builds the
+#                graphs, trains f and p+ and exports; back: the export (o4a-*.safetensors, about
+#                34 MB in bfloat16, model.json) and train_heads.json.
+#   STAGE=eval   needs the export in $FROM (default runs/paper_model, carried); evaluates
+#                METHODS (default o4a); back: results.{json,md} and eval_<method>.json.
+# The exploration data are regenerated from the seed in every call that trains (on the device,
+# seconds). Environment: STAGE, SEED (default 0), FROM, METHODS, X (more --set items), LIMIT.
+# Example, from the repo root with .whl/ carried:
+#   STAGE=local bash experiments/jobs/indoor_paper_gpu.sh
+#   (copy the returned hand-off files to runs/paper_handoff/, then carry it:)
+#   STAGE=heads bash experiments/jobs/indoor_paper_gpu.sh
+set -u
+. experiments/jobs/_setup.sh  # wheels, PYTHONPATH, OUT, $OUT/card.txt
+STAGE=${STAGE:?STAGE=local, heads or eval}
+SEED=${SEED:-0}
+X=${X:-}
+export JAX_COMPILATION_CACHE_DIR=/tmp/jax_cache JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=0.5
+d=/tmp/paper t0=$(date +%s)
+s=$d/seed_$SEED
+rm -rf "$d"
+case $STAGE in
+  local) ;;
+  heads)
+    FROM=${FROM:-runs/paper_handoff}
+    ls "$FROM"/handoff-*.safetensors "$FROM"/handoff.json "$FROM"/inputs.json > /dev/null || exit 2
+    mkdir -p "$s/checkpoints/local" && cp "$FROM"/* "$s/checkpoints/local/" ;;
+  eval)
+    FROM=${FROM:-runs/paper_model}
+    ls "$FROM"/o4a-*.safetensors "$FROM"/model.json > /dev/null || exit 2
+    mkdir -p "$s/model" && cp "$FROM"/* "$s/model/" ;;
+  *) echo "STAGE must be local, heads or eval, got $STAGE" >&2; exit 2 ;;
+esac
+methods=()
+[ "$STAGE" = eval ] && methods=(--methods ${METHODS:-o4a})
+set_items=()
+[ -n "$X" ] && set_items=(--set $X)
+timeout "${LIMIT:-520}" python3 -m experiments.cli indoor-nav --preset paper --seeds "$SEED" \
+  --out "$d" --stage "$STAGE" --no-progress "${methods[@]}" "${set_items[@]}" > "$OUT/log.txt" 2>&1
+rc=$?
+echo "stage=$STAGE rc=$rc wall=$(( $(date +%s) - t0 ))s" | tee -a "$OUT/card.txt"
+case $STAGE in
+  local) cp "$s"/checkpoints/local/handoff* "$s"/checkpoints/local/inputs.json "$OUT"/ ;;
+  heads) cp "$s"/model/* "$OUT"/ ;;
+  eval) cp "$d"/results.json "$d"/results.md "$s"/eval_*.json "$OUT"/ ;;
+esac
+cp "$s/train_$STAGE.json" "$s/metrics.jsonl" "$OUT"/ 2>/dev/null  # metrics: the step rate, even after a timeout
+grep -v -i "warn\|warp" "$OUT/log.txt" | tail -15
+ls -la "$OUT"
