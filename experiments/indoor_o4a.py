@@ -320,9 +320,11 @@ def scene_inputs(config: SceneConfig) -> dict | None:
 
 def export_model(model: pipeline.O4AModel, folder: Path, scene: dict | None = None) -> None:
     """What navigation needs (h, f-dagger, f, every scene's p+, r if trained) as safetensors
-    files of at most 16 MiB (about 50 MB in all for ResNet-18) plus ``model.json``: small
-    enough to travel to a fresh device for the ``eval`` stage, which then needs neither data
-    nor training. ``scene``: the scenes' :func:`scene_inputs`, recorded."""
+    files of at most 16 MiB plus ``model.json``, every network in the config's
+    ``handoff_dtype`` (to which the pipeline rounded each as it was trained, so nothing is
+    lost): small enough to travel to a fresh device for the ``eval`` stage, which then needs
+    neither data nor training. The paper preset's, in bfloat16: about 34 MB (ResNet-18 22.5
+    MB, ten 256-wide p+ 1.05 MB each). ``scene``: the scenes' :func:`scene_inputs`, recorded."""
     tree = {
         "backbone": model.backbone,
         "locomotion": model.locomotion,
@@ -331,8 +333,10 @@ def export_model(model: pipeline.O4AModel, folder: Path, scene: dict | None = No
     }
     if model.reach is not None:
         tree["reach"] = model.reach
-    save_params(folder / "o4a", jax.device_get(tree))
+    dtype = model.config.handoff_dtype
+    save_params(folder / "o4a", jax.device_get(tree), dtype)
     meta = {
+        "dtype": dtype,
         "num_actions": model.num_actions,
         "obs_shape": list(model.obs_shape),
         "scenes": list(model.geodesic),

@@ -86,11 +86,14 @@ class O4AConfig:
       reach: the reach head r (``train.ReachConfig``), trained after p+ on the train worlds'
         codes when ``reach.num_steps`` > 0; the stop test ``navigation.stop_on="reach"``
         needs it. Default: none (the thesis).
-      handoff_dtype: how the local stage's hand-off stores h and f-dagger (``"float32"`` or
-        ``"bfloat16"``, half the bytes: the paper preset's ResNet-18 is 45 MB in float32, over
-        what one device call can carry beside the wheels). With ``"bfloat16"`` the stage's
-        result is rounded to it before anything uses it, so the later stages see the same h
-        whether they run in the same process or from the hand-off on another machine.
+      handoff_dtype: how the files that carry a run from one stage to the next store its
+        networks: the local stage's hand-off (h, f-dagger) and the export the eval stage
+        loads (every network). ``"float32"`` or ``"bfloat16"``, half the bytes: the paper
+        preset's ResNet-18 is 45 MB in float32, over what one device call can carry beside
+        the wheels. With ``"bfloat16"`` each network is rounded to it as soon as it is
+        trained, before anything uses it (f before p+ is fitted on its guesses), so later
+        stages see the same networks whether they run in the same process or from the files
+        on another machine.
     """
 
     backbone: BackboneConfig | ResNetConfig = BackboneConfig()
@@ -391,7 +394,7 @@ def load_local_handoff(stage_dir: Path, fingerprint: str, num_steps: int):
 
 
 def _round_to(dtype: str, tree):
-    """``tree`` as the hand-off stores it: rounded to bfloat16 (kept as float32), or as is."""
+    """``tree`` as the stage files store it: rounded to bfloat16 (kept as float32), or as is."""
     if dtype == "float32":
         return tree
     return jax.tree.map(lambda v: jnp.asarray(v, jnp.bfloat16).astype(jnp.float32), tree)
@@ -917,7 +920,7 @@ def run(
         progress_fn=report,
         mesh=mesh,
     )
-    dynamics_params = result.best["params"]
+    dynamics_params = _round_to(cfg.handoff_dtype, result.best["params"])
     timings["dynamics_s"] = time.perf_counter() - t0
     if until == "dynamics":
         return partial_model(dynamics_params, graphs)
@@ -932,6 +935,7 @@ def run(
         progress_fn=report,
         dynamics=(dynamics, dynamics_params),
     )
+    geodesic = _round_to(cfg.handoff_dtype, geodesic)
     timings["geodesic_s"] = time.perf_counter() - t0
 
     # --- Stage 4 (optional): the reach head r on the train worlds' codes -----------------------
@@ -946,6 +950,7 @@ def run(
             checkpoint_dir=workdir / "reach" if workdir else None,
             progress_fn=report,
         )
+        reach = _round_to(cfg.handoff_dtype, reach)
         timings["reach_s"] = time.perf_counter() - t0
     if workdir is not None:
         write_json_atomic(workdir / "timings.json", timings)

@@ -18,6 +18,7 @@ from experiments import (
     baseline_methods,
     cli,
     configs,
+    indoor_dtype,
     indoor_nav_sweep,
     indoor_oracle,
     indoor_rank,
@@ -93,7 +94,7 @@ def test_tiny_preset_end_to_end_and_eval_from_the_export(tmp_path):
     probed = json.loads((out / "probe.json").read_text())
     assert "local_s" in probed["timings"]["seed_0"]
     new_lines = (seed_dir / "metrics.jsonl").read_text().splitlines()[len(logged) :]
-    keys = {k for line in new_lines for k in json.loads(line) if k != "step"}
+    keys = {k for line in new_lines for k in json.loads(line) if k not in ("step", "time_s")}
     resumed = {k.split("/")[0] for k in keys if k.endswith("/resumed_from")}
     assert resumed == {"local", "dynamics", "geodesic", "reach"}  # every network restored ...
     assert all(
@@ -277,6 +278,23 @@ def untrained_export(folder, exp: configs.IndoorNavExperiment) -> None:
     nav.export_model(model, folder, nav.scene_inputs(exp.scene))
 
 
+def test_dtype_probe_counts_the_moves_rounding_changes(tmp_path):
+    exp = configs.indoor_tiny()
+    untrained_export(tmp_path / "model", exp)
+    model = nav.load_model(tmp_path / "model", exp.o4a, list(exp.scenes))
+    scene = exp.scenes[0]
+    codes = np.random.default_rng(0).normal(size=(64, exp.o4a.backbone.code_dim))
+    codes = codes.astype(np.float32)
+    row = indoor_dtype.move_agreement(model, scene, codes, 50, np.random.default_rng(1))
+    assert row["pairs"] == 50 and 0.0 <= row["move_agreement"] <= 1.0
+    assert row["median_abs_change"] > 0  # float32 weights: rounding moves P
+    # networks already in bfloat16 (as the paper preset trains them) lose nothing more
+    model.dynamics = indoor_dtype.to_bfloat16(model.dynamics)
+    model.geodesic = {scene: indoor_dtype.to_bfloat16(model.geodesic[scene])}
+    row = indoor_dtype.move_agreement(model, scene, codes, 50, np.random.default_rng(1))
+    assert row["move_agreement"] == 1.0 and row["median_abs_change"] == 0.0
+
+
 def test_tiny_baselines_end_to_end_tuned_on_validation_episodes(tmp_path):
     # from an export, as on a fresh device: the data are regenerated, the baselines trained
     out, seed_dir = tmp_path / "run", tmp_path / "run" / "seed_0"
@@ -406,13 +424,24 @@ def test_pipeline_stops_after_the_requested_stage_and_resumes(tmp_path):
     )  # fmt: skip
     assert any(step == steps and "local/loss" in m for step, m in history)  # trained
     assert not any("local/from_handoff" in m for _, m in history)
-    # bfloat16 hand-off: half the bytes, and the run goes on with h rounded to it
+    # bfloat16 hand-off: half the bytes, and the run goes on with h rounded to it, and with
+    # f and p+ rounded as they are trained; the export then stores every network losslessly
     half = dataclasses.replace(exp.o4a, handoff_dtype="bfloat16")
-    rounded = pipeline.run(ds, {"m": "train"}, half, key, tmp_path / "bf16", ["m"], until="local")
-    size = lambda d: sum(f.stat().st_size for f in d.glob(f"{pipeline.HANDOFF}-*"))  # noqa: E731
-    assert size(tmp_path / "bf16" / "local") < 0.6 * size(tmp_path / "local")
+    rounded = pipeline.run(
+        ds, {"m": "train"}, half, key, tmp_path / "bf16", ["m"], until="geodesic"
+    )  # fmt: skip
+    size = lambda d, p: sum(f.stat().st_size for f in d.glob(f"{p}-*"))  # noqa: E731
+    assert size(tmp_path / "bf16" / "local", "handoff") < 0.6 * size(tmp_path / "local", "handoff")
     to_bf16 = lambda v: np.asarray(jnp.asarray(v, jnp.bfloat16), np.float32)  # noqa: E731
     chex.assert_trees_all_equal(rounded.backbone, jax.tree.map(to_bf16, local.backbone))
+    for tree in (rounded.dynamics, rounded.geodesic):
+        chex.assert_trees_all_equal(tree, jax.tree.map(to_bf16, tree))
+    nav.export_model(full, tmp_path / "export32")
+    nav.export_model(rounded, tmp_path / "export16")
+    assert size(tmp_path / "export16", "o4a") < 0.6 * size(tmp_path / "export32", "o4a")
+    loaded = nav.load_model(tmp_path / "export16", half, ["m"])
+    for name in ("backbone", "locomotion", "dynamics", "geodesic"):
+        chex.assert_trees_all_equal(getattr(loaded, name), getattr(rounded, name))
     with pytest.raises(ValueError, match="handoff_dtype"):
         dataclasses.replace(exp.o4a, handoff_dtype="float16")
     with pytest.raises(ValueError, match="until"):
@@ -440,9 +469,9 @@ def test_pipeline_stops_after_the_requested_stage_and_resumes(tmp_path):
             pipeline.run(ds, {"m": "train"}, o4a, k, tmp_path, ["m"], until="local")
     # the reach stop test without the reach head is refused before any work; the head trains
     # after p+ and refuses to resume under another objective
-    nav = dataclasses.replace(exp.o4a.navigation, stop_on="reach")
+    by_reach = dataclasses.replace(exp.o4a.navigation, stop_on="reach")
     with pytest.raises(ValueError, match="reach head"):
-        pipeline.run(ds, {"m": "train"}, dataclasses.replace(exp.o4a, navigation=nav), key)
+        pipeline.run(ds, {"m": "train"}, dataclasses.replace(exp.o4a, navigation=by_reach), key)
     reach = train.ReachConfig(num_steps=2, batch_size=4, chunk_size=2)
     with_r = pipeline.run(
         ds, {"m": "train"}, dataclasses.replace(exp.o4a, reach=reach), key, tmp_path, ["m"]
@@ -616,8 +645,10 @@ def test_set_overrides_preset_fields_and_names_bad_ones(tmp_path, capsys):
     out = tmp_path / "run"
     base = ["indoor-nav", "--preset", "tiny", "--out", str(out), "--seeds", "0", "--no-progress"]
     assert cli.main(base + ["--stage", "local", "--set", "o4a.local_fit.num_steps=4"]) == 0
-    steps = [json.loads(line)["step"] for line in open(out / "seed_0" / "metrics.jsonl")]
-    assert max(steps) == 4  # the preset's own is 2
+    log = [json.loads(line) for line in open(out / "seed_0" / "metrics.jsonl")]
+    assert max(r["step"] for r in log) == 4  # the preset's own is 2
+    times = [r["time_s"] for r in log]  # wall seconds since the run began: its step rate
+    assert times == sorted(times) and times[0] >= 0
     assert cli.main(base + ["--stage", "local", "--set", "o4a.nope=1"]) == 2
     assert "has no field 'nope'" in capsys.readouterr().err
 
