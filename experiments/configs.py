@@ -806,8 +806,10 @@ def indoor_paper() -> IndoorNavExperiment:
     22.5 MB), which ``--stage heads`` on a fresh machine resumes from without retraining. Its
     orbax checkpoints (optimizer state too, about 135 MB in hundreds of files) cannot come back
     from a device call (8 files, 64 MiB), so the local stage must finish within one call. The
-    export is about 69 MB in float32 (ResNet-18 45 MB, ten 256-wide p+ 2.1 MB each): over
-    what one call can carry back, and splitting it is still to do.
+    export (``seed_S/model``), which ``--stage eval`` on a fresh machine runs from, is in
+    bfloat16 too (f, p+ and r rounded as they are trained): about 34 MB (ResNet-18 22.5 MB, ten
+    256-wide p+ 1.05 MB each) against 69 MB in float32. ``experiments/jobs/indoor_paper_gpu.sh``
+    runs one stage a call.
     Expected (thesis Table 4.3, O4A row): SR 0.95 / 0.93 / 0.90 / 0.85, SPL 0.65, CFT 0.96.
     """
     resnet = ResNetConfig(code_dim=256, compute_dtype="bfloat16")
