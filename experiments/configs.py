@@ -795,9 +795,11 @@ def indoor_paper() -> IndoorNavExperiment:
     The eight procedural scenes and the two real ones (``INDOOR_REAL_SCENES``), 60 trajectories x
     500 steps each (30,000 observations per scene, 70/30
     split), two 96x96 cameras, ResNet-18 + 1-D fusion in bfloat16, batch 512 with Fig. 4.6's
-    augmentations; h + f-dagger 10k steps (thesis 410k; sized by FLOPs, about 40 ms a step,
-    not measured), f and p+ 30k each (thesis 330k), p+ targets from 256 Dijkstra sources per
-    scene; 1,000 episodes per bin per scene, at most 500 steps.
+    augmentations; h + f-dagger 5k steps (thesis 410k: one step is 5,120 images, anchors,
+    positives and three negatives through both cameras, 57 ms on an H200, 90k images/s, about
+    the JAX rate of REFERENCE.md's H100 anchor; 10k steps did not fit one call, 6,000 were done
+    after 437 s, ``indoor_paper_local_gpu.md``), f and p+ 30k each (thesis 330k), p+ targets
+    from 256 Dijkstra sources per scene; 1,000 episodes per bin per scene, at most 500 steps.
 
     Commands (one device call each, resuming from ``--out``): ``--stage local``, ``--stage
     heads`` (exports the model), ``--stage eval --methods M`` once per method. Not run yet.
@@ -814,7 +816,7 @@ def indoor_paper() -> IndoorNavExperiment:
     """
     resnet = ResNetConfig(code_dim=256, compute_dtype="bfloat16")
     fits = (
-        FitConfig(10_000, 500, 0, 1_000),
+        FitConfig(5_000, 500, 0, 1_000),
         FitConfig(30_000, 5_000, 0, 5_000),
         FitConfig(30_000, 5_000, 0, 5_000),
     )
