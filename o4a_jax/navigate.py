@@ -294,6 +294,64 @@ class _Loop:
     steps: jax.Array  # (E,) int32
 
 
+def _start(world, world_params, agent, params, starts, goals, key):
+    """(loop state, the world's key, goal images) of :func:`evaluate`'s episodes at step 0."""
+    num = jax.tree.leaves(starts)[0].shape[0]
+    k_agent, k_world = jax.random.split(key)
+    env = jax.vmap(world.reset_to, in_axes=(0, None))(starts, world_params)
+    goal_obs = jax.vmap(world.goal_observation, in_axes=(0, None))(goals, world_params)
+    agent_state = jax.vmap(agent.init, in_axes=(None, 0, 0))(
+        params, goal_obs, jax.random.split(k_agent, num)
+    )
+    soft0 = jax.vmap(world.at_goal, in_axes=(0, 0, None))(env, goals, world_params)
+    loop = _Loop(
+        t=jnp.int32(0),
+        env=env,
+        agent=agent_state,
+        done=jnp.zeros(num, bool),
+        success=jnp.zeros(num, bool),
+        soft=soft0,
+        path=jnp.zeros(num, jnp.float32),
+        steps=jnp.zeros(num, jnp.int32),
+    )
+    return loop, k_world, goal_obs
+
+
+def _step(world, world_params, agent, params, goals, k_world, oracle_stop, s: _Loop):
+    """(next loop state, actions, observations) of one step of every episode; an episode that
+    has ended keeps its state."""
+    num = s.done.shape[0]
+    at_goal = jax.vmap(world.at_goal, in_axes=(0, 0, None))
+    obs = jax.vmap(world.observe, in_axes=(0, None))(s.env, world_params)
+    free = jax.vmap(world.free_actions, in_axes=(0, None))(s.env, world_params)
+    action, agent_next = jax.vmap(agent.act, in_axes=(None, 0, 0, 0))(params, s.agent, obs, free)
+    here = at_goal(s.env, goals, world_params)
+    if oracle_stop:
+        action = jnp.where(here, jnp.int32(world.stop_action), action)
+    stop = action == world.stop_action
+    step_keys = jax.random.split(jax.random.fold_in(k_world, s.t), num)
+    env_next = jax.vmap(world.step, in_axes=(0, 0, 0, None))(step_keys, s.env, action, world_params)
+    active = ~s.done
+    there = at_goal(env_next, goals, world_params)
+    moved = jax.vmap(world.travelled, in_axes=(0, 0, None))(s.env, env_next, world_params)
+
+    def keep(new, old):
+        mask = active.reshape(active.shape + (1,) * (new.ndim - 1))
+        return jnp.where(mask, new, old)
+
+    s_next = _Loop(
+        t=s.t + 1,
+        env=jax.tree.map(keep, env_next, s.env),
+        agent=jax.tree.map(keep, agent_next, s.agent),
+        done=s.done | stop,
+        success=s.success | (active & stop & here),
+        soft=s.soft | (active & there),
+        path=s.path + jnp.where(active, moved, 0.0),
+        steps=s.steps + active.astype(jnp.int32),
+    )
+    return s_next, action, obs
+
+
 def evaluate(
     world: Any,
     world_params: Any,
@@ -321,74 +379,86 @@ def evaluate(
     Jit this function with ``world``, ``agent`` and ``max_steps`` static (see
     :func:`make_evaluate`).
     """
-    num = jax.tree.leaves(starts)[0].shape[0]
-    k_agent, k_world = jax.random.split(key)
-    env = jax.vmap(world.reset_to, in_axes=(0, None))(starts, world_params)
-    goal_obs = jax.vmap(world.goal_observation, in_axes=(0, None))(goals, world_params)
-    agent_state = jax.vmap(agent.init, in_axes=(None, 0, 0))(
-        params, goal_obs, jax.random.split(k_agent, num)
-    )
-    at_goal = jax.vmap(world.at_goal, in_axes=(0, 0, None))
-    soft0 = at_goal(env, goals, world_params)
-    loop = _Loop(
-        t=jnp.int32(0),
-        env=env,
-        agent=agent_state,
-        done=jnp.zeros(num, bool),
-        success=jnp.zeros(num, bool),
-        soft=soft0,
-        path=jnp.zeros(num, jnp.float32),
-        steps=jnp.zeros(num, jnp.int32),
-    )
+    loop, k_world, _ = _start(world, world_params, agent, params, starts, goals, key)
 
     def cond(s: _Loop):
         return (s.t < max_steps) & ~jnp.all(s.done)
 
     def body(s: _Loop):
-        obs = jax.vmap(world.observe, in_axes=(0, None))(s.env, world_params)
-        free = jax.vmap(world.free_actions, in_axes=(0, None))(s.env, world_params)
-        action, agent_next = jax.vmap(agent.act, in_axes=(None, 0, 0, 0))(
-            params, s.agent, obs, free
-        )
-        here = at_goal(s.env, goals, world_params)
-        if oracle_stop:
-            action = jnp.where(here, jnp.int32(world.stop_action), action)
-        stop = action == world.stop_action
-        step_keys = jax.random.split(jax.random.fold_in(k_world, s.t), num)
-        env_next = jax.vmap(world.step, in_axes=(0, 0, 0, None))(
-            step_keys, s.env, action, world_params
-        )
-        active = ~s.done
-        there = at_goal(env_next, goals, world_params)
-        moved = jax.vmap(world.travelled, in_axes=(0, 0, None))(s.env, env_next, world_params)
-
-        def keep(new, old):
-            mask = active.reshape(active.shape + (1,) * (new.ndim - 1))
-            return jnp.where(mask, new, old)
-
-        return _Loop(
-            t=s.t + 1,
-            env=jax.tree.map(keep, env_next, s.env),
-            agent=jax.tree.map(keep, agent_next, s.agent),
-            done=s.done | stop,
-            success=s.success | (active & stop & here),
-            soft=s.soft | (active & there),
-            path=s.path + jnp.where(active, moved, 0.0),
-            steps=s.steps + active.astype(jnp.int32),
-        )
+        return _step(world, world_params, agent, params, goals, k_world, oracle_stop, s)[0]
 
     s = jax.lax.while_loop(cond, body, loop)
+    return _record(world, world_params, loop.env, goals, s)
+
+
+def _record(world, world_params, env0, goals, s: _Loop) -> EpisodeRecord:
     geodesic = jax.vmap(world.geodesic, in_axes=(0, 0, None))
     return EpisodeRecord(
         success=s.success,
         soft_success=s.soft,
         path_length=s.path,
-        shortest=geodesic(env, goals, world_params),
+        shortest=geodesic(env0, goals, world_params),
         final_distance=geodesic(s.env, goals, world_params),
         collisions=jax.vmap(world.collisions)(s.env),
         steps=s.steps,
         stopped=s.done,
     )
+
+
+@struct.dataclass
+class Trace:
+    """:func:`trace`'s episodes step by step (E episodes, T = max_steps).
+
+    Attributes:
+      record: what :func:`evaluate` returns for the same episodes.
+      pose: (T + 1, E, ...) ``world.pose`` before the first step and after each (ground truth,
+        for plots; an ended episode keeps its last pose).
+      action: (T, E) int32, the action chosen at each step.
+      active: (T, E) bool, whether the episode was still running at that step.
+      obs: (T, E, ...) what the agent saw at each step (``keep_obs``; else None).
+      goal_obs: (E, ...) the goal images.
+    """
+
+    record: EpisodeRecord
+    pose: jax.Array
+    action: jax.Array
+    active: jax.Array
+    obs: Any
+    goal_obs: jax.Array
+
+
+def trace(
+    world: Any,
+    world_params: Any,
+    agent: Agent,
+    params: Any,
+    starts: Any,
+    goals: Any,
+    key: jax.Array,
+    max_steps: int,
+    oracle_stop: bool = False,
+    keep_obs: bool = False,
+) -> Trace:
+    """:func:`evaluate`'s episodes (same arguments, keys and outcome) with every step kept,
+    for figures: a ``lax.scan`` of ``max_steps`` steps, so it costs what the slowest episode
+    would (a few episodes, not a bin of a thousand). ``world`` also needs ``pose(state,
+    params)``. Jit with ``world``, ``agent``, ``max_steps``, ``oracle_stop`` and ``keep_obs``
+    static."""
+    loop, k_world, goal_obs = _start(world, world_params, agent, params, starts, goals, key)
+    pose = jax.vmap(world.pose, in_axes=(0, None))
+
+    def body(s: _Loop, _):
+        active = ~s.done
+        s_next, action, obs = _step(
+            world, world_params, agent, params, goals, k_world, oracle_stop, s
+        )
+        kept = obs if keep_obs else None
+        return s_next, (pose(s_next.env, world_params), action, active, kept)
+
+    s, (poses, actions, active, obs) = jax.lax.scan(body, loop, None, length=max_steps)
+    poses = jnp.concatenate([pose(loop.env, world_params)[None], poses])
+    record = _record(world, world_params, loop.env, goals, s)
+    return Trace(record, poses, actions, active, obs, goal_obs)
 
 
 def make_evaluate(

@@ -19,6 +19,7 @@ from experiments import (
     cli,
     configs,
     indoor_dtype,
+    indoor_figures,
     indoor_nav_sweep,
     indoor_oracle,
     indoor_rank,
@@ -132,6 +133,18 @@ def test_tiny_preset_end_to_end_and_eval_from_the_export(tmp_path):
         assert r["oracle_closures"] > 0 and 0 <= r["oracle_graph_local_sign"] <= 1
         assert 0 <= r["geodesic_local_sign"] <= 1
     assert (seed_dir / "checkpoints" / "geodesic_oracle").is_dir()
+    # Fig. 4.5 / 4.7 from the trained run (every stage resumed): the traced episodes are the
+    # eval stage's, with its outcomes
+    argv = ["--preset", "tiny", "--out", str(out), "--episodes", str(exp.episodes)]
+    assert indoor_figures.main(argv) == 0
+    for name in ("trajectories.png", "graph.png", "pca.png", "episode.gif"):
+        assert (seed_dir / "figures" / name).stat().st_size > 0
+    traced = json.loads((out / "figures.json").read_text())["seeds"]["seed_0"]["episodes"]
+    assert {(r["scene"], r["difficulty"]): r["sr"] for r in after} == {
+        (scene, b): np.mean(o["success"])
+        for scene, by_bin in traced.items()
+        for b, o in by_bin.items()
+    }  # every episode of the eval stage, traced step by step, ends as it measured
     # one-step agreement: resumes the oracle p+ above (a --p-plus refit takes the same path),
     # fits p+ over the poses and refits one f with the retrieval term
     argv = ["--preset", "tiny", "--out", str(out), "--samples", "8", "--f", "retrieval=1"]

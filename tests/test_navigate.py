@@ -287,3 +287,38 @@ def test_stop_patience_waits_for_a_run_of_stop_tests():
     assert stops == [False, False, False, False, False, True]  # the far view restarts the run
     with pytest.raises(ValueError, match="stop_patience"):
         NavigationConfig(stop_patience=0)
+
+
+def test_trace_keeps_every_step_of_the_episodes_evaluate_runs():
+    from o4a_jax.baselines.random_agent import RandomAgent
+
+    w, p = maze()
+    starts, goals = w.sample_episodes(jax.random.key(0), 6, p, min_distance=2)
+    key, cap = jax.random.key(3), 12
+    # a stochastic agent whose episodes end at different steps (or not at all)
+    agent = RandomAgent(stop_action=env.STOP)
+    rec = navigate.evaluate(w, p, agent, None, starts, goals, key, cap, oracle_stop=True)
+    tr = navigate.trace(w, p, agent, None, starts, goals, key, cap, oracle_stop=True, keep_obs=True)
+    for field in ("success", "soft_success", "steps", "stopped", "collisions", "shortest"):
+        np.testing.assert_array_equal(getattr(tr.record, field), getattr(rec, field))
+    np.testing.assert_allclose(tr.record.path_length, rec.path_length, rtol=1e-6)
+    steps = np.asarray(rec.steps)
+    assert len(set(steps.tolist())) > 1  # the episodes end apart: the freeze is exercised
+    assert tr.pose.shape[:2] == (cap + 1, 6) and tr.action.shape == (cap, 6)
+    assert tr.obs.shape[:2] == (cap, 6) and tr.goal_obs.shape == tr.obs.shape[1:]
+    np.testing.assert_array_equal(np.asarray(tr.active).sum(0), steps)
+    start_pose = jax.vmap(w.pose, in_axes=(0, None))(
+        jax.vmap(w.reset_to, in_axes=(0, None))(starts, p), p
+    )
+    np.testing.assert_array_equal(tr.pose[0], start_pose)
+    pose = np.asarray(tr.pose)
+    for i, n in enumerate(steps):  # an ended episode keeps its last pose
+        assert (pose[n:, i] == pose[n, i]).all()
+    # its first observation is the start's image, and the goal images are the world's
+    np.testing.assert_array_equal(
+        tr.obs[0],
+        jax.vmap(w.observe, in_axes=(0, None))(
+            jax.vmap(w.reset_to, in_axes=(0, None))(starts, p), p
+        ),
+    )
+    assert navigate.trace(w, p, agent, None, starts, goals, key, cap).obs is None
