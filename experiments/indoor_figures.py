@@ -5,9 +5,10 @@ and ``--set``), every stage is resumed (nothing trains; the exploration data are
 the seed), and per seed ``seed_S/figures/`` gets:
 
 - ``trajectories.png``: per scene, O4A's paths on the top-down map for the first
-  ``--episodes`` test episodes of each difficulty bin (start: circle, goal: cross; green: STOP
-  within the success distance, red: a wrong STOP, grey: no STOP), with the run's own
-  settings and stop test, as its eval stage measured them;
+  ``--episodes`` test episodes of each difficulty bin, one colour an episode (start: circle,
+  goal: cross; at its end a green star for a STOP within the success distance, a red square
+  for a STOP elsewhere, nothing when it never stopped), with the run's own settings and stop
+  test, as its eval stage measured them;
 - ``graph.png``: per scene, the training graph's vertices at their true poses (coloured by
   x + y) and its loop closures (lines; chain edges left out);
 - ``pca.png``: per scene, the first two principal components of p+'s last hidden layer over
@@ -102,29 +103,38 @@ def trace_bins(model, world, params, exp, names, scene: int, key, episodes: int,
     return out
 
 
-def outcome_colour(record, i: int) -> str:
-    """Green: a STOP within the success distance; red: a STOP elsewhere; grey: none."""
+OUTCOME_MARKERS = {"success": ("*", "tab:green"), "wrong_stop": ("s", "tab:red"), "no_stop": None}
+
+
+def outcome(record, i: int) -> str:
+    """``success`` (STOP within the success distance), ``wrong_stop`` or ``no_stop``."""
     if bool(record.success[i]):
-        return "tab:green"
-    return "tab:red" if bool(record.stopped[i]) else "0.45"
+        return "success"
+    return "wrong_stop" if bool(record.stopped[i]) else "no_stop"
 
 
 def trajectories_figure(traces: list[dict], scenes, path: Path) -> None:
-    """One panel per scene: every traced episode's path, start and goal."""
+    """One panel per scene: every traced episode in its own colour, its start (circle), goal
+    (cross) and path; where it ended, a green star for a STOP within the success distance, a
+    red square for a STOP elsewhere, nothing when it never stopped."""
     fig, axes = plt.subplots(1, len(scenes), figsize=(5 * len(scenes), 5), squeeze=False)
+    colours = plt.get_cmap("tab10").colors
     for ax, scene, by_bin in zip(axes[0], scenes, traces, strict=True):
         map_axes(ax, scene)
         n = ok = 0
         for tr, goal_xy in by_bin.values():
             steps = np.asarray(tr.record.steps)
             for i in range(steps.shape[0]):
+                colour = colours[n % len(colours)]
                 xy = np.asarray(tr.pose)[: steps[i] + 1, i, :2]
-                colour = outcome_colour(tr.record, i)
-                ax.plot(xy[:, 0], xy[:, 1], color=colour, lw=1.2, alpha=0.85)
-                ax.plot(xy[0, 0], xy[0, 1], "o", color=colour, ms=4)
-                ax.plot(goal_xy[i, 0], goal_xy[i, 1], "x", color=colour, ms=7, mew=2)
-            n += steps.shape[0]
-            ok += int(np.asarray(tr.record.success).sum())
+                ax.plot(xy[:, 0], xy[:, 1], color=colour, lw=1.2, alpha=0.9)
+                ax.plot(xy[0, 0], xy[0, 1], "o", color=colour, ms=5)
+                ax.plot(goal_xy[i, 0], goal_xy[i, 1], "x", color=colour, ms=8, mew=2)
+                end = OUTCOME_MARKERS[outcome(tr.record, i)]
+                if end is not None:
+                    ax.plot(xy[-1, 0], xy[-1, 1], end[0], color=end[1], ms=9, mec="k", mew=0.6)
+                n += 1
+                ok += outcome(tr.record, i) == "success"
         ax.set_title(f"{scene.name}: {ok} of {n} succeed\n({', '.join(by_bin)})")
     _save(fig, path)
 
