@@ -11,7 +11,9 @@
 #   STAGE=eval   needs the export in $FROM (default runs/paper_model, carried); evaluates
 #                METHODS (default o4a); back: results.{json,md} and eval_<method>.json.
 # The exploration data are regenerated from the seed in every call that trains (on the device,
-# seconds). Environment: STAGE, SEED (default 0), FROM, METHODS, X (more --set items), LIMIT.
+# seconds). Environment: STAGE, SEED (default 0), FROM, METHODS, X (more --set items), LIMIT,
+# PRESET (default paper; PRESET=tiny walks the three stages on a CPU in a minute each, as
+# tests/test_jobs.py does, with OUT set to a folder of one's own).
 # Example, from the repo root with .whl/ carried:
 #   STAGE=local bash experiments/jobs/indoor_paper_gpu.sh
 #   (copy the returned hand-off files to runs/paper_handoff/, then carry it:)
@@ -20,9 +22,10 @@ set -u
 . experiments/jobs/_setup.sh  # wheels, PYTHONPATH, OUT, $OUT/card.txt
 STAGE=${STAGE:?STAGE=local, heads or eval}
 SEED=${SEED:-0}
+PRESET=${PRESET:-paper}
 X=${X:-}
-export JAX_COMPILATION_CACHE_DIR=/tmp/jax_cache JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=0.5
-d=/tmp/paper t0=$(date +%s)
+export JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-/tmp/jax_cache} JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=0.5
+d=${WORK:-/tmp/paper} t0=$(date +%s)
 s=$d/seed_$SEED
 rm -rf "$d"
 case $STAGE in
@@ -30,18 +33,18 @@ case $STAGE in
   heads)
     FROM=${FROM:-runs/paper_handoff}
     ls "$FROM"/handoff-*.safetensors "$FROM"/handoff.json "$FROM"/inputs.json > /dev/null || exit 2
-    mkdir -p "$s/checkpoints/local" && cp "$FROM"/* "$s/checkpoints/local/" ;;
+    mkdir -p "$s/checkpoints/local" && cp "$FROM"/handoff* "$FROM"/inputs.json "$s/checkpoints/local/" ;;
   eval)
     FROM=${FROM:-runs/paper_model}
     ls "$FROM"/o4a-*.safetensors "$FROM"/model.json > /dev/null || exit 2
-    mkdir -p "$s/model" && cp "$FROM"/* "$s/model/" ;;
+    mkdir -p "$s/model" && cp "$FROM"/o4a-*.safetensors "$FROM"/model.json "$s/model/" ;;
   *) echo "STAGE must be local, heads or eval, got $STAGE" >&2; exit 2 ;;
 esac
 methods=()
 [ "$STAGE" = eval ] && methods=(--methods ${METHODS:-o4a})
 set_items=()
 [ -n "$X" ] && set_items=(--set $X)
-timeout "${LIMIT:-520}" python3 -m experiments.cli indoor-nav --preset paper --seeds "$SEED" \
+timeout "${LIMIT:-520}" python3 -m experiments.cli indoor-nav --preset "$PRESET" --seeds "$SEED" \
   --out "$d" --stage "$STAGE" --no-progress "${methods[@]}" "${set_items[@]}" > "$OUT/log.txt" 2>&1
 rc=$?
 echo "stage=$STAGE rc=$rc wall=$(( $(date +%s) - t0 ))s" | tee -a "$OUT/card.txt"
