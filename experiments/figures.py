@@ -29,6 +29,23 @@ def _node_poses(graph, ds) -> np.ndarray:
     return ds.pose[graph.first_sample, :2]
 
 
+def draw_closures(ax, g, xy: np.ndarray, rng: np.random.Generator) -> None:
+    """``g``'s loop closures (its chain edges left out; at most ``MAX_EDGES_DRAWN``, drawn at
+    random) as lines between its vertices' positions ``xy`` (U, 2)."""
+    edges = np.flatnonzero(~g.is_chain)
+    if len(edges) > MAX_EDGES_DRAWN:
+        edges = rng.choice(edges, MAX_EDGES_DRAWN, replace=False)
+    segs = np.stack([xy[g.src[edges]], xy[g.dst[edges]]], 1)
+    ax.add_collection(LineCollection(segs, colors="tab:blue", linewidths=0.3, alpha=0.3))
+
+
+def principal_components(feats: np.ndarray, k: int = 2) -> np.ndarray:
+    """(U, k) the rows of ``feats`` (U, width) on its first ``k`` principal axes."""
+    feats = feats - feats.mean(0)
+    _, _, vt = np.linalg.svd(feats, full_matrices=False)
+    return feats @ vt[:k].T
+
+
 def graph_figure(model, worlds: dict, datasets: list, path: Path) -> None:
     """One panel per navigated maze: vertices at their true cells, loop closures as lines."""
     names = list(model.geodesic)
@@ -41,11 +58,7 @@ def graph_figure(model, worlds: dict, datasets: list, path: Path) -> None:
         ax.imshow(np.asarray(w.walls), cmap="Greys", vmin=0, vmax=1.5, origin="upper")
         jitter = rng.uniform(-0.25, 0.25, rc.shape)  # vertices of one cell would overlap
         xy = rc[:, ::-1] + jitter
-        edges = np.flatnonzero(~g.is_chain)
-        if len(edges) > MAX_EDGES_DRAWN:
-            edges = rng.choice(edges, MAX_EDGES_DRAWN, replace=False)
-        segs = np.stack([xy[g.src[edges]], xy[g.dst[edges]]], 1)
-        ax.add_collection(LineCollection(segs, colors="tab:blue", linewidths=0.3, alpha=0.3))
+        draw_closures(ax, g, xy, rng)
         ax.scatter(xy[:, 0], xy[:, 1], c=rc.sum(1), cmap="viridis", s=6, zorder=3)
         ax.set_title(f"{name}: {g.num_nodes} vertices, {g.num_edges} edges")
         ax.set_xticks([])
@@ -77,10 +90,7 @@ def pca_figure(model, worlds: dict, datasets: list, path: Path) -> None:
     fig, axes = plt.subplots(1, len(names), figsize=(4 * len(names), 4), squeeze=False)
     for ax, name in zip(axes[0], names, strict=True):
         g, ds = model.graphs[name], by_name[name]
-        feats = last_hidden(model, name, g.codes, g.codes.mean(0))
-        feats = feats - feats.mean(0)
-        _, _, vt = np.linalg.svd(feats, full_matrices=False)
-        pc = feats @ vt[:2].T
+        pc = principal_components(last_hidden(model, name, g.codes, g.codes.mean(0)))
         rc = _node_poses(g, ds)
         ax.scatter(pc[:, 0], pc[:, 1], c=rc.sum(1), cmap="viridis", s=6)
         ax.set_title(f"{name}: PCA of p+ last layer")

@@ -34,19 +34,17 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-from matplotlib.collections import LineCollection  # noqa: E402
 
 from experiments import configs  # noqa: E402
 from experiments import indoor_oracle as orc  # noqa: E402
-from experiments.figures import MAX_EDGES_DRAWN, last_hidden  # noqa: E402
+from experiments.figures import draw_closures, last_hidden, principal_components  # noqa: E402
 from experiments.indoor_o4a import (  # noqa: E402
     agent_for,
     episodes_by_bin,
     group_by_world,
-    scene_inputs,
 )
 from experiments.provenance import cpu_model, device_name, git_commit  # noqa: E402
-from o4a_jax import navigate, pipeline  # noqa: E402
+from o4a_jax import navigate  # noqa: E402
 from o4a_jax.checkpoint import atomic_path, write_json_atomic  # noqa: E402
 from sims.indoor import explore  # noqa: E402
 from sims.indoor.preview import top_down  # noqa: E402
@@ -147,11 +145,7 @@ def graph_figure(model, scenes, dataset, path: Path) -> None:
         g = model.graphs[scene.name]
         xy = dataset.pose[dataset.world == w][g.first_sample, :2]
         map_axes(ax, scene)
-        edges = np.flatnonzero(~g.is_chain)
-        if len(edges) > MAX_EDGES_DRAWN:
-            edges = rng.choice(edges, MAX_EDGES_DRAWN, replace=False)
-        segs = np.stack([xy[g.src[edges]], xy[g.dst[edges]]], 1)
-        ax.add_collection(LineCollection(segs, colors="tab:blue", linewidths=0.3, alpha=0.3))
+        draw_closures(ax, g, xy, rng)
         ax.scatter(xy[:, 0], xy[:, 1], c=xy.sum(1), cmap="viridis", s=3, zorder=3)
         ax.set_title(f"{scene.name}: {g.num_nodes} vertices, {int((~g.is_chain).sum())} closures")
     _save(fig, path)
@@ -163,10 +157,7 @@ def pca_figure(model, scenes, dataset, path: Path) -> None:
     for w, (ax, scene) in enumerate(zip(axes[0], scenes, strict=True)):
         g = model.graphs[scene.name]
         xy = dataset.pose[dataset.world == w][g.first_sample, :2]
-        feats = last_hidden(model, scene.name, g.codes, g.codes.mean(0))
-        feats = feats - feats.mean(0)
-        _, _, vt = np.linalg.svd(feats, full_matrices=False)
-        pc = feats @ vt[:2].T
+        pc = principal_components(last_hidden(model, scene.name, g.codes, g.codes.mean(0)))
         ax.scatter(pc[:, 0], pc[:, 1], c=xy.sum(1), cmap="viridis", s=4)
         ax.set_title(f"{scene.name}: PCA of p+'s last layer")
         ax.set_xticks([])
@@ -204,24 +195,12 @@ def save_gif(path: Path, frames: list[np.ndarray]) -> None:
 def figures_run(exp: configs.IndoorNavExperiment, out: Path, episodes: int) -> dict:
     """Seed ``exp.seed`` of the run in ``out`` (its ``seed_S`` folder): the four figures."""
     timings = {}
-    if not (out / "checkpoints" / "geodesic").is_dir():
-        raise FileNotFoundError(
-            f"{out}/checkpoints/geodesic: no trained run here; train it first with "
-            "`o4a indoor-nav --stage all` (or heads) and the same preset and --set"
-        )
+    orc.check_trained(out)
     scenes, roles, names, world, params = orc.run_world(exp)
     k_data, k_train, k_eval = jax.random.split(jax.random.key(exp.seed), 3)
     t0 = time.perf_counter()
     dataset = group_by_world(explore(k_data, world, params, exp.explore, tuple(names)))
-    model = pipeline.run(
-        dataset,
-        roles,
-        exp.o4a,
-        k_train,
-        workdir=out / "checkpoints",
-        geodesic_worlds=names,
-        data_inputs=scene_inputs(exp.scene),
-    )  # resumes every stage: nothing trains
+    model = orc.resume_model(exp, out, dataset, roles, names, k_train)
     timings["resume_s"] = time.perf_counter() - t0
     folder = out / "figures"
     t0 = time.perf_counter()

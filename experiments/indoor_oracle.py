@@ -543,29 +543,41 @@ def run_world(exp: configs.IndoorNavExperiment):
     return scenes, roles, [s.name for s in scenes], world, params
 
 
+def check_trained(out: Path) -> None:
+    """Raises FileNotFoundError, saying how to train it, unless ``out`` (a ``seed_S`` folder)
+    holds a run trained through p+."""
+    if not (out / "checkpoints" / "geodesic").is_dir():
+        raise FileNotFoundError(
+            f"{out / 'checkpoints'}/geodesic: no trained run here; train it first with "
+            "`o4a indoor-nav --stage all` (or heads) and the same preset and --set"
+        )
+
+
+def resume_model(exp, out: Path, dataset, roles, names, k_train) -> pipeline.O4AModel:
+    """The model trained in ``out`` (a ``seed_S`` folder) from ``dataset``, every stage
+    resumed from ``out/checkpoints``: nothing trains, the graphs are rebuilt."""
+    return pipeline.run(
+        dataset,
+        roles,
+        exp.o4a,
+        k_train,
+        workdir=out / "checkpoints",
+        geodesic_worlds=names,
+        data_inputs=scene_inputs(exp.scene),
+    )
+
+
 def load_trained_run(exp: configs.IndoorNavExperiment, out: Path, timings: dict) -> TrainedRun:
     """Seed ``exp.seed`` of the run trained in ``out`` (its ``seed_S`` folder); records
     ``data_s`` and ``oracle_graphs_s`` in ``timings``."""
+    check_trained(out)
     checkpoints = out / "checkpoints"
-    if not (checkpoints / "geodesic").is_dir():
-        raise FileNotFoundError(
-            f"{checkpoints}/geodesic: no trained run here; train it first with "
-            "`o4a indoor-nav --stage all` (or heads) and the same preset and --set"
-        )
     scenes, roles, names, world, params = run_world(exp)
     k_data, k_train, k_eval = jax.random.split(jax.random.key(exp.seed), 3)
     t0 = time.perf_counter()
     dataset = group_by_world(explore(k_data, world, params, exp.explore, tuple(names)))
     timings["data_s"] = time.perf_counter() - t0
-    model = pipeline.run(
-        dataset,
-        roles,
-        exp.o4a,
-        k_train,
-        workdir=checkpoints,
-        geodesic_worlds=names,
-        data_inputs=scene_inputs(exp.scene),
-    )  # resumes every stage: nothing trains
+    model = resume_model(exp, out, dataset, roles, names, k_train)
     t0 = time.perf_counter()
     graphs = oracle_graphs(model, dataset, names)
     timings["oracle_graphs_s"] = time.perf_counter() - t0
