@@ -17,6 +17,7 @@ change of P against the median gap between the two best moves' P.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import sys
 from pathlib import Path
@@ -32,10 +33,6 @@ from o4a_jax import pipeline
 from o4a_jax.checkpoint import write_json_atomic, write_text_atomic
 from o4a_jax.navigate import O4AParams
 from sims.indoor import explore, make_indoor
-
-
-def to_bfloat16(tree):
-    return jax.tree.map(lambda v: jnp.asarray(v, jnp.bfloat16).astype(jnp.float32), tree)
 
 
 def move_agreement(model: pipeline.O4AModel, scene: str, codes: np.ndarray, pairs: int, rng):
@@ -55,7 +52,8 @@ def move_agreement(model: pipeline.O4AModel, scene: str, codes: np.ndarray, pair
         return np.asarray(jax.jit(jax.vmap(one))(codes[i], codes[j]))[:, moves]
 
     p32 = potentials(model.dynamics, model.geodesic[scene])
-    p16 = potentials(to_bfloat16(model.dynamics), to_bfloat16(model.geodesic[scene]))
+    to_bf16 = functools.partial(pipeline.round_to, "bfloat16")  # what the paper preset does
+    p16 = potentials(to_bf16(model.dynamics), to_bf16(model.geodesic[scene]))
     top2 = np.sort(p32, axis=1)[:, :2]
     return {
         "scene": scene,

@@ -40,7 +40,7 @@ from experiments import indoor_oracle as orc  # noqa: E402
 from experiments.figures import draw_closures, last_hidden, principal_components  # noqa: E402
 from experiments.indoor_o4a import (  # noqa: E402
     agent_for,
-    episodes_by_bin,
+    bin_episodes,
     group_by_world,
 )
 from experiments.provenance import cpu_model, device_name, git_commit  # noqa: E402
@@ -51,6 +51,9 @@ from sims.indoor.preview import top_down  # noqa: E402
 
 GIF_SCALE = 4  # pixels per camera pixel in the GIF
 GIF_FRAME_MS = 150
+_trace = jax.jit(
+    navigate.trace, static_argnames=("world", "agent", "max_steps", "oracle_stop", "keep_obs")
+)
 
 
 def _save(fig, path: Path) -> None:
@@ -75,17 +78,11 @@ def trace_bins(model, world, params, exp, names, scene: int, key, episodes: int,
     the first ``episodes`` test episodes of each bin of ``scene``: the episodes and keys of the
     eval stage's :func:`~experiments.indoor_o4a.bin_rows`."""
     agent, oracle_stop = agent_for("o4a", model)
-    run = jax.jit(
-        navigate.trace, static_argnames=("world", "agent", "max_steps", "oracle_stop", "keep_obs")
-    )
     goal_pose = jax.jit(jax.vmap(world.goal_pose, in_axes=(0, None)))
-    k_episodes, k_run = jax.random.split(key)
     out = {}
-    bins = episodes_by_bin(world, params, exp, scene, jax.random.fold_in(k_episodes, scene))
-    for b, (difficulty, (starts, goals)) in enumerate(bins.items()):
+    for difficulty, starts, goals, k in bin_episodes(world, params, exp, scene, key):
         starts, goals = jax.tree.map(lambda v: v[:episodes], (starts, goals))
-        k = jax.random.fold_in(jax.random.fold_in(k_run, scene), b)
-        tr = run(
+        tr = _trace(
             world=world,
             world_params=params,
             agent=agent,

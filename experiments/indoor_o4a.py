@@ -158,6 +158,19 @@ def episodes_by_bin(
     return out
 
 
+def bin_episodes(world, params, exp: configs.IndoorNavExperiment, scene: int, key, count=None):
+    """[(bin name, starts, goals, rollout key)] of ``scene`` under the evaluation ``key``: the
+    episodes (``count`` a bin, default ``exp.episodes``) and keys every method's rows of that
+    scene are measured on (:func:`bin_rows`), and what a figure retraces."""
+    k_episodes, k_run = jax.random.split(key)
+    bins = episodes_by_bin(world, params, exp, scene, jax.random.fold_in(k_episodes, scene), count)
+    k_scene = jax.random.fold_in(k_run, scene)
+    return [
+        (difficulty, starts, goals, jax.random.fold_in(k_scene, b))
+        for b, (difficulty, (starts, goals)) in enumerate(bins.items())
+    ]
+
+
 def evaluate_method(
     method: str,
     model: pipeline.O4AModel | None,
@@ -198,15 +211,11 @@ def bin_rows(
       key: the evaluation key.
       count: episodes per bin (default ``exp.episodes``).
     """
-    k_episodes, k_run = jax.random.split(key)
     rows = []
     for s, name in enumerate(names):
         agent_params = params_for(name)
-        for b, (difficulty, (starts, goals)) in enumerate(
-            episodes_by_bin(world, params, exp, s, jax.random.fold_in(k_episodes, s), count).items()
-        ):
+        for difficulty, starts, goals, k in bin_episodes(world, params, exp, s, key, count):
             t0 = time.perf_counter()
-            k = jax.random.fold_in(jax.random.fold_in(k_run, s), b)
             record = jax.block_until_ready(evaluate(params, agent_params, starts, goals, k))
             rows.append(
                 {

@@ -393,8 +393,9 @@ def load_local_handoff(stage_dir: Path, fingerprint: str, num_steps: int):
     return backbone_vars, tree["head"]
 
 
-def _round_to(dtype: str, tree):
-    """``tree`` as the stage files store it: rounded to bfloat16 (kept as float32), or as is."""
+def round_to(dtype: str, tree):
+    """``tree`` as the stage files store it in ``dtype`` (``PARAM_DTYPES``): rounded to
+    bfloat16 (kept as float32), or as is."""
     if dtype == "float32":
         return tree
     return jax.tree.map(lambda v: jnp.asarray(v, jnp.bfloat16).astype(jnp.float32), tree)
@@ -839,7 +840,7 @@ def run(
                 workdir / "local", backbone_vars, head_params, record, cfg.local_fit.num_steps,
                 cfg.handoff_dtype,
             )  # fmt: skip
-        backbone_vars, head_params = _round_to(cfg.handoff_dtype, (backbone_vars, head_params))
+        backbone_vars, head_params = round_to(cfg.handoff_dtype, (backbone_vars, head_params))
     del local_data
     timings["local_s"] = time.perf_counter() - t0
 
@@ -920,7 +921,7 @@ def run(
         progress_fn=report,
         mesh=mesh,
     )
-    dynamics_params = _round_to(cfg.handoff_dtype, result.best["params"])
+    dynamics_params = round_to(cfg.handoff_dtype, result.best["params"])
     timings["dynamics_s"] = time.perf_counter() - t0
     if until == "dynamics":
         return partial_model(dynamics_params, graphs)
@@ -935,7 +936,7 @@ def run(
         progress_fn=report,
         dynamics=(dynamics, dynamics_params),
     )
-    geodesic = _round_to(cfg.handoff_dtype, geodesic)
+    geodesic = round_to(cfg.handoff_dtype, geodesic)
     timings["geodesic_s"] = time.perf_counter() - t0
 
     # --- Stage 4 (optional): the reach head r on the train worlds' codes -----------------------
@@ -950,7 +951,7 @@ def run(
             checkpoint_dir=workdir / "reach" if workdir else None,
             progress_fn=report,
         )
-        reach = _round_to(cfg.handoff_dtype, reach)
+        reach = round_to(cfg.handoff_dtype, reach)
         timings["reach_s"] = time.perf_counter() - t0
     if workdir is not None:
         write_json_atomic(workdir / "timings.json", timings)

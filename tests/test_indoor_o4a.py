@@ -302,8 +302,8 @@ def test_dtype_probe_counts_the_moves_rounding_changes(tmp_path):
     assert row["pairs"] == 50 and 0.0 <= row["move_agreement"] <= 1.0
     assert row["median_abs_change"] > 0  # float32 weights: rounding moves P
     # networks already in bfloat16 (as the paper preset trains them) lose nothing more
-    model.dynamics = indoor_dtype.to_bfloat16(model.dynamics)
-    model.geodesic = {scene: indoor_dtype.to_bfloat16(model.geodesic[scene])}
+    model.dynamics = pipeline.round_to("bfloat16", model.dynamics)
+    model.geodesic = {scene: pipeline.round_to("bfloat16", model.geodesic[scene])}
     row = indoor_dtype.move_agreement(model, scene, codes, 50, np.random.default_rng(1))
     assert row["move_agreement"] == 1.0 and row["median_abs_change"] == 0.0
 
