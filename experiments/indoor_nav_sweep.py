@@ -26,7 +26,8 @@ d_h: ``NavigationConfig.stop_on``), ``reach_stop`` (1: STOP when the reach head'
 ``scan`` and ``scan_steps`` (``NavigationConfig.scan_threshold`` / ``scan_steps``: turn in
 place to test every heading for STOP when the stop test's distance is below ``scan``),
 ``patience`` (``NavigationConfig.stop_patience``: STOP once the test has held at that many
-consecutive steps) and
+consecutive steps), ``reversed`` (1: ``NavigationConfig.goal_reversed``, the stop test also
+against the goal image with its cameras swapped, the goal's place facing the other way) and
 ``oracle_stop`` (1: the simulator ends an episode
 within the success distance, as for Random, and O4A's own STOP is never called, its threshold 0
 never undercut: what the potential reaches whatever the stop test). Writes
@@ -70,6 +71,7 @@ NAV_KEYS = (
     "scan",
     "scan_steps",
     "patience",
+    "reversed",
 )
 
 
@@ -77,7 +79,8 @@ def nav_settings(
     nav: navigate.NavigationConfig, spec: dict[str, float]
 ) -> tuple[navigate.NavigationConfig, bool]:
     """(the run's navigation settings with a SPEC's fields replaced, whether the oracle stops)."""
-    for key in ("repulsors", "attractor", "geodesic_stop", "reach_stop", "oracle_stop"):
+    switches = ("repulsors", "attractor", "geodesic_stop", "reach_stop", "oracle_stop", "reversed")
+    for key in switches:
         if spec.get(key, 0.0) not in (0.0, 1.0):
             raise ValueError(f"--nav {key} is a switch: 0 or 1, got {spec[key]}")
     if spec.get("buffer", 1.0) < 1 or spec.get("buffer", 1.0) != int(spec.get("buffer", 1.0)):
@@ -104,6 +107,7 @@ def nav_settings(
         scan_threshold=spec.get("scan", nav.scan_threshold),
         scan_steps=int(spec.get("scan_steps", nav.scan_steps)),
         stop_patience=int(spec.get("patience", nav.stop_patience)),
+        goal_reversed=bool(spec.get("reversed", nav.goal_reversed)),
     )
     return nav, oracle_stop
 

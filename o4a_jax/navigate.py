@@ -65,6 +65,12 @@ class NavigationConfig:
         steps (the agent moving, or turning in a scan, in between); 1: at the first (Algorithm
         1). A test that fires on a few far states one at a time (visual aliases) then has to
         fire on a run of them (an addition of ours).
+      goal_reversed: the stop test's distance is the smaller of the goal image's and of the
+        goal image with its cameras in reverse order. For a front and a back camera that is the
+        goal's place seen facing the other way: a goal headed opposite to the robot is then
+        recognised where it stands, and a scan of half a circle tests every heading (an
+        addition of ours). Only for observations whose cameras face opposite ways in pairs
+        (the indoor world's front and back); False: the goal image alone (the thesis).
     """
 
     buffer_size: int = 20
@@ -78,6 +84,7 @@ class NavigationConfig:
     scan_steps: int = 24
     scan_cooldown: int = 20
     stop_patience: int = 1
+    goal_reversed: bool = False
 
     def __post_init__(self):
         if self.stop_on not in STOP_TESTS:
@@ -128,6 +135,8 @@ class O4AState:
     scan_left: jax.Array = dataclasses.field(default_factory=lambda: jnp.int32(0))
     cooldown: jax.Array = dataclasses.field(default_factory=lambda: jnp.int32(0))
     near_count: jax.Array = dataclasses.field(default_factory=lambda: jnp.int32(0))  # () held
+    # (n,) code of the goal image with its cameras reversed (config.goal_reversed), else None
+    x_goal_reversed: jax.Array | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -167,10 +176,12 @@ class O4AAgent:
     def init(self, params: O4AParams, goal_obs: jax.Array, key: jax.Array) -> O4AState:
         del key  # the agent is deterministic
         x_goal = self.encode(params, goal_obs)
+        reversed_ = self.encode(params, goal_obs[::-1]) if self.config.goal_reversed else None
         return O4AState(
             x_goal=x_goal,
             buffer=pot.empty_buffer(self.config.buffer_size, self.code_dim),
             x_last=x_goal,
+            x_goal_reversed=reversed_,
         )
 
     def potentials(self, params: O4AParams, state: O4AState, x_next: jax.Array) -> jax.Array:
@@ -205,13 +216,20 @@ class O4AAgent:
         return state.replace(buffer=pot.push(state.buffer, x), x_last=x)
 
     def goal_distance(self, params: O4AParams, state: O4AState, x: jax.Array) -> jax.Array:
-        """() the stop test's distance from code ``x`` to the goal (``config.stop_on``)."""
+        """() the stop test's distance from code ``x`` to the goal (``config.stop_on``); with
+        ``config.goal_reversed`` the smaller of the goal code's and the reversed goal's."""
+        d = self._distance_to(params, x, state.x_goal)
+        if self.config.goal_reversed:
+            d = jnp.minimum(d, self._distance_to(params, x, state.x_goal_reversed))
+        return d
+
+    def _distance_to(self, params: O4AParams, x: jax.Array, x_goal: jax.Array) -> jax.Array:
         if self.config.stop_on == "geodesic":
-            return self.geodesic.apply({"params": params.geodesic}, x, state.x_goal)
+            return self.geodesic.apply({"params": params.geodesic}, x, x_goal)
         if self.config.stop_on == "reach":
-            logit = self.reach.apply({"params": params.reach}, x, state.x_goal)[0]
+            logit = self.reach.apply({"params": params.reach}, x, x_goal)[0]
             return 1.0 - jax.nn.sigmoid(logit)
-        return local_distance(x, state.x_goal)
+        return local_distance(x, x_goal)
 
     def choose(
         self,

@@ -31,7 +31,7 @@ from o4a_jax import navigate as nav_lib
 from o4a_jax import pipeline, train
 from o4a_jax.augment import AugmentConfig
 from o4a_jax.nets import HeadsConfig, ResNetConfig, make_backbone, make_locomotion_head
-from sims.indoor import ACTION_NAMES, STOP, load_scene, make_indoor
+from sims.indoor import ACTION_NAMES, STOP, explore, load_scene, make_indoor
 from sims.maze import env as maze_env
 from sims.maze import explore as maze_explore
 from sims.maze import layout
@@ -548,6 +548,18 @@ def test_real_floor_plan_crop_is_a_scene(shared_data):
     assert scenes[1].plan.name == "brsu_c069@0.0,0.0,8.0,8.0" and scenes[1].plan.free.any()
 
 
+def test_goal_reversed_needs_cameras_facing_opposite_ways_in_pairs():
+    exp = configs.indoor_tiny()
+    nav_cfg = dataclasses.replace(exp.o4a.navigation, goal_reversed=True)
+    o4a = dataclasses.replace(exp.o4a, navigation=nav_cfg)
+    dataclasses.replace(exp, o4a=o4a)  # front and back: fine
+    world = dataclasses.replace(exp.world, cameras=("front", "left", "right", "back"))
+    dataclasses.replace(exp, o4a=o4a, world=world)
+    for cams in [("front",), ("front", "left")]:
+        with pytest.raises(ValueError, match="goal_reversed"):
+            dataclasses.replace(exp, o4a=o4a, world=dataclasses.replace(exp.world, cameras=cams))
+
+
 def test_config_scenes_span_the_thesis_areas():
     exp = configs.indoor_paper()
     assert exp.scenes == configs.INDOOR_SCENES + configs.INDOOR_REAL_SCENES
@@ -886,6 +898,53 @@ def test_successor_views_are_the_views_after_each_action():
     look = indoor_oracle.RenderedLookahead(world)  # what RenderedO4A compares
     rendered = jax.jit(jax.vmap(lambda s: look.observe(look.reset_to(s, params), params)))(start)
     np.testing.assert_array_equal(np.asarray(rendered), views)
+
+
+def test_successor_dynamics_fits_f_to_every_moves_rendered_successor(tmp_path, monkeypatch):
+    exp = configs.indoor_tiny()
+    _, _, names, world, params = indoor_oracle.run_world(exp)
+    k_data, k_fit = jax.random.split(jax.random.key(0))
+    dataset = nav.group_by_world(explore(k_data, world, params, exp.explore, tuple(names)))
+    image = exp.world.image
+    obs_shape = (len(exp.world.cameras), image.height, image.width, 3)
+    model = pipeline.O4AModel(exp.o4a, len(ACTION_NAMES), obs_shape, *[None] * 3, {}, {}, {}, [])
+    backbone = model.networks()[0]
+    model.backbone = backbone.init(jax.random.key(5))
+    fitted = []
+    real_fit = pipeline.fit_dynamics
+
+    def spy(cfg, edges, *args, **kwargs):
+        fitted.append(edges)
+        return real_fit(cfg, edges, *args, **kwargs)
+
+    monkeypatch.setattr(indoor_oracle.pipeline, "fit_dynamics", spy)
+    folder = tmp_path / "successors"
+    per_scene = 3
+    args = (model, world, params, dataset, names, exp, k_fit, folder)
+    f_params = indoor_oracle.successor_dynamics(*args, per_scene)
+    edges = fitted[0]
+    moves = len(ACTION_NAMES) - 1  # FORWARD and both rotations, not STOP
+    assert edges.src.shape[0] == len(names) * moves * per_scene
+    assert set(np.unique(np.asarray(edges.action))) == set(range(1, len(ACTION_NAMES)))
+    # each edge's target is h of the view the simulator renders after that move
+    sel = np.sort(
+        np.random.default_rng([exp.seed, 0, 6]).choice(
+            np.flatnonzero(dataset.world == 0), per_scene, replace=False
+        )
+    )
+    views = indoor_oracle.successor_views(world, params, dataset.pose[sel], 0)
+    h = functools.partial(pipeline.encode, backbone, model.backbone, batch=exp.o4a.encode_batch)
+    np.testing.assert_allclose(np.asarray(edges.src[:per_scene]), h(dataset.obs[sel]), atol=1e-5)
+    for i, a in enumerate(range(1, len(ACTION_NAMES))):
+        got = np.asarray(edges.dst[i * per_scene : (i + 1) * per_scene])
+        np.testing.assert_allclose(got, h(views[:, a]), atol=1e-5)
+        assert (np.asarray(edges.action[i * per_scene : (i + 1) * per_scene]) == a).all()
+    chex.assert_trees_all_equal_shapes(f_params, model.networks()[2].init(k_fit)["params"])
+    # the same call resumes its checkpoint; other samples in the same folder are refused
+    again = indoor_oracle.successor_dynamics(*args, per_scene)
+    chex.assert_trees_all_close(again, f_params)
+    with pytest.raises(pipeline.StaleCheckpointError):
+        indoor_oracle.successor_dynamics(*args, per_scene + 1)
 
 
 def test_rank_agreement_counts_informative_states_and_specs_name_bad_keys():

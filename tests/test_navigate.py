@@ -289,6 +289,31 @@ def test_stop_patience_waits_for_a_run_of_stop_tests():
         NavigationConfig(stop_patience=0)
 
 
+def test_goal_reversed_stops_where_the_goal_is_seen_facing_the_other_way():
+    w, p = maze()
+    n = 4
+    backbone = make_backbone(
+        BackboneConfig(channels=(4,), strides=(2,), hidden=(8,), code_dim=n), (2, 14, 14, 3)
+    )
+    _, dynamics, geodesic, params = tiny_o4a(w)
+    params = params.replace(backbone=backbone.init(jax.random.key(1)))
+    # two "cameras" showing different views; the goal is the same pair in reverse order
+    front, back = (w.observe(w.reset_to(c), p)[0] for c in (8, 12))
+    obs, goal = jnp.stack([front, back]), jnp.stack([back, front])
+    free = jnp.ones(9, bool)
+    plain = O4AAgent(backbone, dynamics, geodesic, NavigationConfig(), 9, n)
+    state = plain.init(params, goal, None)
+    d = float(plain.goal_distance(params, state, plain.encode(params, obs)))
+    assert d > 1e-3  # the codes of the two camera orders differ
+    for reversed_, stops in [(False, False), (True, True)]:
+        cfg = NavigationConfig(stop_threshold=d / 10, goal_reversed=reversed_)
+        agent = dataclasses.replace(plain, config=cfg)
+        state = agent.init(params, goal, None)
+        assert (state.x_goal_reversed is not None) == reversed_
+        action, _ = agent.act(params, state, obs, free)
+        assert (int(action) == env.STOP) == stops
+
+
 def test_trace_keeps_every_step_of_the_episodes_evaluate_runs():
     from o4a_jax.baselines.random_agent import RandomAgent
 
