@@ -26,12 +26,13 @@ from experiments import (
 )
 from experiments import indoor_o4a as nav
 from experiments import indoor_probe as probe
+from o4a_jax import data as data_lib
 from o4a_jax import graph as graph_lib
 from o4a_jax import navigate as nav_lib
 from o4a_jax import pipeline, train
 from o4a_jax.augment import AugmentConfig
 from o4a_jax.nets import HeadsConfig, ResNetConfig, make_backbone, make_locomotion_head
-from sims.indoor import ACTION_NAMES, STOP, explore, load_scene, make_indoor
+from sims.indoor import ACTION_NAMES, STOP, load_scene, make_indoor
 from sims.maze import env as maze_env
 from sims.maze import explore as maze_explore
 from sims.maze import layout
@@ -904,9 +905,30 @@ def test_successor_dynamics_fits_f_to_every_moves_rendered_successor(tmp_path, m
     exp = configs.indoor_tiny()
     _, _, names, world, params = indoor_oracle.run_world(exp)
     k_data, k_fit = jax.random.split(jax.random.key(0))
-    dataset = nav.group_by_world(explore(k_data, world, params, exp.explore, tuple(names)))
+    # a dataset of free poses in both scenes, with arbitrary images (f's sources are h of them)
+    n = 6
+    pose = np.concatenate(
+        [
+            np.asarray(
+                world.sample_episodes(jax.random.fold_in(k_data, w), n, params, scenes=[w])[0].pose
+            )
+            for w in range(len(names))
+        ]
+    )
     image = exp.world.image
     obs_shape = (len(exp.world.cameras), image.height, image.width, 3)
+    rng = np.random.default_rng(0)
+    dataset = data_lib.Dataset(
+        obs=rng.integers(0, 256, (len(pose), *obs_shape), dtype=np.uint8),
+        action=np.zeros(len(pose), np.int32),
+        traj=np.repeat(np.arange(len(names), dtype=np.int32), n),
+        step=np.tile(np.arange(n, dtype=np.int32), len(names)),
+        world=np.repeat(np.arange(len(names), dtype=np.int32), n),
+        pose=pose.astype(np.float32),
+        split=np.zeros(len(pose), np.uint8),
+        action_names=ACTION_NAMES,
+        world_names=tuple(names),
+    )
     model = pipeline.O4AModel(exp.o4a, len(ACTION_NAMES), obs_shape, *[None] * 3, {}, {}, {}, [])
     backbone = model.networks()[0]
     model.backbone = backbone.init(jax.random.key(5))
