@@ -2,14 +2,25 @@
 XLA's CPU backend at optimisation level 0: the tests' shapes are tiny, so compiling dominates
 their time, and the level-0 backend compiles about 20% faster (tests/test_indoor_env.py: 64 s
 against 51 s on the 2-core AMD EPYC). Fusion and every other HLO pass still run; only the
-LLVM code generation is unoptimised. A user's own XLA_FLAGS replace all of it."""
+LLVM code generation is unoptimised. A user's own XLA_FLAGS replace all of it.
+
+Compiled programs go to JAX's persistent compilation cache (a folder per user in the system's
+temporary folder; JAX_COMPILATION_CACHE_DIR replaces it), shared by the pytest-xdist workers:
+tests that compile the same programs (the tiny indoor pipeline's stages, the renderer) compile
+them once. A cached program is the same executable, so no number changes. The cache's key
+holds the program, the jax and XLA versions and the flags, so a stale entry is never read."""
 
 import os
+import tempfile
 
 os.environ.setdefault(
     "XLA_FLAGS", "--xla_force_host_platform_device_count=8 --xla_backend_optimization_level=0"
 )
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
+os.environ.setdefault(
+    "JAX_COMPILATION_CACHE_DIR", os.path.join(tempfile.gettempdir(), f"o4a-jax-tests-{os.getuid()}")
+)
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.2")
 
 from pathlib import Path  # noqa: E402
 
