@@ -1,3 +1,5 @@
+import json
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -245,3 +247,21 @@ def test_reach_head_learns_to_tell_near_from_far_in_time():
     far = np.asarray(logit(codes[i], codes[i + 15]))
     # a wide margin: the ordering, not a float-exact value
     assert (near > far).mean() > 0.9
+
+
+def test_local_step_bench_times_every_piece_of_the_tiny_step(tmp_path):
+    from experiments import configs, local_step_bench
+
+    out = tmp_path / "bench"
+    assert local_step_bench.main(["--preset", "tiny", "--steps", "1", "--out", str(out)]) == 0
+    record = json.loads(out.with_suffix(".json").read_text())
+    local = configs.indoor_tiny().o4a.local
+    per_anchor = 2 + local.negatives_same_world + local.negatives_any_world
+    per_anchor += local.negatives_temporal
+    assert record["images"] == local.batch_size * per_anchor * 2  # front and back
+    pieces = [r["piece"] for r in record["rows"]]
+    assert pieces == ["step", "step_no_augment", "backbone_fwd", "augment"]
+    assert all(r["ms"] > 0 and r["compile_s"] > 0 for r in record["rows"])
+    assert record["backbone_fwd_gflop"] > 0 and record["peak_bf16_tflops"] is None  # a CPU
+    assert "| step |" in out.with_suffix(".md").read_text()
+    assert local_step_bench.peak_tflops("NVIDIA H100 80GB HBM3") == 989.0

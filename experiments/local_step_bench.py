@@ -1,0 +1,182 @@
+"""Where an indoor preset's local step (h + f-dagger, one batch) spends its time, against its floor.
+
+The paper preset's local stage is the protocol's longest: 5,000 steps of 512 anchors with their
+positives and negatives through both cameras (5,120 images), 57.8 ms a step on an H200
+(``indoor_paper_local_gpu.md``). This times, for one preset's networks and batch, each piece of
+the step as its own jitted program, on random images (the step's cost does not depend on their
+content):
+
+- ``step``: the whole train step (``train.make_local_step``, the preset's augmentations);
+- ``step_no_augment``: the same step without them;
+- ``augment``: the augmentations alone on the step's images;
+- ``backbone_fwd``: h forward alone (train-mode batch norm) on the step's images.
+
+Each row has its compile time (lowering and compiling, measured apart) and the median of
+``--steps`` timed calls after one warm-up. The step's floor counts h's forward FLOPs (XLA's
+count of ``backbone_fwd``) three times, the forward and a backward of about twice its work,
+over the device's dense bfloat16 peak, where the device is one of ``PEAK_TFLOPS``'s (NVIDIA's
+datasheet figures); the heads and the optimizer are left out, a few percent. XLA's own count
+of the whole step is not used: on the CPU it leaves out the backward pass of the custom
+convolution (``o4a_jax.nets.conv``). Writes ``OUT.json`` and ``OUT.md``.
+
+    python -m experiments.local_step_bench --preset paper --out experiments/results/local_step_gpu
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import statistics
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from experiments import configs
+from experiments.provenance import cpu_model, device_name, git_commit, result_paths
+from o4a_jax import train
+from o4a_jax.checkpoint import write_json_atomic, write_text_atomic
+from o4a_jax.nets import make_backbone, make_forward_dynamics, make_locomotion_head
+from sims.indoor import ACTION_NAMES
+
+# dense bfloat16 tensor-core peaks, TFLOP/s (NVIDIA H100 / H200 SXM datasheets)
+PEAK_TFLOPS = {"H100": 989.0, "H200": 989.0}
+SAMPLES = 8192  # random samples the batches are drawn from
+
+
+def peak_tflops(device: str) -> float | None:
+    """The dense bfloat16 peak of a device named ``device``, or None if not listed."""
+    return next((v for k, v in PEAK_TFLOPS.items() if k in device), None)
+
+
+def timed(fn, args, steps: int) -> dict:
+    """Compile ``fn`` (jitted) for ``args``, call it once, then time ``steps`` calls."""
+    t0 = time.perf_counter()
+    compiled = jax.jit(fn).lower(*args).compile()
+    compile_s = time.perf_counter() - t0
+    cost = compiled.cost_analysis()
+    cost = cost[0] if isinstance(cost, list | tuple) else cost
+    flops = float((cost or {}).get("flops", float("nan")))  # XLA's count
+    jax.block_until_ready(compiled(*args))
+    times = []
+    for _ in range(steps):
+        t0 = time.perf_counter()
+        jax.block_until_ready(compiled(*args))
+        times.append(time.perf_counter() - t0)
+    return {"compile_s": compile_s, "ms": 1e3 * statistics.median(times), "flops": flops}
+
+
+def bench(preset: str, steps: int, batch: int | None = None) -> dict:
+    """Rows for ``preset``'s networks and local batch (``batch`` anchors, if given)."""
+    exp = configs.INDOOR_PRESETS[preset]()
+    cfg = exp.o4a
+    local = cfg.local if batch is None else dataclasses.replace(cfg.local, batch_size=batch)
+    image = exp.world.image
+    obs_shape = (len(exp.world.cameras), image.height, image.width, 3)
+    rng = np.random.default_rng(0)
+    obs = rng.integers(0, 256, (SAMPLES, *obs_shape), dtype=np.uint8)
+    has_next = np.ones(SAMPLES, bool)
+    has_next[exp.explore.steps - 1 :: exp.explore.steps] = False
+    actions = rng.integers(1, len(ACTION_NAMES), SAMPLES).astype(np.int32)
+    world = np.repeat(np.arange(2, dtype=np.int32), SAMPLES // 2)
+    data = jax.device_put(train.make_local_data(obs, actions, world, has_next))
+    num_actions = len(ACTION_NAMES)
+    backbone = make_backbone(cfg.backbone, obs_shape)
+    head = make_locomotion_head(cfg.heads, cfg.backbone.code_dim, num_actions + 1)
+    forward = None
+    if local.forward_weight > 0:
+        forward = make_forward_dynamics(cfg.heads, cfg.backbone.code_dim, num_actions)
+    opt = cfg.optim.make(cfg.local_fit.num_steps)
+    key = jax.random.key(0)
+    state = train.init_local_state(backbone, head, opt, key, forward)
+    per_anchor = 2 + local.negatives_same_world + local.negatives_any_world
+    per_anchor += local.negatives_temporal
+    images = local.batch_size * per_anchor * len(exp.world.cameras)
+    idx = rng.integers(0, SAMPLES, local.batch_size * per_anchor)
+    batch_obs = jax.device_put(obs[idx])
+    variables = {"params": state.params["backbone"], "batch_stats": state.batch_stats}
+
+    def step_fn(config):
+        step = train.make_local_step(backbone, head, config, num_actions, opt, None, forward)
+        return lambda s, d, k: step(s, d, k)[1]
+
+    def fwd(v, o):
+        return backbone.apply(v, o, train=True)[0]
+
+    pieces = {
+        "step": (step_fn(local), (state, data, key)),
+        "step_no_augment": (step_fn(dataclasses.replace(local, augment=None)), (state, data, key)),
+        "backbone_fwd": (fwd, (variables, batch_obs)),
+    }
+    if local.augment is not None:
+        aug = local.augment
+        pieces["augment"] = (lambda k, o: train.augment_observations(k, o, aug), (key, batch_obs))
+    device = device_name()
+    peak = peak_tflops(device)
+    rows = [{"piece": name, **timed(fn, args, steps)} for name, (fn, args) in pieces.items()]
+    for r in rows:
+        r["images_per_s"] = images / (r["ms"] * 1e-3)
+    fwd_flops = next(r["flops"] for r in rows if r["piece"] == "backbone_fwd")
+    step_ms = rows[0]["ms"]
+    floor_ms = 1e3 * 3 * fwd_flops / (peak * 1e12) if peak else float("nan")
+    return {
+        "preset": preset,
+        "batch_size": local.batch_size,
+        "images": images,
+        "image": [image.height, image.width],
+        "compute_dtype": cfg.backbone.compute_dtype,
+        "steps": steps,
+        "device": device,
+        "cpu": cpu_model(),
+        "peak_bf16_tflops": peak,
+        "backbone_fwd_gflop": fwd_flops / 1e9,
+        "step_floor_ms": floor_ms,
+        "step_tflops_per_s": 3 * fwd_flops / (step_ms * 1e-3) / 1e12,
+        "git_commit": git_commit(),
+        "rows": rows,
+    }
+
+
+def table(record: dict) -> str:
+    head = (
+        f"# Local step of the indoor {record['preset']} preset, piece by piece\n\n"
+        f"{record['device']} ({record['cpu']}), commit {record['git_commit']}: batch "
+        f"{record['batch_size']} anchors, {record['images']} images of "
+        f"{record['image'][0]}x{record['image'][1]} px, compute {record['compute_dtype']}, "
+        f"median of {record['steps']} calls after a warm-up.\n\n"
+        "| piece | ms | compile s | images/s |\n|---|---:|---:|---:|\n"
+    )
+    lines = [
+        f"| {r['piece']} | {r['ms']:.2f} | {r['compile_s']:.1f} | {r['images_per_s']:,.0f} |"
+        for r in record["rows"]
+    ]
+    tail = (
+        f"\nh's forward: {record['backbone_fwd_gflop']:,.1f} GFLOP (XLA's count). The step at "
+        f"three times that runs at {record['step_tflops_per_s']:.1f} TFLOP/s; its floor at the "
+        f"dense bfloat16 peak ({record['peak_bf16_tflops']} TFLOP/s) is "
+        f"{record['step_floor_ms']:.2f} ms.\n"
+    )
+    return head + "\n".join(lines) + "\n" + tail
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--preset", default="quick", choices=sorted(configs.INDOOR_PRESETS))
+    p.add_argument("--steps", type=int, default=20, help="timed calls a piece")
+    p.add_argument("--batch", type=int, default=None, help="anchors (default: the preset's)")
+    p.add_argument("--out", type=Path, default=Path("runs/local_step_bench"))
+    args = p.parse_args(argv)
+    if args.steps < 1:
+        p.error(f"--steps must be >= 1, got {args.steps}")
+    record = bench(args.preset, args.steps, args.batch)
+    record["command"] = "python -m experiments.local_step_bench " + " ".join(argv or [])
+    json_path, md_path = result_paths(args.out)
+    write_json_atomic(json_path, record)
+    write_text_atomic(md_path, table(record))
+    print(table(record))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
