@@ -754,12 +754,11 @@ class IndoorNavExperiment:
             raise ValueError("episodes and max_steps must be positive")
         if not isinstance(self.o4a.backbone, ResNetConfig):
             raise ValueError("the indoor experiment uses the ResNet backbone (thesis 4.3.2.2)")
-        cams = self.world.cameras
-        pairs = {"front": "back", "back": "front", "left": "right", "right": "left"}
-        if self.o4a.navigation.goal_reversed and tuple(pairs[c] for c in cams[::-1]) != cams:
+        if self.o4a.navigation.goal_reversed and not self.world.reversed_is_half_turn():
             raise ValueError(
                 "o4a.navigation.goal_reversed reads the goal image with its cameras in reverse "
-                f"order, which needs them to face opposite ways in pairs; got cameras {cams}"
+                "order, which needs them to face opposite ways in pairs; got cameras "
+                f"{self.world.cameras}"
             )
 
 

@@ -369,8 +369,7 @@ def torch_row(python: str, name: str, config: BackboneConfig, images: int, repea
 def local_step_samples(local) -> int:
     """Observations through h in one local step of ``local`` (a LocalConfig): (2 + negatives)
     x anchors."""
-    negatives = local.negatives_same_world + local.negatives_any_world + local.negatives_temporal
-    return (2 + negatives) * local.batch_size
+    return (2 + local.negatives_per_anchor) * local.batch_size
 
 
 def quick_images() -> int:

@@ -52,8 +52,7 @@ def measure(num_devices: int, per_device_batch: int, steps: int, image: int, dty
     res = train.fit("timed", state, step, data, jax.random.key(2), fit_cfg, mesh=mesh)
     jax.block_until_ready(res.state.params)
     wall = time.perf_counter() - t0
-    images = steps * cfg.batch_size * (2 + cfg.negatives_same_world + cfg.negatives_any_world
-                                       + cfg.negatives_temporal)  # fmt: skip
+    images = steps * cfg.batch_size * (2 + cfg.negatives_per_anchor)
     return {
         "devices": num_devices,
         "device": device_name(),

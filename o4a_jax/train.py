@@ -292,11 +292,16 @@ class LocalConfig:
                 f"LocalConfig needs 0 < margin_pos < margin_neg, got {self.margin_pos}, "
                 f"{self.margin_neg}"
             )
-        if self.negatives_same_world + self.negatives_any_world + self.negatives_temporal < 1:
+        if self.negatives_per_anchor < 1:
             raise ValueError("LocalConfig needs at least one negative per anchor")
         lo, hi = self.temporal_offsets
         if not 2 <= lo <= hi:
             raise ValueError(f"LocalConfig.temporal_offsets must be 2 <= min <= max, got {lo, hi}")
+
+    @property
+    def negatives_per_anchor(self) -> int:
+        """M, the negatives each anchor is pushed from (:func:`sample_local_batch`'s columns)."""
+        return self.negatives_same_world + self.negatives_any_world + self.negatives_temporal
 
 
 @struct.dataclass
@@ -370,7 +375,7 @@ def temporal_negatives(
 def sample_local_batch(data: LocalData, key: jax.Array, config: LocalConfig):
     """Indices (anchor (B,), positive (B,), negatives (B, M)) into ``data``.
 
-    M = negatives_same_world + negatives_any_world + negatives_temporal, in that column order.
+    M = ``config.negatives_per_anchor``: same-world, any-world, then temporal negatives.
     """
     k_a, k_same, k_any, k_temp = jax.random.split(key, 4)
     b = config.batch_size

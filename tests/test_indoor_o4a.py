@@ -278,8 +278,9 @@ def test_oracle_graph_joins_what_one_action_reaches():
     assert d[9] == 8 and np.isinf(d[17])  # b's last pose leads nowhere
 
 
-def untrained_export(folder, exp: configs.IndoorNavExperiment) -> None:
-    """An untrained O4A's export: the baselines' glue needs its interfaces, not its skill."""
+def untrained_model(exp: configs.IndoorNavExperiment) -> pipeline.O4AModel:
+    """An untrained O4A of ``exp``'s networks (one p+ for every scene), for tests that need
+    its interfaces, not its skill."""
     image = exp.world.image
     obs_shape = (len(exp.world.cameras), image.height, image.width, 3)
     model = pipeline.O4AModel(exp.o4a, len(ACTION_NAMES), obs_shape, *[None] * 3, {}, {}, {}, [])
@@ -289,7 +290,12 @@ def untrained_export(folder, exp: configs.IndoorNavExperiment) -> None:
     model.locomotion = locomotion.init(ks[1])["params"]
     model.dynamics = dynamics.init(ks[2])["params"]
     model.geodesic = dict.fromkeys(exp.scenes, geodesic.init(ks[3])["params"])
-    nav.export_model(model, folder, nav.scene_inputs(exp.scene))
+    return model
+
+
+def untrained_export(folder, exp: configs.IndoorNavExperiment) -> None:
+    """An untrained O4A's export: the baselines' glue needs its interfaces, not its skill."""
+    nav.export_model(untrained_model(exp), folder, nav.scene_inputs(exp.scene))
 
 
 def test_dtype_probe_counts_the_moves_rounding_changes(tmp_path):
@@ -915,8 +921,8 @@ def test_successor_dynamics_fits_f_to_every_moves_rendered_successor(tmp_path, m
             for w in range(len(names))
         ]
     )
-    image = exp.world.image
-    obs_shape = (len(exp.world.cameras), image.height, image.width, 3)
+    model = untrained_model(exp)
+    obs_shape = model.obs_shape
     rng = np.random.default_rng(0)
     dataset = data_lib.Dataset(
         obs=rng.integers(0, 256, (len(pose), *obs_shape), dtype=np.uint8),
@@ -929,9 +935,7 @@ def test_successor_dynamics_fits_f_to_every_moves_rendered_successor(tmp_path, m
         action_names=ACTION_NAMES,
         world_names=tuple(names),
     )
-    model = pipeline.O4AModel(exp.o4a, len(ACTION_NAMES), obs_shape, *[None] * 3, {}, {}, {}, [])
     backbone = model.networks()[0]
-    model.backbone = backbone.init(jax.random.key(5))
     fitted = []
     real_fit = pipeline.fit_dynamics
 

@@ -139,7 +139,7 @@ def test_temporal_negatives_stay_in_their_trajectory_at_the_offsets():
         data, jax.random.key(0), cfg
     )
     anchor, pos, neg = map(np.asarray, (anchor, pos, neg))
-    assert neg.shape == (512, 5)
+    assert neg.shape == (512, 5) == (512, cfg.negatives_per_anchor)
     np.testing.assert_array_equal(pos, anchor + 1)
     assert (traj[pos] == traj[anchor]).all()  # anchors always have a recorded successor
     assert (world[neg[:, 0]] == world[anchor]).all()  # the same-world column
@@ -168,7 +168,7 @@ def test_temporal_negatives_are_read_from_the_config():
     for k in (0, 2):
         cfg = train.LocalConfig(**{**base.__dict__, "negatives_temporal": k})
         _, _, neg = train.sample_local_batch(data, jax.random.key(1), cfg)
-        assert neg.shape == (8, 1 + k)
+        assert neg.shape == (8, 1 + k) == (8, cfg.negatives_per_anchor)
 
 
 def test_retrieval_term_keeps_the_plain_step_at_weight_zero_and_trains_when_on():
@@ -256,9 +256,7 @@ def test_local_step_bench_times_every_piece_of_the_tiny_step(tmp_path):
     assert local_step_bench.main(["--preset", "tiny", "--steps", "1", "--out", str(out)]) == 0
     record = json.loads(out.with_suffix(".json").read_text())
     local = configs.indoor_tiny().o4a.local
-    per_anchor = 2 + local.negatives_same_world + local.negatives_any_world
-    per_anchor += local.negatives_temporal
-    assert record["images"] == local.batch_size * per_anchor * 2  # front and back
+    assert record["images"] == local.batch_size * (2 + local.negatives_per_anchor) * 2  # 2 cameras
     pieces = [r["piece"] for r in record["rows"]]
     assert pieces == ["step", "step_no_augment", "backbone_fwd", "augment"]
     assert all(r["ms"] > 0 and r["compile_s"] > 0 for r in record["rows"])

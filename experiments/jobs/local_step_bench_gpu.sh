@@ -6,5 +6,5 @@ set -u
 . experiments/jobs/_setup.sh  # wheels, PYTHONPATH, OUT, $OUT/card.txt
 timeout "${LIMIT:-400}" python3 -m experiments.local_step_bench --preset "${PRESET:-paper}" \
   --steps "${STEPS:-20}" --out "$OUT/local_step_gpu" > "$OUT/log.txt" 2>&1
-echo "rc=$? " | tee -a "$OUT/card.txt"
+echo "rc=$?" | tee -a "$OUT/card.txt"
 grep -v -i "warn\|warp" "$OUT/log.txt" | tail -20

@@ -103,6 +103,13 @@ class IndoorConfig:
         if self.substeps < 1 or self.num_range_rays < 1 or self.reset_candidates < 1:
             raise ValueError("substeps, num_range_rays and reset_candidates must be positive")
 
+    def reversed_is_half_turn(self) -> bool:
+        """Whether the cameras in reverse order are the same cameras turned half a circle
+        (each camera's yaw in ``CAMERA_YAWS`` opposite its mirror's): front and back are;
+        front alone is not. ``NavigationConfig.goal_reversed`` needs it."""
+        yaws = np.array([CAMERA_YAWS[c] for c in self.cameras])
+        return bool(np.allclose(np.cos(yaws - yaws[::-1]), -1.0))
+
     def stack_config(self) -> StackConfig:
         return StackConfig(
             robot=self.robot,
