@@ -435,6 +435,11 @@ class Trace:
       active: (T, E) bool, whether the episode was still running at that step.
       obs: (T, E, ...) what the agent saw at each step (``keep_obs``; else None).
       goal_obs: (E, ...) the goal images.
+      at_goal: (T, E) bool, ``world.at_goal`` when each step began (where a STOP then
+        would have succeeded).
+      distance: (T, E) float32, ``world.geodesic`` to the goal when each step began.
+      moved: (T, E) float32, ``world.travelled`` by each step (0 once the episode ended).
+      collisions: (T, E) int32, ``world.collisions`` when each step began.
     """
 
     record: EpisodeRecord
@@ -443,6 +448,10 @@ class Trace:
     active: jax.Array
     obs: Any
     goal_obs: jax.Array
+    at_goal: jax.Array
+    distance: jax.Array
+    moved: jax.Array
+    collisions: jax.Array
 
 
 def trace(
@@ -464,6 +473,8 @@ def trace(
     static."""
     loop, k_world, goal_obs = _start(world, world_params, agent, params, starts, goals, key)
     pose = jax.vmap(world.pose, in_axes=(0, None))
+    at_goal = jax.vmap(world.at_goal, in_axes=(0, 0, None))
+    geodesic = jax.vmap(world.geodesic, in_axes=(0, 0, None))
 
     def body(s: _Loop, _):
         active = ~s.done
@@ -471,12 +482,73 @@ def trace(
             world, world_params, agent, params, goals, k_world, oracle_stop, s
         )
         kept = obs if keep_obs else None
-        return s_next, (pose(s_next.env, world_params), action, active, kept)
+        when = (
+            at_goal(s.env, goals, world_params),
+            geodesic(s.env, goals, world_params),
+            s_next.path - s.path,
+            jax.vmap(world.collisions)(s.env),
+        )
+        return s_next, (pose(s_next.env, world_params), action, active, kept, when)
 
-    s, (poses, actions, active, obs) = jax.lax.scan(body, loop, None, length=max_steps)
+    s, (poses, actions, active, obs, when) = jax.lax.scan(body, loop, None, length=max_steps)
     poses = jnp.concatenate([pose(loop.env, world_params)[None], poses])
     record = _record(world, world_params, loop.env, goals, s)
-    return Trace(record, poses, actions, active, obs, goal_obs)
+    return Trace(record, poses, actions, active, obs, goal_obs, *when)
+
+
+def held_for(test: jax.Array, patience: int) -> jax.Array:
+    """(T, E) bool: ``test`` (T, E) has held at this step and the ``patience - 1`` before it, the
+    firing of a stop test under ``NavigationConfig.stop_patience`` (for :func:`replay_stop`)."""
+
+    def run(count, now):
+        count = jnp.where(now, count + 1, 0)
+        return count, count >= patience
+
+    return jax.lax.scan(run, jnp.zeros(test.shape[1:], jnp.int32), test)[1]
+
+
+def replay_stop(tr: Trace, fires: jax.Array) -> EpisodeRecord:
+    """The records :func:`evaluate` gives when the agent calls STOP at the first step where
+    ``fires`` (T, E) bool holds, from the trace ``tr`` of the same episodes (same agent
+    parameters, keys and step cap) in which it never called STOP.
+
+    Exact when the agent moves the same way until its STOP, whatever the stop test: true of
+    :class:`O4AAgent`'s stop threshold, ``stop_on``, ``stop_patience`` and ``goal_reversed``,
+    not of a scan (``scan_threshold`` turns the robot). Then one rollout scores any number of
+    stop tests: what ``fires`` says at step t is the test on the observation of that step
+    (``tr.obs``). The world's STOP must leave the robot where it is (STOP moves nothing).
+    Jittable; vmap over a leading settings axis of ``fires``.
+
+    Raises:
+      ValueError: the trace has an episode that stopped (a concrete trace only).
+    """
+    if not isinstance(tr.record.stopped, jax.core.Tracer) and bool(jnp.any(tr.record.stopped)):
+        raise ValueError(
+            "replay_stop needs a trace in which the agent never called STOP (stop threshold 0, "
+            "no oracle STOP); this one stopped in some episodes"
+        )
+    r = tr.record
+    steps = jnp.arange(fires.shape[0])[:, None]
+    fires = fires & tr.active
+    stopped = jnp.any(fires, axis=0)
+    t = jnp.argmax(fires, axis=0)  # the first step that fires (0 where none does)
+
+    before, upto = steps < t[None], steps <= t[None]
+
+    def at(v):
+        return jnp.take_along_axis(v, t[None], axis=0)[0]
+
+    return EpisodeRecord(
+        success=stopped & at(tr.at_goal),
+        # the goal region was entered by the step that stops (the STOP itself moves nothing)
+        soft_success=jnp.where(stopped, jnp.any(tr.at_goal & upto, axis=0), r.soft_success),
+        path_length=jnp.where(stopped, jnp.sum(tr.moved * before, axis=0), r.path_length),
+        shortest=r.shortest,
+        final_distance=jnp.where(stopped, at(tr.distance), r.final_distance),
+        collisions=jnp.where(stopped, at(tr.collisions), r.collisions),
+        steps=jnp.where(stopped, t + 1, r.steps).astype(r.steps.dtype),
+        stopped=stopped,
+    )
 
 
 def make_evaluate(

@@ -23,6 +23,7 @@ from experiments import (
     indoor_nav_sweep,
     indoor_oracle,
     indoor_rank,
+    indoor_stop_replay,
 )
 from experiments import indoor_o4a as nav
 from experiments import indoor_probe as probe
@@ -180,6 +181,27 @@ def test_tiny_preset_end_to_end_and_eval_from_the_export(tmp_path):
     assert [(r["sr"], r["spl"], r["dtg"]) for r in own] == [
         (r["sr"], r["spl"], r["dtg"]) for r in after
     ]
+    # the stop tests replayed on one never-stopping rollout a bin give the sweep's rows: the
+    # run's settings, the oracle's STOP and Random on the same validation episodes
+    argv = ["--preset", "tiny", "--out", str(out), "--stop", "stop=1e9", "stop=0.5,patience=2"]
+    assert indoor_stop_replay.main(argv) == 0
+    replayed = json.loads((out / "stop_replay.json").read_text())["rows"]
+    keys = ("sr", "ssr", "spl", "soft_spl", "cft", "dtg", "mean_steps", "stop_rate")
+
+    def by_bin(rows, method):
+        return {
+            (r["scene"], r["difficulty"]): [r[k] for k in keys]
+            for r in rows
+            if r["method"] == method and r["split"] == "validation"
+        }
+
+    for mine, theirs in [("o4a", "o4a"), ("oracle", "o4a[oracle_stop=1]"), ("random", "random")]:
+        got, want = by_bin(replayed, mine), by_bin(rows, theirs)
+        assert got.keys() == want.keys()
+        for b in want:
+            np.testing.assert_allclose(got[b], want[b], rtol=1e-6, err_msg=f"{mine} {b}")
+    always = [r for r in replayed if r["method"] == "o4a[stop=1e9]"]  # STOP at the first step
+    assert always and all(r["mean_steps"] == 1 and r["stop_rate"] == 1 for r in always)
 
 
 def test_probe_metrics_tell_truth_from_noise():
@@ -1024,3 +1046,14 @@ def test_nav_specs_replace_the_runs_settings_and_name_bad_values(tmp_path):
         indoor_nav_sweep.sweep_run(configs.indoor_tiny(), tmp_path, [])
     with pytest.raises(ValueError, match="drop --test-episodes"):
         indoor_nav_sweep.sweep_run(configs.indoor_tiny(), tmp_path, [], True, True)
+
+
+def test_stop_replay_refuses_what_it_cannot_replay(tmp_path):
+    exp = configs.indoor_tiny()
+    scanning = configs.override(exp, "o4a.navigation.scan_threshold=1.0")
+    with pytest.raises(ValueError, match="scan"):
+        indoor_stop_replay.replay_run(scanning, tmp_path, "", [], False, 4.0)
+    with pytest.raises(ValueError, match="--stop"):
+        indoor_stop_replay.replay_run(exp, tmp_path, "", ["radius=2"], False, 4.0)  # motion
+    with pytest.raises(FileNotFoundError, match="no exported run"):
+        indoor_stop_replay.replay_run(exp, tmp_path, "radius=2", ["stop=1"], False, 4.0)

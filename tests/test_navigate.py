@@ -347,3 +347,49 @@ def test_trace_keeps_every_step_of_the_episodes_evaluate_runs():
         ),
     )
     assert navigate.trace(w, p, agent, None, starts, goals, key, cap).obs is None
+
+
+def test_replay_stop_gives_the_records_of_the_stop_tests_evaluate_runs():
+    w, p = maze()
+    backbone, dynamics, geodesic, params = tiny_o4a(w)
+    starts, goals = w.sample_episodes(jax.random.key(0), 16, p, min_distance=2)
+    key, cap = jax.random.key(3), 30
+
+    def agent(**cfg):
+        return O4AAgent(backbone, dynamics, geodesic, NavigationConfig(**cfg), 9, 4)
+
+    never = agent(stop_threshold=0.0)  # d_h > 0: the test never holds
+    tr = navigate.trace(w, p, never, params, starts, goals, key, cap, keep_obs=True)
+    x = jax.vmap(jax.vmap(never.encode, in_axes=(None, 0)), in_axes=(None, 0))(params, tr.obs)
+    x_goal = jax.vmap(never.encode, in_axes=(None, 0))(params, tr.goal_obs)
+    d = np.asarray(jnp.linalg.norm(x - x_goal[None], axis=-1))  # (T, E) d_h to the goal
+
+    def same(a, b):
+        for field in ("success", "soft_success", "steps", "stopped", "collisions", "shortest"):
+            np.testing.assert_array_equal(getattr(a, field), getattr(b, field), err_msg=field)
+        np.testing.assert_allclose(a.path_length, b.path_length, rtol=1e-6)
+        np.testing.assert_allclose(a.final_distance, b.final_distance, rtol=1e-6)
+
+    for patience, share in ((1, 0.2), (3, 0.6)):
+        threshold = float(np.quantile(d, share))
+        online = navigate.evaluate(
+            w, p, agent(stop_threshold=threshold, stop_patience=patience), params,
+            starts, goals, key, cap,
+        )  # fmt: skip
+        replayed = navigate.replay_stop(tr, navigate.held_for(jnp.asarray(d < threshold), patience))
+        same(replayed, online)
+        steps = np.asarray(online.steps)[np.asarray(online.stopped)]
+        assert len(set(steps.tolist())) > 1  # the episodes stop at different steps
+    # the simulator's STOP: the first step inside the goal region, as oracle_stop
+    online = navigate.evaluate(w, p, never, params, starts, goals, key, cap, oracle_stop=True)
+    assert 0 < metrics.summarize(online)["sr"] < 1
+    same(navigate.replay_stop(tr, tr.at_goal), online)
+    # many stop tests at once: a leading axis of ``fires`` under vmap
+    many = jnp.stack([tr.at_goal, jnp.asarray(d < np.quantile(d, 0.2))])
+    both = jax.jit(jax.vmap(navigate.replay_stop, in_axes=(None, 0)))(tr, many)
+    for i in range(2):
+        one = navigate.replay_stop(tr, many[i])
+        same(jax.tree.map(lambda v, i=i: v[i], both), one)
+    stopped = navigate.trace(w, p, never, params, starts, goals, key, cap, oracle_stop=True)
+    with pytest.raises(ValueError, match="never called STOP"):
+        navigate.replay_stop(stopped, tr.at_goal)
