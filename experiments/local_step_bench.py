@@ -35,9 +35,8 @@ import numpy as np
 
 from experiments import configs
 from experiments.provenance import cpu_model, device_name, git_commit, result_paths
-from o4a_jax import train
+from o4a_jax import pipeline, train
 from o4a_jax.checkpoint import write_json_atomic, write_text_atomic
-from o4a_jax.nets import make_backbone, make_forward_dynamics, make_locomotion_head
 from sims.indoor import ACTION_NAMES
 
 # dense bfloat16 tensor-core peaks, TFLOP/s (NVIDIA H100 / H200 SXM datasheets)
@@ -82,11 +81,8 @@ def bench(preset: str, steps: int, batch: int | None = None) -> dict:
     world = np.repeat(np.arange(2, dtype=np.int32), SAMPLES // 2)
     data = jax.device_put(train.make_local_data(obs, actions, world, has_next))
     num_actions = len(ACTION_NAMES)
-    backbone = make_backbone(cfg.backbone, obs_shape)
-    head = make_locomotion_head(cfg.heads, cfg.backbone.code_dim, num_actions + 1)
-    forward = None
-    if local.forward_weight > 0:
-        forward = make_forward_dynamics(cfg.heads, cfg.backbone.code_dim, num_actions)
+    backbone, head, dynamics, _ = pipeline.o4a_networks(cfg, obs_shape, num_actions)
+    forward = dynamics if local.forward_weight > 0 else None
     opt = cfg.optim.make(cfg.local_fit.num_steps)
     key = jax.random.key(0)
     state = train.init_local_state(backbone, head, opt, key, forward)

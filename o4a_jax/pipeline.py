@@ -153,6 +153,19 @@ class O4AConfig:
         return self.closure_max_distance
 
 
+def o4a_networks(config: O4AConfig, obs_shape: tuple[int, ...], num_actions: int):
+    """(h, f-dagger, f, p+) of an O4A config for observations of ``obs_shape`` (K, H, W, 3) and
+    ``num_actions`` moves (STOP included; f-dagger adds NOT_CONNECTED). The local forward
+    term's model g (``LocalConfig.forward_weight``) is f's architecture."""
+    n = config.backbone.code_dim
+    return (
+        make_backbone(config.backbone, obs_shape),
+        make_locomotion_head(config.heads, n, num_actions + 1),
+        make_forward_dynamics(config.heads, n, num_actions),
+        make_geodesic_regressor(config.heads, n),
+    )
+
+
 @dataclasses.dataclass
 class O4AModel:
     """A trained O4A system: shared h, f-dagger, f and one p+ per navigated world."""
@@ -170,14 +183,7 @@ class O4AModel:
     reach: Any = None  # params of r, or None (``O4AConfig.reach``)
 
     def networks(self):
-        cfg = self.config
-        n = cfg.backbone.code_dim
-        return (
-            make_backbone(cfg.backbone, self.obs_shape),
-            make_locomotion_head(cfg.heads, n, self.num_actions + 1),
-            make_forward_dynamics(cfg.heads, n, self.num_actions),
-            make_geodesic_regressor(cfg.heads, n),
-        )
+        return o4a_networks(self.config, self.obs_shape, self.num_actions)
 
     def reach_network(self):
         """r's network (``make_reach_head``); its params are ``self.reach``."""
@@ -794,9 +800,7 @@ def run(
     def world_ds(w):
         return dataset.select(dataset.world == names.index(w))
 
-    backbone = make_backbone(cfg.backbone, obs_shape)
-    head = make_locomotion_head(cfg.heads, cfg.backbone.code_dim, num_actions + 1)
-    dynamics = make_forward_dynamics(cfg.heads, cfg.backbone.code_dim, num_actions)
+    backbone, head, dynamics, _ = o4a_networks(cfg, obs_shape, num_actions)
 
     # --- Stage 1: h and f-dagger ----------------------------------------------------------
     t0 = time.perf_counter()
