@@ -12,12 +12,15 @@ content):
 - ``backbone_fwd``: h forward alone (train-mode batch norm) on the step's images.
 
 Each row has its compile time (lowering and compiling, measured apart) and the median of
-``--steps`` timed calls after one warm-up. The step's floor counts h's forward FLOPs (XLA's
-count of ``backbone_fwd``) three times, the forward and a backward of about twice its work,
-over the device's dense bfloat16 peak, where the device is one of ``PEAK_TFLOPS``'s (NVIDIA's
-datasheet figures); the heads and the optimizer are left out, a few percent. XLA's own count
-of the whole step is not used: on the CPU it leaves out the backward pass of the custom
-convolution (``o4a_jax.nets.conv``). Writes ``OUT.json`` and ``OUT.md``.
+``--steps`` timed calls after one warm-up. FLOPs are counted from the traced programs
+(:func:`jaxpr_flops`: every convolution and matmul, two FLOPs a multiply-add, forward and
+backward, h, the heads and the forward term), the same on every device. XLA's own counts
+(``xla_flops``, kept in the rows) are not used: on a GPU they leave out the convolutions, which
+run as cuDNN calls (31.7 GFLOP for h's forward at the paper preset on an H200, about a
+hundredth of the traced count), and on the CPU the backward pass of the custom convolution
+(``o4a_jax.nets.conv``). The step's floor is its traced FLOPs over the device's dense bfloat16
+peak, where the device is one of ``PEAK_TFLOPS``'s (NVIDIA's datasheet figures). Writes
+``OUT.json`` and ``OUT.md``.
 
     python -m experiments.local_step_bench --preset paper --out experiments/results/local_step_gpu
 """
@@ -26,12 +29,16 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
+import math
 import statistics
+import sys
 import time
 from pathlib import Path
 
 import jax
 import numpy as np
+from jax._src.interpreters import partial_eval as pe  # dce_jaxpr: no public form
 
 from experiments import configs
 from experiments.provenance import cpu_model, device_name, git_commit, result_paths
@@ -49,6 +56,47 @@ def peak_tflops(device: str) -> float | None:
     return next((v for k, v in PEAK_TFLOPS.items() if k in device), None)
 
 
+def jaxpr_flops(jaxpr) -> float:
+    """FLOPs of the convolutions and matmuls of a (closed) jaxpr, two a multiply-add, its
+    sub-programs included: a ``scan`` body counts ``length`` times, a ``cond`` its costliest
+    branch, a ``while`` body once (its trip count is data). Elementwise work is left out."""
+    jaxpr = getattr(jaxpr, "jaxpr", jaxpr)
+    total = 0.0
+    for eqn in jaxpr.eqns:
+        name = eqn.primitive.name
+        out = eqn.outvars[0].aval.shape if eqn.outvars else ()
+        if name == "conv_general_dilated":
+            kernel = eqn.invars[1].aval.shape
+            spec = eqn.params["dimension_numbers"].rhs_spec  # (out, in, spatial...)
+            taps = math.prod(kernel[d] for d in spec[2:])
+            total += 2.0 * math.prod(out) * kernel[spec[1]] * taps  # in: per feature group
+        elif name == "dot_general":
+            (contract, _), _ = eqn.params["dimension_numbers"]
+            lhs = eqn.invars[0].aval.shape
+            total += 2.0 * math.prod(out) * math.prod(lhs[d] for d in contract)
+        subs = [
+            v
+            for value in eqn.params.values()
+            for v in (value if isinstance(value, list | tuple) else [value])
+            if hasattr(v, "eqns") or hasattr(getattr(v, "jaxpr", None), "eqns")
+        ]
+        if name == "cond":
+            total += max((jaxpr_flops(b) for b in subs), default=0.0)
+        else:
+            reps = eqn.params.get("length", 1) if name == "scan" else 1
+            total += reps * sum(jaxpr_flops(b) for b in subs)
+    return total
+
+
+def traced_flops(fn, *args) -> float:
+    """:func:`jaxpr_flops` of ``fn`` traced on ``args`` (nothing compiled or run), once JAX's
+    dead-code elimination has dropped what no output needs, as XLA does (the primal pass a
+    ``jax.vjp`` of the input gradient traces again, say)."""
+    closed = jax.make_jaxpr(fn)(*args)
+    live, _ = pe.dce_jaxpr(closed.jaxpr, [True] * len(closed.jaxpr.outvars))
+    return jaxpr_flops(live)
+
+
 def timed(fn, args, steps: int) -> dict:
     """Compile ``fn`` (jitted) for ``args``, call it once, then time ``steps`` calls."""
     t0 = time.perf_counter()
@@ -56,18 +104,26 @@ def timed(fn, args, steps: int) -> dict:
     compile_s = time.perf_counter() - t0
     cost = compiled.cost_analysis()
     cost = cost[0] if isinstance(cost, list | tuple) else cost
-    flops = float((cost or {}).get("flops", float("nan")))  # XLA's count
+    xla_flops = float((cost or {}).get("flops", float("nan")))  # XLA's count
     jax.block_until_ready(compiled(*args))
     times = []
     for _ in range(steps):
         t0 = time.perf_counter()
         jax.block_until_ready(compiled(*args))
         times.append(time.perf_counter() - t0)
-    return {"compile_s": compile_s, "ms": 1e3 * statistics.median(times), "flops": flops}
+    ms = 1e3 * statistics.median(times)
+    return {
+        "compile_s": compile_s,
+        "ms": ms,
+        "xla_flops": xla_flops,
+        "flops": traced_flops(fn, *args),
+    }
 
 
-def bench(preset: str, steps: int, batch: int | None = None) -> dict:
-    """Rows for ``preset``'s networks and local batch (``batch`` anchors, if given)."""
+def bench(preset: str, steps: int, batch: int | None = None, flops_only: bool = False) -> dict:
+    """Rows for ``preset``'s networks and local batch (``batch`` anchors, if given); with
+    ``flops_only`` the pieces are traced and counted, not compiled or timed (a device's count
+    of a preset too big to run here)."""
     exp = configs.INDOOR_PRESETS[preset]()
     cfg = exp.o4a
     local = cfg.local if batch is None else dataclasses.replace(cfg.local, batch_size=batch)
@@ -93,8 +149,9 @@ def bench(preset: str, steps: int, batch: int | None = None) -> dict:
     variables = {"params": state.params["backbone"], "batch_stats": state.batch_stats}
 
     def step_fn(config):
-        step = train.make_local_step(backbone, head, config, num_actions, opt, None, forward)
-        return lambda s, d, k: step(s, d, k)[1]
+        # the new state is returned: with the metrics alone, the gradients and the update would
+        # be dead code, which XLA drops (the forward and the loss would be all that is timed)
+        return train.make_local_step(backbone, head, config, num_actions, opt, None, forward)
 
     def fwd(v, o):
         return backbone.apply(v, o, train=True)[0]
@@ -109,12 +166,20 @@ def bench(preset: str, steps: int, batch: int | None = None) -> dict:
         pieces["augment"] = (lambda k, o: train.augment_observations(k, o, aug), (key, batch_obs))
     device = device_name()
     peak = peak_tflops(device)
+    if flops_only:
+        return {
+            "preset": preset,
+            "batch_size": local.batch_size,
+            "images": images,
+            "flops": {name: traced_flops(fn, *args) for name, (fn, args) in pieces.items()},
+            "git_commit": git_commit(),
+        }
     rows = [{"piece": name, **timed(fn, args, steps)} for name, (fn, args) in pieces.items()]
     for r in rows:
         r["images_per_s"] = images / (r["ms"] * 1e-3)
     fwd_flops = next(r["flops"] for r in rows if r["piece"] == "backbone_fwd")
-    step_ms = rows[0]["ms"]
-    floor_ms = 1e3 * 3 * fwd_flops / (peak * 1e12) if peak else float("nan")
+    step_flops, step_ms = rows[0]["flops"], rows[0]["ms"]
+    floor_ms = 1e3 * step_flops / (peak * 1e12) if peak else float("nan")
     return {
         "preset": preset,
         "batch_size": local.batch_size,
@@ -126,8 +191,9 @@ def bench(preset: str, steps: int, batch: int | None = None) -> dict:
         "cpu": cpu_model(),
         "peak_bf16_tflops": peak,
         "backbone_fwd_gflop": fwd_flops / 1e9,
+        "step_gflop": step_flops / 1e9,
         "step_floor_ms": floor_ms,
-        "step_tflops_per_s": 3 * fwd_flops / (step_ms * 1e-3) / 1e12,
+        "step_tflops_per_s": step_flops / (step_ms * 1e-3) / 1e12,
         "git_commit": git_commit(),
         "rows": rows,
     }
@@ -147,9 +213,10 @@ def table(record: dict) -> str:
         for r in record["rows"]
     ]
     tail = (
-        f"\nh's forward: {record['backbone_fwd_gflop']:,.1f} GFLOP (XLA's count). The step at "
-        f"three times that runs at {record['step_tflops_per_s']:.1f} TFLOP/s; its floor at the "
-        f"dense bfloat16 peak ({record['peak_bf16_tflops']} TFLOP/s) is "
+        f"\nFLOPs counted from the traced programs (convolutions and matmuls): h's forward "
+        f"{record['backbone_fwd_gflop']:,.4g} GFLOP, the step {record['step_gflop']:,.4g} GFLOP. "
+        f"The step runs at {record['step_tflops_per_s']:.1f} TFLOP/s; its floor at the dense "
+        f"bfloat16 peak ({record['peak_bf16_tflops']} TFLOP/s) is "
         f"{record['step_floor_ms']:.2f} ms.\n"
     )
     return head + "\n".join(lines) + "\n" + tail
@@ -161,11 +228,19 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--steps", type=int, default=20, help="timed calls a piece")
     p.add_argument("--batch", type=int, default=None, help="anchors (default: the preset's)")
     p.add_argument("--out", type=Path, default=Path("runs/local_step_bench"))
+    p.add_argument(
+        "--flops-only", action="store_true", help="count the pieces' FLOPs; time nothing"
+    )
+    argv = sys.argv[1:] if argv is None else argv
     args = p.parse_args(argv)
     if args.steps < 1:
         p.error(f"--steps must be >= 1, got {args.steps}")
+    if args.flops_only:
+        counted = bench(args.preset, args.steps, args.batch, flops_only=True)
+        print(json.dumps(counted, indent=1))
+        return 0
     record = bench(args.preset, args.steps, args.batch)
-    record["command"] = "python -m experiments.local_step_bench " + " ".join(argv or [])
+    record["command"] = "python -m experiments.local_step_bench " + " ".join(argv)
     json_path, md_path = result_paths(args.out)
     write_json_atomic(json_path, record)
     write_text_atomic(md_path, table(record))

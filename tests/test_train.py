@@ -261,5 +261,36 @@ def test_local_step_bench_times_every_piece_of_the_tiny_step(tmp_path):
     assert pieces == ["step", "step_no_augment", "backbone_fwd", "augment"]
     assert all(r["ms"] > 0 and r["compile_s"] > 0 for r in record["rows"])
     assert record["backbone_fwd_gflop"] > 0 and record["peak_bf16_tflops"] is None  # a CPU
+    # h's forward and backward (about twice the forward) on the same images, and the heads
+    assert record["step_gflop"] > 2.5 * record["backbone_fwd_gflop"]
+    counted = local_step_bench.bench("tiny", 1, flops_only=True)["flops"]
+    assert counted == {r["piece"]: r["flops"] for r in record["rows"]}  # traced, not timed
     assert "| step |" in out.with_suffix(".md").read_text()
     assert local_step_bench.peak_tflops("NVIDIA H100 80GB HBM3") == 989.0
+
+
+def test_traced_flops_count_convolutions_and_matmuls_forward_and_backward():
+    from experiments.local_step_bench import traced_flops
+    from o4a_jax.nets.conv import conv2d
+
+    x, w = jnp.ones((4, 16, 16, 8)), jnp.ones((3, 3, 8, 12))
+    conv = 2.0 * 4 * 16 * 16 * 12 * 8 * 9  # two FLOPs a multiply-add
+
+    def stock(x, w):
+        return jax.lax.conv_general_dilated(
+            x, w, (1, 1), "SAME", dimension_numbers=("NHWC", "HWIO", "NHWC")
+        )
+
+    assert traced_flops(stock, x, w) == conv
+    assert traced_flops(lambda x, w: conv2d(x, w, (1, 1)), x, w) == conv  # the custom one
+    # value and both gradients: the forward, the input gradient and the im2col weight gradient
+    loss = jax.value_and_grad(lambda x, w: conv2d(x, w, (1, 1)).sum(), argnums=(0, 1))
+    assert traced_flops(loss, x, w) == 3 * conv
+    a, b = jnp.ones((6, 5)), jnp.ones((5, 7))
+    assert traced_flops(lambda a, b: a @ b, a, b) == 2.0 * 6 * 5 * 7
+
+    def scanned(a, b):
+        return jax.lax.scan(lambda c, _: (c, c @ b), a, None, length=3)[1]
+
+    assert traced_flops(scanned, a, b) == 3 * 2.0 * 6 * 5 * 7
+    assert traced_flops(lambda a, b: (a @ b, 0.0)[1], a, b) == 0.0  # dead code is not counted
