@@ -51,9 +51,6 @@ from sims.indoor.preview import top_down  # noqa: E402
 
 GIF_SCALE = 4  # pixels per camera pixel in the GIF
 GIF_FRAME_MS = 150
-_trace = jax.jit(
-    navigate.trace, static_argnames=("world", "agent", "max_steps", "oracle_stop", "keep_obs")
-)
 
 
 def _save(fig, path: Path) -> None:
@@ -82,7 +79,7 @@ def trace_bins(model, world, params, exp, names, scene: int, key, episodes: int,
     out = {}
     for difficulty, starts, goals, k in bin_episodes(world, params, exp, scene, key):
         starts, goals = jax.tree.map(lambda v: v[:episodes], (starts, goals))
-        tr = _trace(
+        tr = navigate.trace_jit(
             world=world,
             world_params=params,
             agent=agent,

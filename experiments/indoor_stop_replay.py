@@ -59,10 +59,6 @@ from sims.indoor import ROTATE_LEFT, STOP
 MOTION_KEYS = ("radius", "buffer", "repulsors", "attractor")
 STOP_KEYS = ("stop", "patience", "geodesic_stop", "reach_stop", "reversed")
 
-_trace = jax.jit(
-    navigate.trace, static_argnames=("world", "agent", "max_steps", "oracle_stop", "keep_obs")
-)
-
 
 def stop_distances(agent: navigate.O4AAgent, params, codes, goal_obs, key) -> jax.Array:
     """(T, E) the stop test's distance (``agent.goal_distance``) from every step's code
@@ -144,7 +140,7 @@ def replay_run(
         for difficulty, starts, goals, k in bin_episodes(world, params, exp, s, key):
             t0 = time.perf_counter()
             tr = jax.device_get(
-                _trace(
+                navigate.trace_jit(
                     world=world,
                     world_params=params,
                     agent=agent,

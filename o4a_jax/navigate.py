@@ -496,6 +496,13 @@ def trace(
     return Trace(record, poses, actions, active, obs, goal_obs, *when)
 
 
+#: :func:`trace` jitted, its world, agent, step cap and switches static (figures and the stop
+#: replay share its compiled programs)
+trace_jit = jax.jit(
+    trace, static_argnames=("world", "agent", "max_steps", "oracle_stop", "keep_obs")
+)
+
+
 def held_for(test: jax.Array, patience: int) -> jax.Array:
     """(T, E) bool: ``test`` (T, E) has held at this step and the ``patience - 1`` before it, the
     firing of a stop test under ``NavigationConfig.stop_patience`` (for :func:`replay_stop`)."""
