@@ -52,9 +52,15 @@ from experiments.indoor_o4a import (
     load_model,
     scene_inputs,
 )
-from experiments.indoor_oracle import oracle_table, run_world, tool_experiment, tool_parser
+from experiments.indoor_oracle import (
+    oracle_table,
+    run_world,
+    tool_experiment,
+    tool_parser,
+    tool_record,
+)
 from experiments.indoor_rank import parse_spec
-from experiments.provenance import cpu_model, device_name, git_commit
+from experiments.provenance import git_commit
 from o4a_jax import navigate
 from o4a_jax.checkpoint import write_json_atomic, write_text_atomic
 from sims.indoor import ROTATE_LEFT, STOP
@@ -217,19 +223,12 @@ def main(argv: list[str] | None = None) -> int:
         rows += result["rows"]
         timings[f"seed_{seed}"] = result["timings_s"]
         picked[f"seed_{seed}"] = result["picked"]
-    command = "python -m experiments.indoor_nav_sweep " + " ".join(argv)
     episodes = "test" if args.test_episodes else "validation"
-    record = {
-        "rows": rows,
-        "timings": timings,
-        "episodes": episodes,
-        "picked": picked if args.pick else None,
-        "preset": args.preset,
-        "command": command,
-        "device": device_name(),
-        "cpu": cpu_model(),
-        "git_commit": commit,
-    }
+    record = tool_record(
+        "indoor_nav_sweep", argv, args, commit, rows=rows, timings=timings, episodes=episodes,
+        picked=picked if args.pick else None,
+    )  # fmt: skip
+    command = record["command"]
     write_json_atomic(args.out / "nav_sweep.json", record)
     bins = [b for b, _, _ in exp.bins]
     text = (

@@ -777,6 +777,22 @@ def tool_parser(doc: str) -> argparse.ArgumentParser:
     return p
 
 
+def tool_record(
+    tool: str, argv: list[str], args: argparse.Namespace, commit: str, **fields
+) -> dict:
+    """A tool's JSON record: ``fields`` (rows, timings, ...), then where it ran: the preset, the
+    command (``python -m experiments.<tool>`` and ``argv``), the device, the CPU and the
+    ``commit`` (``provenance.git_commit()``, read when the caller chooses)."""
+    return {
+        **fields,
+        "preset": args.preset,
+        "command": f"python -m experiments.{tool} " + " ".join(argv),
+        "device": device_name(),
+        "cpu": cpu_model(),
+        "git_commit": commit,
+    }
+
+
 def tool_experiment(args: argparse.Namespace) -> configs.IndoorNavExperiment:
     """The run's experiment: ``args.preset`` with the run's ``--set`` applied."""
     exp = configs.INDOOR_PRESETS[args.preset]()
@@ -803,17 +819,10 @@ def main(argv: list[str] | None = None) -> int:
         rows += result["rows"]
         scene_rows += result["scenes"]
         timings[f"seed_{seed}"] = result["timings_s"]
-    command = "python -m experiments.indoor_oracle " + " ".join(argv)
-    record = {
-        "rows": rows,
-        "scenes": scene_rows,
-        "timings": timings,
-        "preset": args.preset,
-        "command": command,
-        "device": device_name(),
-        "cpu": cpu_model(),
-        "git_commit": git_commit(),
-    }
+    record = tool_record(
+        "indoor_oracle", argv, args, git_commit(), rows=rows, scenes=scene_rows, timings=timings
+    )
+    command = record["command"]
     write_json_atomic(args.out / "oracle.json", record)
     bins = [b for b, _, _ in exp.bins]
     text = (

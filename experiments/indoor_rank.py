@@ -56,7 +56,7 @@ import scipy.stats
 
 from experiments import indoor_oracle as orc
 from experiments import indoor_probe as probe
-from experiments.provenance import cpu_model, device_name, git_commit
+from experiments.provenance import git_commit
 from o4a_jax import pipeline
 from o4a_jax.checkpoint import write_json_atomic, write_text_atomic
 from o4a_jax.nets.heads import make_forward_dynamics, make_geodesic_regressor
@@ -387,16 +387,8 @@ def main(argv: list[str] | None = None) -> int:
         )
         rows += result["rows"]
         timings[f"seed_{seed}"] = result["timings_s"]
-    command = "python -m experiments.indoor_rank " + " ".join(argv)
-    record = {
-        "rows": rows,
-        "timings": timings,
-        "preset": args.preset,
-        "command": command,
-        "device": device_name(),
-        "cpu": cpu_model(),
-        "git_commit": commit,
-    }
+    record = orc.tool_record("indoor_rank", argv, args, commit, rows=rows, timings=timings)
+    command = record["command"]
     write_json_atomic(args.out / "rank.json", record)
     text = (
         f"# One-step action agreement ({args.preset} preset)\n\n`{command}` at commit {commit}, "

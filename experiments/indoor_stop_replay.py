@@ -49,9 +49,15 @@ from experiments.indoor_o4a import (
     load_model,
     scene_inputs,
 )
-from experiments.indoor_oracle import oracle_table, run_world, tool_experiment, tool_parser
+from experiments.indoor_oracle import (
+    oracle_table,
+    run_world,
+    tool_experiment,
+    tool_parser,
+    tool_record,
+)
 from experiments.indoor_rank import parse_spec
-from experiments.provenance import cpu_model, device_name, git_commit
+from experiments.provenance import git_commit
 from o4a_jax import metrics, navigate, pipeline
 from o4a_jax.checkpoint import write_json_atomic, write_text_atomic
 from sims.indoor import ROTATE_LEFT, STOP
@@ -201,18 +207,11 @@ def main(argv: list[str] | None = None) -> int:
         )
         rows += result["rows"]
         timings[f"seed_{seed}"] = result["timings_s"]
-    command = "python -m experiments.indoor_stop_replay " + " ".join(argv)
     episodes = "test" if args.test_episodes else "validation"
-    record = {
-        "rows": rows,
-        "timings": timings,
-        "episodes": episodes,
-        "preset": args.preset,
-        "command": command,
-        "device": device_name(),
-        "cpu": cpu_model(),
-        "git_commit": commit,
-    }
+    record = tool_record(
+        "indoor_stop_replay", argv, args, commit, rows=rows, timings=timings, episodes=episodes
+    )
+    command = record["command"]
     write_json_atomic(args.out / "stop_replay.json", record)
     bins = [b for b, _, _ in exp.bins]
     text = (
