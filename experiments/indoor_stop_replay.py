@@ -70,9 +70,7 @@ def stop_distances(agent: navigate.O4AAgent, params, codes, goal_obs, key) -> ja
     """(T, E) the stop test's distance (``agent.goal_distance``) from every step's code
     ``codes`` (T, E, n) to its episode's goal, the agent's state built as :func:`navigate.evaluate`
     builds it from the goal images (E, ...) and ``key``."""
-    k_agent = jax.random.split(key)[0]
-    keys = jax.random.split(k_agent, goal_obs.shape[0])
-    states = jax.vmap(agent.init, in_axes=(None, 0, 0))(params, goal_obs, keys)
+    states, _ = navigate.init_agents(agent, params, goal_obs, key)
     per_episode = jax.vmap(agent.goal_distance, in_axes=(None, 0, 0))  # (E,) states and codes
     return jax.vmap(per_episode, in_axes=(None, None, 0))(params, states, codes)
 

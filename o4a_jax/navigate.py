@@ -312,15 +312,21 @@ class _Loop:
     steps: jax.Array  # (E,) int32
 
 
+def init_agents(agent, params, goal_obs, key):
+    """(the agents' states, the world's key) of :func:`evaluate`'s episodes from their goal
+    images ``goal_obs`` (E, ...) and the evaluation key: the one split of ``key`` that
+    :func:`evaluate` and any replay of its episodes share."""
+    k_agent, k_world = jax.random.split(key)
+    keys = jax.random.split(k_agent, jax.tree.leaves(goal_obs)[0].shape[0])
+    return jax.vmap(agent.init, in_axes=(None, 0, 0))(params, goal_obs, keys), k_world
+
+
 def _start(world, world_params, agent, params, starts, goals, key):
     """(loop state, the world's key, goal images) of :func:`evaluate`'s episodes at step 0."""
     num = jax.tree.leaves(starts)[0].shape[0]
-    k_agent, k_world = jax.random.split(key)
     env = jax.vmap(world.reset_to, in_axes=(0, None))(starts, world_params)
     goal_obs = jax.vmap(world.goal_observation, in_axes=(0, None))(goals, world_params)
-    agent_state = jax.vmap(agent.init, in_axes=(None, 0, 0))(
-        params, goal_obs, jax.random.split(k_agent, num)
-    )
+    agent_state, k_world = init_agents(agent, params, goal_obs, key)
     soft0 = jax.vmap(world.at_goal, in_axes=(0, 0, None))(env, goals, world_params)
     loop = _Loop(
         t=jnp.int32(0),
