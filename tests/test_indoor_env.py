@@ -20,6 +20,7 @@ from sims.indoor import (
     Goal,
     IndoorBraxEnv,
     Start,
+    episodes,
     randomize_appearance,
 )
 from sims.indoor.env import physics_bytes
@@ -181,3 +182,34 @@ def test_evaluate_an_agent_on_difficulty_bins():
     assert (np.asarray(rec.path_length) <= 0.25 * 6 + 1e-4).all()
     summary = metrics.summarize(rec)
     assert 1 / 3 <= summary["sr"] < 1 and np.isfinite(summary["spl"])
+
+
+def test_geodesic_reads_a_robot_off_the_free_space_at_the_nearest_free_cell():
+    world, params = indoor()
+    sc = params.scenes
+    scene, index = 1, 0  # the L-shaped room: a block of wall cells far from its free space
+    goal = Goal(scene=jnp.int32(scene), index=jnp.int32(index), yaw=jnp.float32(0))
+    origin, cell = sc.origin[scene], sc.cell[scene]
+    field = np.asarray(sc.goals.field[scene, index])
+    free = np.asarray(sc.free[scene])
+    centre = lambda rc: np.asarray(origin) + (np.asarray(rc)[::-1] + 0.5) * float(cell)  # noqa: E731
+    anywhere = jax.jit(lambda xy: episodes.distance_anywhere(sc.goals, goal, origin, cell, xy))
+    plain = jax.jit(lambda xy: episodes.distance(sc.goals.field, goal, origin, cell, xy))
+    # in the wall block, two cells from any free cell: all 9 cells around are unreachable
+    deep = (1, 8)
+    xy = jnp.asarray(centre(deep), jnp.float32)
+    assert not free[deep] and np.isinf(plain(xy))
+    cells = np.argwhere(free)
+    gap = np.hypot(*(cells - np.asarray(deep)).T)
+    assert (gap == gap.min()).sum() == 1  # one nearest free cell: no tie to break
+    near = tuple(cells[np.argmin(gap)])
+    want = field[near] + np.hypot(*(centre(near) - centre(deep)))
+    np.testing.assert_allclose(anywhere(xy), want, rtol=1e-5)
+    # off the grid too
+    out = jnp.asarray(centre((0, 0)) - 2.0, jnp.float32)
+    assert np.isinf(plain(out)) and np.isfinite(anywhere(out))
+    # wherever the plain lookup is finite, the same value
+    for rc in map(tuple, np.argwhere(np.isfinite(field) | ~free)[::3]):
+        xy = jnp.asarray(centre(rc), jnp.float32)
+        if np.isfinite(plain(xy)):
+            assert anywhere(xy) == plain(xy)

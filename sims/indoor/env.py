@@ -294,10 +294,11 @@ class IndoorWorld:
         return self.render_pose(self.goal_pose(goal, params), goal.scene, params)
 
     def geodesic(self, state: RobotState, goal: Goal, params: IndoorParams) -> jax.Array:
-        """() geodesic distance (metres) from the robot to ``goal`` (evaluation only)."""
+        """() geodesic distance (metres) from the robot to ``goal`` (evaluation only), finite
+        wherever the robot stands (``episodes.distance_anywhere``)."""
         sc = params.scenes
-        return episodes.distance(
-            sc.goals.field, goal, sc.origin[goal.scene], sc.cell[goal.scene], state.data.qpos[:2]
+        return episodes.distance_anywhere(
+            sc.goals, goal, sc.origin[goal.scene], sc.cell[goal.scene], state.data.qpos[:2]
         )
 
     def at_goal(self, state: RobotState, goal: Goal, params: IndoorParams) -> jax.Array:

@@ -18,6 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
+from scipy import ndimage
 
 from sims.indoor.geodesic import descent_with, lookup_with
 
@@ -67,12 +68,26 @@ class GoalTable:
       field: (P, Hg, Wg) float32 geodesic distance to each pool goal, metres (inf: unreachable).
       free_cells: (F,) int32 flat indices (row * Wg + col) of the free cells, padded by repeats.
       num_free: () int32 valid entries of ``free_cells``.
+      nearest_free: (Hg, Wg) int32 flat index of the free cell nearest each cell (itself on a
+        free cell): where :func:`distance_anywhere` reads a robot that stands off the free
+        space.
     """
 
     cells: jax.Array
     field: jax.Array
     free_cells: jax.Array
     num_free: jax.Array
+    nearest_free: jax.Array
+
+
+def nearest_free_cells(free: np.ndarray) -> np.ndarray:
+    """(H, W) int32 flat index of the ``free`` (H, W) cell nearest each cell (Euclidean, on the
+    host; a free cell is its own)."""
+    free = np.asarray(free, bool)
+    if not free.any():
+        raise ValueError("the scene has no free cell")
+    _, (rows, cols) = ndimage.distance_transform_edt(~free, return_indices=True)
+    return (rows * free.shape[1] + cols).astype(np.int32)
 
 
 def pool_cells(free: np.ndarray, count: int, seed: int) -> np.ndarray:
@@ -109,6 +124,24 @@ def distance(fields: jax.Array, goal: Goal, origin, cell, xy: jax.Array) -> jax.
     return lookup_with(
         lambda r, c: fields[goal.scene, goal.index, r, c], fields.shape[2:], origin, cell, xy
     )
+
+
+def distance_anywhere(goals: GoalTable, goal: Goal, origin, cell, xy: jax.Array) -> jax.Array:
+    """() :func:`distance` wherever the robot stands: off the free space, where all 9 cells
+    around ``xy`` are unreachable (the robot's centre nearer a wall or a piece of furniture than
+    the free space's clearance, or past a gap the grid closes), the distance of the nearest free
+    cell plus the straight line to it; elsewhere :func:`distance` itself. What evaluation reads
+    (success, final distance); exploration keeps :func:`distance`, which is inf there."""
+    d = distance(goals.field, goal, origin, cell, xy)
+    hg, wg = goals.field.shape[2:]
+    rc = jnp.floor((xy[::-1] - origin[::-1]) / cell).astype(jnp.int32)
+    rc = jnp.clip(rc, 0, jnp.array([hg - 1, wg - 1]))
+    flat = goals.nearest_free[goal.scene, rc[0], rc[1]]
+    near = jnp.stack([flat // wg, flat % wg])
+    via = goals.field[goal.scene, goal.index, near[0], near[1]] + jnp.linalg.norm(
+        cell_centre(near, origin, cell) - xy
+    )
+    return jnp.where(jnp.isfinite(d), d, via)
 
 
 def descent(fields: jax.Array, goal: Goal, origin, cell, xy: jax.Array) -> jax.Array:

@@ -24,7 +24,7 @@ import mujoco
 import numpy as np
 from flax import struct
 
-from sims.indoor.episodes import GoalTable, pool_cells
+from sims.indoor.episodes import GoalTable, nearest_free_cells, pool_cells
 from sims.indoor.geodesic import geodesic_fields, robot_free_space
 from sims.indoor.mjcf import FIRST_BOX_GEOM, Layout, RobotSpec, scene_appearance, scene_xml
 from sims.indoor.robot import ContactTable, pack_slots, reachable_prisms
@@ -280,6 +280,7 @@ def stack_scenes(
                     field=it["field"],
                     free_cells=np.resize(frees, num_free),
                     num_free=np.int32(len(frees)),
+                    nearest_free=nearest_free_cells(it["free"]),
                 ),
             )
         )
