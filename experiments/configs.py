@@ -808,7 +808,11 @@ def indoor_paper() -> IndoorNavExperiment:
     from 256 Dijkstra sources per scene; 1,000 episodes per bin per scene, at most 500 steps.
 
     Commands (one device call each, resuming from ``--out``): ``--stage local``, ``--stage
-    heads`` (exports the model), ``--stage eval --methods M`` once per method. Not run yet.
+    heads`` (exports the model), ``--stage eval --methods M`` once per method. Run once, seed 0
+    on an H200 with closures within d_h <= m+ and 300 episodes a bin
+    (``experiments/results/indoor_paper_seed0_gpu.md``): O4A easy SR 0.03 against Random's
+    0.50. A longer local stage: ``--set o4a.local_slices=N`` with N times the steps, one call
+    a slice.
     What travels between the calls: the local stage's hand-off (``seed_S/checkpoints/local/
     handoff-*.safetensors``, ``handoff.json`` and ``inputs.json``: h and f-dagger in bfloat16,
     22.5 MB), which ``--stage heads`` on a fresh machine resumes from without retraining. Its

@@ -831,4 +831,13 @@ def main(args: argparse.Namespace) -> int:
         print(f"results in {args.out}/results.json, results.md")
     else:
         print(f"stage {args.stage} done; checkpoints in {args.out}/seed_*/checkpoints")
+        total = exp.o4a.local_fit.num_steps
+        for seed in args.seeds if args.stage == "local" else ():
+            meta = args.out / f"seed_{seed}" / "checkpoints" / "local" / f"{pipeline.HANDOFF}.json"
+            done = json.loads(meta.read_text())["num_steps"] if meta.is_file() else total
+            if done < total:  # o4a.local_slices: one slice a call
+                print(
+                    f"seed {seed}: the local stage has {done} of its {total} steps; run "
+                    "--stage local again (from this hand-off) for the next slice"
+                )
     return 0

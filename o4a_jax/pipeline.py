@@ -94,6 +94,16 @@ class O4AConfig:
         trained, before anything uses it (f before p+ is fitted on its guesses), so later
         stages see the same networks whether they run in the same process or from the files
         on another machine.
+      local_slices: train h and f-dagger in this many slices of ``local_fit.num_steps /
+        local_slices`` steps, each from the last one's hand-off (rounded to
+        ``handoff_dtype``) with a fresh Adam (the orbax checkpoints that hold its moments are
+        too large to travel between device calls). ``--stage local`` trains one slice a call,
+        so a local stage longer than one call spreads over several; later stages train the
+        slices left. The slices are the config's, not the calls': one process and n calls
+        give the same networks. 1: one run of ``local_fit`` (the thesis).
+      local_slice_warmup: with ``local_slices`` > 1, every slice warms the learning rate up
+        linearly over this many steps: a fresh Adam's first updates are about the learning
+        rate in every parameter, whatever its gradient.
     """
 
     backbone: BackboneConfig | ResNetConfig = BackboneConfig()
@@ -118,8 +128,15 @@ class O4AConfig:
     encode_batch: int = 1024
     reach: train.ReachConfig = train.ReachConfig()
     handoff_dtype: str = "float32"
+    local_slices: int = 1
+    local_slice_warmup: int = 100
 
     def __post_init__(self):
+        if self.local_slices < 1 or self.local_slice_warmup < 0:
+            raise ValueError(
+                f"local_slices must be >= 1 and local_slice_warmup >= 0, got "
+                f"{self.local_slices} and {self.local_slice_warmup}"
+            )
         if self.handoff_dtype not in PARAM_DTYPES:
             raise ValueError(
                 f"handoff_dtype must be one of {PARAM_DTYPES}, got {self.handoff_dtype!r}"
@@ -399,6 +416,82 @@ def load_local_handoff(stage_dir: Path, fingerprint: str, num_steps: int):
     return backbone_vars, tree["head"]
 
 
+def local_handoff_steps(stage_dir: Path, fingerprint: str) -> int:
+    """Steps of h and f-dagger the hand-off in ``stage_dir`` holds (0: none, or trained from
+    other inputs): a finished local stage's count, or a slice's (``local_slices``)."""
+    meta_path = stage_dir / f"{HANDOFF}.json"
+    if not (meta_path.is_file() and ckpt_lib.has_params(stage_dir / HANDOFF)):
+        return 0
+    meta = json.loads(meta_path.read_text())
+    return int(meta.get("num_steps", 0)) if meta.get("fingerprint") == fingerprint else 0
+
+
+def _offset_report(report, offset: int, step: int, metrics: dict) -> None:
+    """``report`` with a slice's steps counted from the stage's start (``train.fit`` also
+    records its step in ``metrics``)."""
+    if "step" in metrics:
+        metrics = dict(metrics, step=offset + step)
+    report(offset + step, metrics)
+
+
+def _fit_local_slices(
+    cfg, backbone, head, opt, local_step, local_data, k_local, eval_fn, report, mesh, workdir,
+    record, one_slice,
+):  # fmt: skip
+    """The local stage in ``cfg.local_slices`` slices (``O4AConfig.local_slices``), resuming
+    after the last slice whose hand-off is in ``workdir/local``; with ``one_slice``, at most
+    one slice this call. (h's variables, f-dagger's params, steps done), rounded to
+    ``cfg.handoff_dtype`` as the hand-off stores them."""
+    total, n = cfg.local_fit.num_steps, cfg.local_slices
+    per = total // n
+    fit = dataclasses.replace(cfg.local_fit, num_steps=per)
+    stage_dir = None if workdir is None else workdir / "local"
+    done = 0 if stage_dir is None else local_handoff_steps(stage_dir, record)
+    meta = None if stage_dir is None else stage_dir / f"{HANDOFF}.json"
+    if not done and meta is not None and meta.is_file():
+        raise StaleCheckpointError(
+            f"{stage_dir}: its hand-off was trained from other inputs than this run's (another "
+            "local_slices, local_slice_warmup, data or objective); delete it to retrain"
+        )
+    if done % per or done > total:
+        raise StaleCheckpointError(
+            f"{stage_dir}: a hand-off of {done} local steps, not a multiple of this config's "
+            f"slices of {per} steps: it was trained with other local_slices or local_fit"
+        )
+    if done:
+        tree = ckpt_lib.load_params(stage_dir / HANDOFF)
+        vars_, head_params = {"params": {}, "batch_stats": {}} | tree["backbone"], tree["head"]
+    for k in range(done // per, n):
+        if k:  # from the last slice's hand-off, with a fresh optimizer
+            params = {"backbone": vars_["params"], "head": head_params}
+            state = train.TrainState(jnp.int32(0), params, opt.init(params), vars_["batch_stats"])
+        else:
+            state = train.init_local_state(backbone, head, opt, k_local)
+        result = train.fit(
+            "local",
+            state,
+            local_step,
+            local_data,
+            jax.random.fold_in(k_local, k) if k else k_local,
+            fit,
+            eval_fn=eval_fn,
+            checkpoint_dir=None if stage_dir is None else str(stage_dir / f"slice_{k}"),
+            progress_fn=functools.partial(_offset_report, report, k * per),
+            mesh=mesh,
+        )
+        best = result.best
+        vars_ = {"params": best["params"]["backbone"], "batch_stats": best["batch_stats"]}
+        vars_, head_params = round_to(cfg.handoff_dtype, (vars_, result.best["params"]["head"]))
+        report((k + 1) * per, {"local/slice": float(k + 1)})
+        if stage_dir is not None:
+            save_local_handoff(
+                stage_dir, vars_, head_params, record, (k + 1) * per, cfg.handoff_dtype
+            )
+        if one_slice:
+            return vars_, head_params, (k + 1) * per
+    return vars_, head_params, total
+
+
 def round_to(dtype: str, tree):
     """``tree`` as the stage files store it in ``dtype`` (``PARAM_DTYPES``): rounded to
     bfloat16 (kept as float32), or as is."""
@@ -429,6 +522,12 @@ def local_inputs(
     if config.local_restarts > 1:
         restarts["steps"] = config.local_restart_steps
     extra = {"data": data} if data else {}
+    if config.local_slices > 1:  # each slice's length and its fresh optimizer shape the stage
+        extra["slices"] = {
+            "count": config.local_slices,
+            "steps": config.local_fit.num_steps // config.local_slices,
+            "warmup": config.local_slice_warmup,
+        }
     return inputs_fingerprint(
         jax.random.key_data(key),
         samples=samples,
@@ -773,6 +872,15 @@ def run(
         raise ValueError(
             "navigation.stop_on='reach' needs the reach head: set o4a.reach.num_steps > 0"
         )
+    if config.local_slices > 1:
+        n, total = config.local_slices, config.local_fit.num_steps
+        if total % n:
+            raise ValueError(f"local_fit.num_steps={total} is not a multiple of local_slices={n}")
+        if config.local.forward_weight > 0 or config.local_restarts > 1:
+            raise ValueError(
+                "local_slices > 1 carries h and f-dagger alone from slice to slice: it needs "
+                "local.forward_weight 0 and local_restarts 1"
+            )
     names = dataset.world_names
     unknown = set(roles) - set(names)
     if unknown:
@@ -809,7 +917,12 @@ def run(
     local_data = train.make_local_data(
         local_ds.obs, local_ds.action, local_ds.world, local_ds.transitions()
     )
-    opt = cfg.optim.make(cfg.local_fit.num_steps)
+    sliced = cfg.local_slices > 1
+    if sliced:  # every slice's fresh Adam warms up (O4AConfig.local_slice_warmup)
+        per_slice = cfg.local_fit.num_steps // cfg.local_slices
+        opt = dataclasses.replace(cfg.optim, warmup_steps=cfg.local_slice_warmup).make(per_slice)
+    else:
+        opt = cfg.optim.make(cfg.local_fit.num_steps)
     # the local forward term's model g (LocalConfig.forward_weight), f's architecture
     forward = dynamics if cfg.local.forward_weight > 0 else None
     local_step = train.make_local_step(backbone, head, cfg.local, num_actions, opt, mesh, forward)
@@ -823,6 +936,7 @@ def run(
         eval_fn = train.make_local_eval(
             backbone, head, cfg.local, num_actions, val_data, k_val, forward=forward
         )
+    record = None
     if workdir is not None:  # h trained from other data or objective: fail now, by name
         samples = {w: int((local_ds.world == names.index(w)).sum()) for w in by_role["train"]}
         record = local_inputs(cfg, k_local, samples, obs_shape, data_inputs)
@@ -834,6 +948,12 @@ def run(
         backbone_vars, head_params = handoff
         steps = float(cfg.local_fit.num_steps)
         report(cfg.local_fit.num_steps, {"local/resumed_from": steps, "local/from_handoff": 1.0})
+    elif sliced:
+        backbone_vars, head_params, steps = _fit_local_slices(
+            cfg, backbone, head, opt, local_step, local_data, k_local, eval_fn, report, mesh,
+            workdir, record, one_slice=until == "local",
+        )  # fmt: skip
+        # steps < local_fit.num_steps only when until == "local": the stage ends below
     else:
         backbone_vars, head_params = _fit_local(
             cfg, backbone, head, opt, local_step, local_data, k_local, eval_fn, report, mesh,

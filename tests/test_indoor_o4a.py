@@ -554,6 +554,64 @@ def test_pipeline_stops_after_the_requested_stage_and_resumes(tmp_path):
     )
 
 
+def test_local_slices_train_one_slice_a_call_and_match_one_process(tmp_path):
+    exp = configs.maze_tiny()
+    world, params = maze_env.make_maze(layout.parse(MAZE, name="m"), exp.image_size)
+    ds = maze_explore.explore(world, params, jax.random.key(0), exp.explore, name="m")
+    key = jax.random.key(1)
+    total = exp.o4a.local_fit.num_steps
+    sliced = dataclasses.replace(exp.o4a, local_slices=2, handoff_dtype="bfloat16")
+
+    def run(o4a, workdir, until):
+        history = []
+        model = pipeline.run(
+            ds, {"m": "train"}, o4a, key, workdir, ["m"], until=until,
+            progress_fn=lambda step, m: history.append((step, m)),
+        )  # fmt: skip
+        return model, history
+
+    def handoff_steps(workdir):
+        return json.loads((workdir / "local" / f"{pipeline.HANDOFF}.json").read_text())["num_steps"]
+
+    # --stage local: one slice a call; the next call, on a fresh machine with the hand-off
+    # alone, trains the second slice from it
+    first, history = run(sliced, tmp_path / "a", "local")
+    assert handoff_steps(tmp_path / "a") == total // 2
+    assert max(step for step, m in history if "local/loss" in m) == total // 2
+    moved = tmp_path / "moved" / "local"
+    moved.mkdir(parents=True)
+    for f in (tmp_path / "a" / "local").glob(f"{pipeline.HANDOFF}*"):
+        shutil.copy(f, moved / f.name)
+    second, history = run(sliced, moved.parent, "local")
+    trained = [step for step, m in history if "local/loss" in m]
+    assert min(trained) > total // 2 and max(trained) == total  # the second slice only
+    assert handoff_steps(moved.parent) == total
+    _, history = run(sliced, moved.parent, "local")  # finished: read, not trained
+    assert "local/from_handoff" in history[0][1]
+    assert not any("local/loss" in m for _, m in history)
+    # one process trains both slices before the graphs: the same h and f-dagger
+    whole, _ = run(sliced, tmp_path / "b", "dynamics")
+    chex.assert_trees_all_equal(whole.backbone, second.backbone)
+    chex.assert_trees_all_equal(whole.locomotion, second.locomotion)
+    assert handoff_steps(tmp_path / "b") == total
+    # the slices are not one run: the second starts from the first's hand-off with a fresh
+    # Adam that warms up, so both the split and the warmup change h
+    once, _ = run(dataclasses.replace(exp.o4a, handoff_dtype="bfloat16"), None, "local")
+    cold, _ = run(dataclasses.replace(sliced, local_slice_warmup=0), None, "local")
+    assert not np.array_equal(*(jax.tree.leaves(m.backbone)[0] for m in (once, whole)))
+    assert not np.array_equal(*(jax.tree.leaves(m.backbone)[0] for m in (cold, first)))
+    # another slicing of a sliced stage is refused by name; so are settings a slice cannot carry
+    with pytest.raises(pipeline.StaleCheckpointError, match="/local: its hand-off"):
+        run(dataclasses.replace(sliced, local_slices=4), moved.parent, "local")
+    with pytest.raises(ValueError, match="multiple of local_slices"):
+        run(dataclasses.replace(sliced, local_slices=3), None, "local")
+    forward = dataclasses.replace(exp.o4a.local, forward_weight=1.0)
+    with pytest.raises(ValueError, match="forward_weight 0"):
+        run(dataclasses.replace(sliced, local=forward), None, "local")
+    with pytest.raises(ValueError, match="local_slices must be >= 1"):
+        dataclasses.replace(sliced, local_slices=0)
+
+
 def test_bad_maps_give_clear_errors(tmp_path, capsys):
     bad = tmp_path / "bad.yaml"
     bad.write_text("image: missing.pgm\nresolution: 0.05\norigin: [0, 0]\n")

@@ -23,9 +23,9 @@ def test_paper_job_stages_resume_from_what_each_call_returns(tmp_path):
         os.environ, PRESET="tiny", SEED="0", LIMIT="400", PATH=path, JAX_COMPILATION_CACHE_DIR=cache
     )
 
-    def stage(name: str, **extra: str) -> Path:
-        out = tmp_path / name
-        env = dict(base, STAGE=name, OUT=str(out), WORK=str(tmp_path / f"work_{name}"), **extra)
+    def stage(name: str, tag: str = "", **extra: str) -> Path:
+        out, work = tmp_path / f"{name}{tag}", tmp_path / f"work_{name}{tag}"
+        env = dict(base, STAGE=name, OUT=str(out), WORK=str(work), **extra)
         proc = subprocess.run(
             ["bash", str(PAPER_JOB)], cwd=ROOT, env=env, capture_output=True, text=True, timeout=900
         )
@@ -34,16 +34,23 @@ def test_paper_job_stages_resume_from_what_each_call_returns(tmp_path):
         assert f"stage={name} rc=0" in (out / "card.txt").read_text(), log[-3000:]
         return out
 
-    local = stage("local")
-    names = {p.name for p in local.iterdir()}
+    # the local stage in two slices, one call each; the second goes on from the first's hand-off
+    sliced = "o4a.local_slices=2 o4a.local_fit.num_steps=4"
+    first = stage("local", "_1", X=sliced)
+    names = {p.name for p in first.iterdir()}
     assert {"handoff.json", "inputs.json", "train_local.json"} <= names
     assert any(n.startswith("handoff-") for n in names) and len(names) <= 8  # what comes back
-    heads = stage("heads", FROM=str(local))
+    assert json.loads((first / "handoff.json").read_text())["num_steps"] == 2
+    local = stage("local", "_2", FROM=str(first), X=sliced)
+    log = [json.loads(line) for line in (local / "metrics.jsonl").read_text().splitlines()]
+    assert {r["step"] for r in log if "local/loss" in r} == {4}  # the second slice alone
+    assert json.loads((local / "handoff.json").read_text())["num_steps"] == 4
+    heads = stage("heads", FROM=str(local), X=sliced)
     log = [json.loads(line) for line in (heads / "metrics.jsonl").read_text().splitlines()]
     assert any("local/from_handoff" in r for r in log)  # h and f-dagger were not trained again
     assert (heads / "model.json").is_file() and any(heads.glob("o4a-*.safetensors"))
     assert len(list(heads.iterdir())) <= 8
-    evaluated = stage("eval", FROM=str(heads), METHODS="o4a")
+    evaluated = stage("eval", FROM=str(heads), METHODS="o4a", X=sliced)
     rows = json.loads((evaluated / "results.json").read_text())["rows"]
     assert rows and {r["method"] for r in rows} == {"o4a"}
     assert not (evaluated / "train_eval.json").exists()  # from the export: nothing trained

@@ -5,6 +5,9 @@
 # wheels' 21 MB included):
 #   STAGE=local  trains h + f-dagger; back: the hand-off (handoff-*.safetensors, 22.5 MB in
 #                bfloat16, handoff.json, inputs.json) and train_local.json (the stage timings).
+#                With X="o4a.local_slices=N ..." one call trains one slice of the stage; the
+#                next slice's call carries the last hand-off in $FROM (no default: the first
+#                slice starts from nothing), and STAGE=heads carries the last slice's.
 #   STAGE=heads  needs the hand-off in $FROM (default runs/paper_handoff, carried); builds the
 #                graphs, trains f and p+ and exports; back: the export (o4a-*.safetensors, about
 #                34 MB in bfloat16, model.json) and train_heads.json.
@@ -29,7 +32,11 @@ d=${WORK:-/tmp/paper} t0=$(date +%s)
 s=$d/seed_$SEED
 rm -rf "$d"
 case $STAGE in
-  local) ;;
+  local)  # a later slice of a sliced local stage (o4a.local_slices > 1) goes on from $FROM
+    if [ -n "${FROM:-}" ]; then
+      ls "$FROM"/handoff-*.safetensors "$FROM"/handoff.json "$FROM"/inputs.json > /dev/null || exit 2
+      mkdir -p "$s/checkpoints/local" && cp "$FROM"/handoff* "$FROM"/inputs.json "$s/checkpoints/local/"
+    fi ;;
   heads)
     FROM=${FROM:-runs/paper_handoff}
     ls "$FROM"/handoff-*.safetensors "$FROM"/handoff.json "$FROM"/inputs.json > /dev/null || exit 2
