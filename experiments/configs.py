@@ -804,8 +804,10 @@ def indoor_paper() -> IndoorNavExperiment:
     augmentations; h + f-dagger 5k steps (thesis 410k: one step is 5,120 images, anchors,
     positives and three negatives through both cameras, 57 ms on an H200, 90k images/s, about
     the JAX rate of REFERENCE.md's H100 anchor; 10k steps did not fit one call, 6,000 were done
-    after 437 s, ``indoor_paper_local_gpu.md``), f and p+ 30k each (thesis 330k), p+ targets
-    from 256 Dijkstra sources per scene; 1,000 episodes per bin per scene, at most 500 steps.
+    after 437 s, ``indoor_paper_local_gpu.md``), f 100k and p+ 200k steps (thesis 330k each;
+    at 30k each, p+'s loss was still falling fast, and 30,000 steps took 3.4 s of f and 15 s
+    of p+ on an H200 after compiling, ``indoor_paper_heads_gpu.md``: about 2 minutes more in
+    the heads call, not yet measured), p+ targets from 256 Dijkstra sources per scene; 1,000 episodes per bin per scene, at most 500 steps.
 
     Commands (one device call each, resuming from ``--out``): ``--stage local``, ``--stage
     heads`` (exports the model), ``--stage eval --methods M`` once per method. Run once, seed 0
@@ -827,8 +829,8 @@ def indoor_paper() -> IndoorNavExperiment:
     resnet = ResNetConfig(code_dim=256, compute_dtype="bfloat16")
     fits = (
         FitConfig(5_000, 500, 0, 1_000),
-        FitConfig(30_000, 5_000, 0, 5_000),
-        FitConfig(30_000, 5_000, 0, 5_000),
+        FitConfig(100_000, 10_000, 0, 50_000),
+        FitConfig(200_000, 10_000, 0, 50_000),
     )
     o4a = _indoor_o4a(resnet, HeadsConfig(), 512, fits, 1024, 1024, INDOOR_AUGMENT, 2048)
     scenes = INDOOR_SCENES + INDOOR_REAL_SCENES
