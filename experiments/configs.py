@@ -807,7 +807,8 @@ def indoor_paper() -> IndoorNavExperiment:
     after 437 s, ``indoor_paper_local_gpu.md``), f 100k and p+ 200k steps (thesis 330k each;
     at 30k each, p+'s loss was still falling fast, and 30,000 steps took 3.4 s of f and 15 s
     of p+ on an H200 after compiling, ``indoor_paper_heads_gpu.md``: about 2 minutes more in
-    the heads call, not yet measured), p+ targets from 256 Dijkstra sources per scene; 1,000 episodes per bin per scene, at most 500 steps.
+    the heads call, not yet measured), p+ targets from 256 Dijkstra sources per scene; 1,000
+    episodes per bin per scene, at most 500 steps.
 
     Commands (one device call each, resuming from ``--out``): ``--stage local``, ``--stage
     heads`` (exports the model), ``--stage eval --methods M`` once per method. Run once, seed 0
