@@ -533,12 +533,22 @@ def local_inputs(
         samples=samples,
         obs_shape=list(obs_shape),
         **extra,
-        local=dataclasses.asdict(config.local),
+        local=_local_record(config.local),
         backbone=dataclasses.asdict(config.backbone),
         heads=heads,
         optim=dataclasses.asdict(config.optim),
         restarts=restarts,
     )
+
+
+def _local_record(local: train.LocalConfig) -> dict:
+    """The local objective as h's input record holds it: every field, but those added after
+    runs were recorded (``negatives_in_batch``) only when set, so those runs' hand-offs still
+    resume."""
+    record = dataclasses.asdict(local)
+    if not record["negatives_in_batch"]:
+        del record["negatives_in_batch"]
+    return record
 
 
 def geodesic_inputs(config: O4AConfig, graph_fingerprint: str) -> str:

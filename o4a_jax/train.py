@@ -260,6 +260,12 @@ class LocalConfig:
       augment: image augmentations applied on the device to every camera image of a training
         batch, independently per image (thesis Fig. 4.6); None: none. Keep ``flip`` at 0: a
         mirror swaps ROTATE_LEFT and ROTATE_RIGHT.
+      negatives_in_batch: more negatives per anchor for the siamese loss, taken from the
+        batch's other positives (already encoded: no image more is rendered or encoded), so
+        the set N of Eq. 4.2.2 grows without its cost; f-dagger's NOT_CONNECTED pairs keep the
+        drawn negatives alone. Each anchor's are the positives of the next K anchors of the
+        batch (random draws, of any world); as with drawn negatives, a few lie near it.
+        Must stay below ``batch_size``. 0: none (the thesis).
       forward_weight: weight of a forward term beside the siamese loss: a forward model g
         (f's architecture, ``HeadsConfig.dynamics_hidden``) trained with h to predict the
         code of each anchor's successor from the anchor's code and recorded action, the
@@ -281,8 +287,14 @@ class LocalConfig:
     stop_on_self: bool = True
     augment: augment_lib.AugmentConfig | None = None
     forward_weight: float = 0.0
+    negatives_in_batch: int = 0
 
     def __post_init__(self):
+        if not 0 <= self.negatives_in_batch < self.batch_size:
+            raise ValueError(
+                f"LocalConfig.negatives_in_batch must be in [0, batch_size={self.batch_size}), "
+                f"got {self.negatives_in_batch}"
+            )
         if self.forward_weight < 0:
             raise ValueError(f"LocalConfig.forward_weight must be >= 0, got {self.forward_weight}")
         if self.augment is not None and self.augment.flip > 0:
@@ -445,8 +457,12 @@ def local_loss(
     else:
         codes = backbone.apply(variables, obs)
     x_t, x_pos, x_neg = codes[:b], codes[b : 2 * b], codes[2 * b :].reshape(b, m, -1)
+    x_set = x_neg  # the set N of Eq. 4.2.2
+    if config.negatives_in_batch:  # the next K anchors' positives, anchor i's at (i + r) % B
+        shifted = [jnp.roll(x_pos, -r, axis=0) for r in range(1, config.negatives_in_batch + 1)]
+        x_set = jnp.concatenate([x_neg, jnp.stack(shifted, axis=1)], axis=1)
     siamese = jax.vmap(losses.siamese_loss, in_axes=(0, 0, 0, None, None))(
-        x_t, x_pos, x_neg, config.margin_pos, config.margin_neg
+        x_t, x_pos, x_set, config.margin_pos, config.margin_neg
     )
     not_connected = num_actions  # the extra class after the actions
     f_dagger = jax.vmap(lambda s, t: head.apply({"params": params["head"]}, s, t))

@@ -9,7 +9,7 @@ import numpy as np
 import optax
 
 from o4a_jax import graph as graph_lib
-from o4a_jax import pipeline, train
+from o4a_jax import losses, pipeline, train
 from o4a_jax.nets import (
     BackboneConfig,
     HeadsConfig,
@@ -486,3 +486,44 @@ def test_dynamics_fingerprint_names_the_retrieval_term_only_when_it_is_on():
     )
     prints = {pipeline.dynamics_inputs(c, "g") for c in (off, on, hotter)}
     assert len(prints) == 3
+
+
+def test_negatives_in_batch_add_the_next_anchors_positives_to_the_siamese_set():
+    backbone, head, cfg, state, data = _local_setup(negatives_in_batch=3)
+    key = jax.random.key(1)
+    metrics = jax.jit(
+        lambda p, s, d: train.local_loss(backbone, head, cfg, 9, p, s, d, key, True)[1][1]
+    )
+    on = metrics(state.params, state.batch_stats, data)
+    plain = _local_metrics()
+    # the same batch and images: f-dagger's pairs and the drawn negatives are as before
+    for k in ("locomotion_ce", "action_acc", "not_connected_acc", "d_pos", "d_neg"):
+        assert float(on[k]) == float(plain[k]), k
+    # the siamese term by hand: anchor i's set N is its drawn negatives, then the positives of
+    # anchors i+1, i+2, i+3 (mod B)
+    anchor, pos, neg = train.sample_local_batch(data, key, cfg)
+    idx = jnp.concatenate([anchor, pos, neg.reshape(-1)])
+    codes, _ = backbone.apply(
+        {"params": state.params["backbone"], "batch_stats": state.batch_stats},
+        data.obs[idx],
+        train=True,
+    )
+    b, m = neg.shape
+    x_t, x_pos, x_neg = codes[:b], codes[b : 2 * b], codes[2 * b :].reshape(b, m, -1)
+    want = []
+    for i in range(b):
+        others = jnp.stack([x_pos[(i + r) % b] for r in (1, 2, 3)])
+        n_set = jnp.concatenate([x_neg[i], others])
+        want.append(losses.siamese_loss(x_t[i], x_pos[i], n_set, 1.0, 2.0))
+    np.testing.assert_allclose(float(on["siamese"]), float(np.mean(want)), rtol=1e-5)
+    assert float(on["siamese"]) != float(plain["siamese"])
+    for bad in (-1, 8):
+        try:
+            train.LocalConfig(batch_size=8, negatives_in_batch=bad)
+        except ValueError as e:
+            assert "negatives_in_batch" in str(e)
+        else:
+            raise AssertionError(f"negatives_in_batch={bad} must be refused")
+    # runs recorded before the option resume: h's input record leaves it out at 0
+    assert "negatives_in_batch" not in pipeline._local_record(train.LocalConfig())
+    assert pipeline._local_record(cfg)["negatives_in_batch"] == 3
