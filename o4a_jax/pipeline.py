@@ -377,11 +377,7 @@ def _fit_local(
         progress_fn=report,
         mesh=mesh,
     )
-    backbone_vars = {
-        "params": result.best["params"]["backbone"],
-        "batch_stats": result.best["batch_stats"],
-    }
-    return backbone_vars, result.best["params"]["head"]
+    return _best_local(result)
 
 
 HANDOFF = "handoff"  # stage_dir/handoff-*.safetensors + handoff.json: the finished local stage
@@ -401,21 +397,6 @@ def save_local_handoff(
     return paths
 
 
-def load_local_handoff(stage_dir: Path, fingerprint: str, num_steps: int):
-    """(h's variables, f-dagger's params) from :func:`save_local_handoff`'s files in
-    ``stage_dir``, or None when there are none, or they were trained from other inputs or for
-    another step count (then the stage resumes from its orbax checkpoints, or trains)."""
-    meta_path = stage_dir / f"{HANDOFF}.json"
-    if not (meta_path.is_file() and ckpt_lib.has_params(stage_dir / HANDOFF)):
-        return None
-    meta = json.loads(meta_path.read_text())
-    if meta.get("fingerprint") != fingerprint or meta.get("num_steps") != num_steps:
-        return None
-    tree = ckpt_lib.load_params(stage_dir / HANDOFF)
-    backbone_vars = {"params": {}, "batch_stats": {}} | tree["backbone"]  # empty ones unsaved
-    return backbone_vars, tree["head"]
-
-
 def local_handoff_steps(stage_dir: Path, fingerprint: str) -> int:
     """Steps of h and f-dagger the hand-off in ``stage_dir`` holds (0: none, or trained from
     other inputs): a finished local stage's count, or a slice's (``local_slices``)."""
@@ -424,6 +405,23 @@ def local_handoff_steps(stage_dir: Path, fingerprint: str) -> int:
         return 0
     meta = json.loads(meta_path.read_text())
     return int(meta.get("num_steps", 0)) if meta.get("fingerprint") == fingerprint else 0
+
+
+def load_local_handoff(stage_dir: Path, fingerprint: str, num_steps: int):
+    """(h's variables, f-dagger's params) from :func:`save_local_handoff`'s files in
+    ``stage_dir``, or None when there are none, or they were trained from other inputs or for
+    another step count (then the stage resumes from its orbax checkpoints, or trains)."""
+    if local_handoff_steps(stage_dir, fingerprint) != num_steps:
+        return None
+    tree = ckpt_lib.load_params(stage_dir / HANDOFF)
+    backbone_vars = {"params": {}, "batch_stats": {}} | tree["backbone"]  # empty ones unsaved
+    return backbone_vars, tree["head"]
+
+
+def _best_local(result: train.FitResult):
+    """(h's variables, f-dagger's params) of a local fit's best step."""
+    params, stats = result.best["params"], result.best["batch_stats"]
+    return {"params": params["backbone"], "batch_stats": stats}, params["head"]
 
 
 def _offset_report(report, offset: int, step: int, metrics: dict) -> None:
@@ -440,8 +438,8 @@ def _fit_local_slices(
 ):  # fmt: skip
     """The local stage in ``cfg.local_slices`` slices (``O4AConfig.local_slices``), resuming
     after the last slice whose hand-off is in ``workdir/local``; with ``one_slice``, at most
-    one slice this call. (h's variables, f-dagger's params, steps done), rounded to
-    ``cfg.handoff_dtype`` as the hand-off stores them."""
+    one slice this call. (h's variables, f-dagger's params), rounded to ``cfg.handoff_dtype``
+    as the hand-off stores them."""
     total, n = cfg.local_fit.num_steps, cfg.local_slices
     per = total // n
     fit = dataclasses.replace(cfg.local_fit, num_steps=per)
@@ -459,8 +457,7 @@ def _fit_local_slices(
             f"slices of {per} steps: it was trained with other local_slices or local_fit"
         )
     if done:
-        tree = ckpt_lib.load_params(stage_dir / HANDOFF)
-        vars_, head_params = {"params": {}, "batch_stats": {}} | tree["backbone"], tree["head"]
+        vars_, head_params = load_local_handoff(stage_dir, record, done)
     for k in range(done // per, n):
         if k:  # from the last slice's hand-off, with a fresh optimizer
             params = {"backbone": vars_["params"], "head": head_params}
@@ -479,17 +476,15 @@ def _fit_local_slices(
             progress_fn=functools.partial(_offset_report, report, k * per),
             mesh=mesh,
         )
-        best = result.best
-        vars_ = {"params": best["params"]["backbone"], "batch_stats": best["batch_stats"]}
-        vars_, head_params = round_to(cfg.handoff_dtype, (vars_, result.best["params"]["head"]))
+        vars_, head_params = round_to(cfg.handoff_dtype, _best_local(result))
         report((k + 1) * per, {"local/slice": float(k + 1)})
         if stage_dir is not None:
             save_local_handoff(
                 stage_dir, vars_, head_params, record, (k + 1) * per, cfg.handoff_dtype
             )
         if one_slice:
-            return vars_, head_params, (k + 1) * per
-    return vars_, head_params, total
+            break
+    return vars_, head_params
 
 
 def round_to(dtype: str, tree):
@@ -959,11 +954,11 @@ def run(
         steps = float(cfg.local_fit.num_steps)
         report(cfg.local_fit.num_steps, {"local/resumed_from": steps, "local/from_handoff": 1.0})
     elif sliced:
-        backbone_vars, head_params, steps = _fit_local_slices(
+        backbone_vars, head_params = _fit_local_slices(
             cfg, backbone, head, opt, local_step, local_data, k_local, eval_fn, report, mesh,
             workdir, record, one_slice=until == "local",
         )  # fmt: skip
-        # steps < local_fit.num_steps only when until == "local": the stage ends below
+        # unfinished (one slice this call) only when until == "local": the stage ends below
     else:
         backbone_vars, head_params = _fit_local(
             cfg, backbone, head, opt, local_step, local_data, k_local, eval_fn, report, mesh,
