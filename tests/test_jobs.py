@@ -54,5 +54,12 @@ def test_paper_job_stages_resume_from_what_each_call_returns(tmp_path):
     rows = json.loads((evaluated / "results.json").read_text())["rows"]
     assert rows and {r["method"] for r in rows} == {"o4a"}
     assert not (evaluated / "train_eval.json").exists()  # from the export: nothing trained
+    swept = stage(
+        "sweep", FROM=str(heads), TOOL_ARGS="--test-episodes --nav oracle_stop=1", X=sliced
+    )
+    record = json.loads((swept / "nav_sweep.json").read_text())
+    assert {r["method"] for r in record["rows"]} == {"o4a", "o4a[oracle_stop=1]", "random"}
+    assert {r["split"] for r in record["rows"]} == {"test"}
+    assert record["command"].endswith(f"--set {sliced}")
     with pytest.raises(AssertionError, match="STAGE must be"):
         stage("probe")

@@ -13,17 +13,21 @@
 #                34 MB in bfloat16, model.json) and train_heads.json.
 #   STAGE=eval   needs the export in $FROM (default runs/paper_model, carried); evaluates
 #                METHODS (default o4a); back: results.{json,md} and eval_<method>.json.
+#   STAGE=sweep  needs the export in $FROM too; runs experiments.indoor_nav_sweep on it with
+#                TOOL_ARGS (its own arguments, e.g. "--test-episodes --nav oracle_stop=1": O4A
+#                with the run's settings, with the oracle's STOP, and Random, on the same
+#                episodes); back: nav_sweep.{json,md}.
 # The exploration data are regenerated from the seed in every call that trains (on the device,
-# seconds). Environment: STAGE, SEED (default 0), FROM, METHODS, X (more --set items), LIMIT,
-# PRESET (default paper; PRESET=tiny walks the three stages on a CPU in a minute each, as
-# tests/test_jobs.py does, with OUT set to a folder of one's own).
+# seconds). Environment: STAGE, SEED (default 0), FROM, METHODS, TOOL_ARGS, X (more --set
+# items), LIMIT, PRESET (default paper; PRESET=tiny walks the stages on a CPU in a minute
+# each, as tests/test_jobs.py does, with OUT set to a folder of one's own).
 # Example, from the repo root with .whl/ carried:
 #   STAGE=local bash experiments/jobs/indoor_paper_gpu.sh
 #   (copy the returned hand-off files to runs/paper_handoff/, then carry it:)
 #   STAGE=heads bash experiments/jobs/indoor_paper_gpu.sh
 set -u
 . experiments/jobs/_setup.sh  # wheels, PYTHONPATH, OUT, $OUT/card.txt
-STAGE=${STAGE:?STAGE=local, heads or eval}
+STAGE=${STAGE:?STAGE=local, heads, eval or sweep}
 SEED=${SEED:-0}
 PRESET=${PRESET:-paper}
 X=${X:-}
@@ -41,24 +45,30 @@ case $STAGE in
     FROM=${FROM:-runs/paper_handoff}
     ls "$FROM"/handoff-*.safetensors "$FROM"/handoff.json "$FROM"/inputs.json > /dev/null || exit 2
     mkdir -p "$s/checkpoints/local" && cp "$FROM"/handoff* "$FROM"/inputs.json "$s/checkpoints/local/" ;;
-  eval)
+  eval|sweep)
     FROM=${FROM:-runs/paper_model}
     ls "$FROM"/o4a-*.safetensors "$FROM"/model.json > /dev/null || exit 2
     mkdir -p "$s/model" && cp "$FROM"/o4a-*.safetensors "$FROM"/model.json "$s/model/" ;;
-  *) echo "STAGE must be local, heads or eval, got $STAGE" >&2; exit 2 ;;
+  *) echo "STAGE must be local, heads, eval or sweep, got $STAGE" >&2; exit 2 ;;
 esac
 methods=()
 [ "$STAGE" = eval ] && methods=(--methods ${METHODS:-o4a})
 set_items=()
 [ -n "$X" ] && set_items=(--set $X)
-timeout "${LIMIT:-520}" python3 -m experiments.cli indoor-nav --preset "$PRESET" --seeds "$SEED" \
-  --out "$d" --stage "$STAGE" --no-progress "${methods[@]}" "${set_items[@]}" > "$OUT/log.txt" 2>&1
+if [ "$STAGE" = sweep ]; then
+  timeout "${LIMIT:-520}" python3 -m experiments.indoor_nav_sweep --preset "$PRESET" --seeds "$SEED" \
+    --out "$d" ${TOOL_ARGS:-} "${set_items[@]}" > "$OUT/log.txt" 2>&1
+else
+  timeout "${LIMIT:-520}" python3 -m experiments.cli indoor-nav --preset "$PRESET" --seeds "$SEED" \
+    --out "$d" --stage "$STAGE" --no-progress "${methods[@]}" "${set_items[@]}" > "$OUT/log.txt" 2>&1
+fi
 rc=$?
 echo "stage=$STAGE rc=$rc wall=$(( $(date +%s) - t0 ))s" | tee -a "$OUT/card.txt"
 case $STAGE in
   local) cp "$s"/checkpoints/local/handoff* "$s"/checkpoints/local/inputs.json "$OUT"/ ;;
   heads) cp "$s"/model/* "$OUT"/ ;;
   eval) cp "$d"/results.json "$d"/results.md "$s"/eval_*.json "$OUT"/ ;;
+  sweep) cp "$d"/nav_sweep.json "$d"/nav_sweep.md "$OUT"/ ;;
 esac
 cp "$s/train_$STAGE.json" "$s/metrics.jsonl" "$OUT"/ 2>/dev/null  # metrics: the step rate, even after a timeout
 grep -v -i "warn\|warp" "$OUT/log.txt" | tail -15
