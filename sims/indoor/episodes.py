@@ -20,7 +20,7 @@ import numpy as np
 from flax import struct
 from scipy import ndimage
 
-from sims.indoor.geodesic import descent_with, lookup_with
+from sims.indoor.geodesic import cell_centre, descent_with, grid_cell, lookup_with
 
 # the thesis's difficulty bins (4.3.2.4): geodesic start-goal distance, metres (None: no bound)
 DIFFICULTY_BINS = {
@@ -107,11 +107,6 @@ def pool_cells(free: np.ndarray, count: int, seed: int) -> np.ndarray:
     return cells[picked].astype(np.int32)
 
 
-def cell_centre(rc: jax.Array, origin: jax.Array, cell: jax.Array) -> jax.Array:
-    """(..., 2) world (x, y) of the centres of cells (..., 2) = (row, col)."""
-    return origin + (rc[..., ::-1].astype(jnp.float32) + 0.5) * cell
-
-
 def goal_pose(goals: GoalTable, origin, cell, goal: Goal) -> jax.Array:
     """(3,) pose of ``goal`` from the stacked tables; ``origin``, ``cell`` are its scene's."""
     xy = cell_centre(goals.cells[goal.scene, goal.index], origin, cell)
@@ -133,9 +128,8 @@ def distance_anywhere(goals: GoalTable, goal: Goal, origin, cell, xy: jax.Array)
     cell plus the straight line to it; elsewhere :func:`distance` itself. What evaluation reads
     (success, final distance); exploration keeps :func:`distance`, which is inf there."""
     d = distance(goals.field, goal, origin, cell, xy)
-    hg, wg = goals.field.shape[2:]
-    rc = jnp.floor((xy[::-1] - origin[::-1]) / cell).astype(jnp.int32)
-    rc = jnp.clip(rc, 0, jnp.array([hg - 1, wg - 1]))
+    wg = goals.field.shape[3]
+    rc = grid_cell(xy, origin, cell, goals.field.shape[2:])
     flat = goals.nearest_free[goal.scene, rc[0], rc[1]]
     near = jnp.stack([flat // wg, flat % wg])
     via = goals.field[goal.scene, goal.index, near[0], near[1]] + jnp.linalg.norm(

@@ -108,6 +108,23 @@ def distance_field(
     return dist
 
 
+def grid_cell(
+    xy: jax.Array, origin: jax.Array, cell: float | jax.Array, shape: tuple[int, int] | None = None
+) -> jax.Array:
+    """(2,) int32 (row, col) of the grid cell holding world point ``xy`` (2,); clipped into a
+    grid of ``shape`` (H, W) when given (the border cell for a point off the grid), else as is
+    (possibly outside)."""
+    rc = jnp.floor((xy[::-1] - origin[::-1]) / cell).astype(jnp.int32)
+    if shape is None:
+        return rc
+    return jnp.clip(rc, 0, jnp.array([shape[0] - 1, shape[1] - 1]))
+
+
+def cell_centre(rc: jax.Array, origin: jax.Array, cell: float | jax.Array) -> jax.Array:
+    """(..., 2) world (x, y) of the centres of cells (..., 2) = (row, col)."""
+    return origin + (rc[..., ::-1].astype(jnp.float32) + 0.5) * cell
+
+
 def lookup_with(
     values: Callable[[jax.Array, jax.Array], jax.Array],
     shape: tuple[int, int],
@@ -120,13 +137,13 @@ def lookup_with(
     to its centre (robust next to walls). Only 9 cells are read, so a field that lives in a
     stacked table (``values = lambda r, c: fields[scene, goal, r, c]``) is never copied."""
     h, w = shape
-    rc = jnp.floor((xy[::-1] - origin[::-1]) / cell).astype(jnp.int32)
     offs = jnp.array([(i, j) for i in (-1, 0, 1) for j in (-1, 0, 1)], jnp.int32)
-    cells = rc[None] + offs
+    cells = grid_cell(xy, origin, cell)[None] + offs
     inside = (cells[:, 0] >= 0) & (cells[:, 0] < h) & (cells[:, 1] >= 0) & (cells[:, 1] < w)
     cells = jnp.clip(cells, 0, jnp.array([h - 1, w - 1]))
-    centres = origin[None] + (cells[:, ::-1].astype(jnp.float32) + 0.5) * cell
-    d = values(cells[:, 0], cells[:, 1]) + jnp.linalg.norm(centres - xy[None], axis=-1)
+    d = values(cells[:, 0], cells[:, 1]) + jnp.linalg.norm(
+        cell_centre(cells, origin, cell) - xy[None], axis=-1
+    )
     return jnp.min(jnp.where(inside, d, jnp.inf))
 
 
@@ -147,14 +164,12 @@ def descent_with(
     """() heading (radians) from ``xy`` toward the neighbour cell that lowers the distance most
     (the field read through ``values(rows, cols)``, as in :func:`lookup_with`)."""
     h, w = shape
-    rc = jnp.clip(
-        jnp.floor((xy[::-1] - origin[::-1]) / cell).astype(jnp.int32), 0, jnp.array([h - 1, w - 1])
-    )
+    rc = grid_cell(xy, origin, cell, shape)
     moves = jnp.asarray([m for m, _ in _MOVES], jnp.int32)
     nb = jnp.clip(rc[None] + moves, 0, jnp.array([h - 1, w - 1]))
     here = lookup_with(values, shape, origin, cell, xy)
     val = values(nb[:, 0], nb[:, 1])
-    centres = origin[None] + (nb[:, ::-1].astype(jnp.float32) + 0.5) * cell
+    centres = cell_centre(nb, origin, cell)
     # the neighbour's distance plus the way there, relative to the straight step
     gain = here - (val + jnp.linalg.norm(centres - xy[None], axis=-1))
     best = jnp.argmax(jnp.where(jnp.isfinite(val), gain, -jnp.inf))
