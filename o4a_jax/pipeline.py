@@ -384,13 +384,23 @@ HANDOFF = "handoff"  # stage_dir/handoff-*.safetensors + handoff.json: the finis
 
 
 def save_local_handoff(
-    stage_dir: Path, backbone_vars, head_params, fingerprint: str, num_steps: int, dtype: str
+    stage_dir: Path,
+    backbone_vars,
+    head_params,
+    fingerprint: str,
+    num_steps: int,
+    dtype: str,
+    forward_params=None,
 ) -> list[Path]:
     """The finished local stage as safetensors shards of at most 16 MiB (``handoff-*``) and
     ``handoff.json`` (what it was trained from, its step count, the dtype): what a later call
     on a fresh machine needs to go on with the graph and the heads, without the orbax
-    checkpoints (optimizer state included, three times the size and hundreds of files)."""
+    checkpoints (optimizer state included, three times the size and hundreds of files).
+    ``forward_params``: the forward term's g (``LocalConfig.forward_weight``), which a later
+    slice of a sliced stage goes on training (the graph and the heads never read it)."""
     tree = {"backbone": jax.device_get(backbone_vars), "head": jax.device_get(head_params)}
+    if forward_params is not None:
+        tree["forward"] = jax.device_get(forward_params)
     paths = ckpt_lib.save_params(stage_dir / HANDOFF, tree, dtype)
     meta = {"fingerprint": fingerprint, "num_steps": int(num_steps), "dtype": dtype}
     write_json_atomic(stage_dir / f"{HANDOFF}.json", meta)
@@ -407,14 +417,17 @@ def local_handoff_steps(stage_dir: Path, fingerprint: str) -> int:
     return int(meta.get("num_steps", 0)) if meta.get("fingerprint") == fingerprint else 0
 
 
-def load_local_handoff(stage_dir: Path, fingerprint: str, num_steps: int):
+def load_local_handoff(stage_dir: Path, fingerprint: str, num_steps: int, with_forward=False):
     """(h's variables, f-dagger's params) from :func:`save_local_handoff`'s files in
     ``stage_dir``, or None when there are none, or they were trained from other inputs or for
-    another step count (then the stage resumes from its orbax checkpoints, or trains)."""
+    another step count (then the stage resumes from its orbax checkpoints, or trains). With
+    ``with_forward``, g's params (None if the hand-off holds none) come third."""
     if local_handoff_steps(stage_dir, fingerprint) != num_steps:
         return None
     tree = ckpt_lib.load_params(stage_dir / HANDOFF)
     backbone_vars = {"params": {}, "batch_stats": {}} | tree["backbone"]  # empty ones unsaved
+    if with_forward:
+        return backbone_vars, tree["head"], tree.get("forward")
     return backbone_vars, tree["head"]
 
 
@@ -422,6 +435,11 @@ def _best_local(result: train.FitResult):
     """(h's variables, f-dagger's params) of a local fit's best step."""
     params, stats = result.best["params"], result.best["batch_stats"]
     return {"params": params["backbone"], "batch_stats": stats}, params["head"]
+
+
+def _best_forward(result: train.FitResult):
+    """g's params at a local fit's best step (``LocalConfig.forward_weight``), or None."""
+    return result.best["params"].get("forward")
 
 
 def _offset_report(report, offset: int, step: int, metrics: dict) -> None:
@@ -433,13 +451,14 @@ def _offset_report(report, offset: int, step: int, metrics: dict) -> None:
 
 
 def _fit_local_slices(
-    cfg, backbone, head, opt, local_step, local_data, k_local, eval_fn, report, mesh, workdir,
-    record, one_slice,
+    cfg, backbone, head, opt, local_step, local_data, k_local, eval_fn, report, mesh, forward,
+    workdir, record, one_slice,
 ):  # fmt: skip
     """The local stage in ``cfg.local_slices`` slices (``O4AConfig.local_slices``), resuming
     after the last slice whose hand-off is in ``workdir/local``; with ``one_slice``, at most
     one slice this call. (h's variables, f-dagger's params), rounded to ``cfg.handoff_dtype``
-    as the hand-off stores them."""
+    as the hand-off stores them. With the forward term (``forward``, its model g), g travels
+    in the hand-off too and each slice goes on training it."""
     total, n = cfg.local_fit.num_steps, cfg.local_slices
     per = total // n
     fit = dataclasses.replace(cfg.local_fit, num_steps=per)
@@ -456,14 +475,22 @@ def _fit_local_slices(
             f"{stage_dir}: a hand-off of {done} local steps, not a multiple of this config's "
             f"slices of {per} steps: it was trained with other local_slices or local_fit"
         )
+    forward_params = None
     if done:
-        vars_, head_params = load_local_handoff(stage_dir, record, done)
+        vars_, head_params, forward_params = load_local_handoff(stage_dir, record, done, True)
+        if forward is not None and forward_params is None:
+            raise StaleCheckpointError(
+                f"{stage_dir}: its hand-off holds no forward model g, which this config's "
+                "local.forward_weight > 0 trains on; delete it to retrain"
+            )
     for k in range(done // per, n):
         if k:  # from the last slice's hand-off, with a fresh optimizer
             params = {"backbone": vars_["params"], "head": head_params}
+            if forward is not None:
+                params["forward"] = forward_params
             state = train.TrainState(jnp.int32(0), params, opt.init(params), vars_["batch_stats"])
         else:
-            state = train.init_local_state(backbone, head, opt, k_local)
+            state = train.init_local_state(backbone, head, opt, k_local, forward)
         result = train.fit(
             "local",
             state,
@@ -477,11 +504,13 @@ def _fit_local_slices(
             mesh=mesh,
         )
         vars_, head_params = round_to(cfg.handoff_dtype, _best_local(result))
+        forward_params = round_to(cfg.handoff_dtype, _best_forward(result))
         report((k + 1) * per, {"local/slice": float(k + 1)})
         if stage_dir is not None:
             save_local_handoff(
-                stage_dir, vars_, head_params, record, (k + 1) * per, cfg.handoff_dtype
-            )
+                stage_dir, vars_, head_params, record, (k + 1) * per, cfg.handoff_dtype,
+                forward_params,
+            )  # fmt: skip
         if one_slice:
             break
     return vars_, head_params
@@ -881,10 +910,10 @@ def run(
         n, total = config.local_slices, config.local_fit.num_steps
         if total % n:
             raise ValueError(f"local_fit.num_steps={total} is not a multiple of local_slices={n}")
-        if config.local.forward_weight > 0 or config.local_restarts > 1:
+        if config.local_restarts > 1:
             raise ValueError(
-                "local_slices > 1 carries h and f-dagger alone from slice to slice: it needs "
-                "local.forward_weight 0 and local_restarts 1"
+                "local_slices > 1 goes on from the last slice's networks, not from the best of "
+                "several starts: it needs local_restarts 1"
             )
     names = dataset.world_names
     unknown = set(roles) - set(names)
@@ -956,7 +985,7 @@ def run(
     elif sliced:
         backbone_vars, head_params = _fit_local_slices(
             cfg, backbone, head, opt, local_step, local_data, k_local, eval_fn, report, mesh,
-            workdir, record, one_slice=until == "local",
+            forward, workdir, record, one_slice=until == "local",
         )  # fmt: skip
         # unfinished (one slice this call) only when until == "local": the stage ends below
     else:

@@ -27,6 +27,7 @@ from experiments import (
 )
 from experiments import indoor_o4a as nav
 from experiments import indoor_probe as probe
+from o4a_jax import checkpoint as ckpt_lib
 from o4a_jax import data as data_lib
 from o4a_jax import graph as graph_lib
 from o4a_jax import navigate as nav_lib
@@ -605,11 +606,58 @@ def test_local_slices_train_one_slice_a_call_and_match_one_process(tmp_path):
         run(dataclasses.replace(sliced, local_slices=4), moved.parent, "local")
     with pytest.raises(ValueError, match="multiple of local_slices"):
         run(dataclasses.replace(sliced, local_slices=3), None, "local")
-    forward = dataclasses.replace(exp.o4a.local, forward_weight=1.0)
-    with pytest.raises(ValueError, match="forward_weight 0"):
-        run(dataclasses.replace(sliced, local=forward), None, "local")
+    with pytest.raises(ValueError, match="local_restarts 1"):
+        run(dataclasses.replace(sliced, local_restarts=2), None, "local")
     with pytest.raises(ValueError, match="local_slices must be >= 1"):
         dataclasses.replace(sliced, local_slices=0)
+
+
+def test_local_slices_carry_the_forward_model_in_the_handoff(tmp_path):
+    # with the forward term (LocalConfig.forward_weight) its model g trains with h: a later
+    # slice goes on training the g of the hand-off, so two calls equal one process
+    exp = configs.maze_tiny()
+    world, params = maze_env.make_maze(layout.parse(MAZE, name="m"), exp.image_size)
+    ds = maze_explore.explore(world, params, jax.random.key(0), exp.explore, name="m")
+    key = jax.random.key(1)
+    local = dataclasses.replace(exp.o4a.local, forward_weight=1.0)
+    sliced = dataclasses.replace(exp.o4a, local=local, local_slices=2, handoff_dtype="bfloat16")
+
+    def run(workdir, until="local", o4a=sliced):
+        return pipeline.run(ds, {"m": "train"}, o4a, key, workdir, ["m"], until=until)
+
+    run(tmp_path / "a")  # the first slice
+    first = ckpt_lib.load_params(tmp_path / "a" / "local" / pipeline.HANDOFF)
+    assert set(first) == {"backbone", "head", "forward"}
+    moved = tmp_path / "moved" / "local"
+    moved.mkdir(parents=True)
+    for f in (tmp_path / "a" / "local").glob(f"{pipeline.HANDOFF}*"):
+        shutil.copy(f, moved / f.name)
+    second = run(moved.parent)  # a fresh machine, the hand-off alone
+    whole = run(tmp_path / "b", "dynamics")  # both slices in one process, before the graphs
+    assert (
+        json.loads((tmp_path / "b" / "local" / f"{pipeline.HANDOFF}.json").read_text())["num_steps"]
+        == exp.o4a.local_fit.num_steps
+    )
+    chex.assert_trees_all_equal(whole.backbone, second.backbone)
+    chex.assert_trees_all_equal(whole.locomotion, second.locomotion)
+    last = [
+        ckpt_lib.load_params(d / "local" / pipeline.HANDOFF) for d in (moved.parent, tmp_path / "b")
+    ]
+    chex.assert_trees_all_equal(last[0]["forward"], last[1]["forward"])
+    # the second slice trained g on: it is no longer the first slice's
+    assert not np.array_equal(
+        jax.tree.leaves(first["forward"])[0], jax.tree.leaves(last[0]["forward"])[0]
+    )
+    # a hand-off without g (written by a stage without the term) is refused by name: here
+    # the first slice's files with g taken out, under the same record
+    bare = tmp_path / "bare" / "local"
+    bare.mkdir(parents=True)
+    shutil.copy(tmp_path / "a" / "local" / f"{pipeline.HANDOFF}.json", bare)
+    ckpt_lib.save_params(
+        bare / pipeline.HANDOFF, {k: first[k] for k in ("backbone", "head")}, "bfloat16"
+    )
+    with pytest.raises(pipeline.StaleCheckpointError, match="no forward model g"):
+        run(bare.parent)
 
 
 def test_bad_maps_give_clear_errors(tmp_path, capsys):
