@@ -771,17 +771,28 @@ def _indoor_o4a(
     geodesic_batch: int,
     augment: AugmentConfig | None,
     encode_batch: int,
+    in_batch: int = 0,
+    forward_weight: float = 0.0,
 ) -> O4AConfig:
-    """Table 4.2's O4A settings (m+ 1, m- 10, |B| 500, m_r 2.5, thresh 3.5) at some scale."""
+    """Table 4.2's O4A settings (m+ 1, m- 10, |B| 500, m_r 2.5, thresh 3.5) at some scale.
+
+    ``in_batch`` > 0: that many in-batch negatives (``LocalConfig.negatives_in_batch``) in place
+    of the drawn same-world and any-world ones (the temporal one stays); ``forward_weight``:
+    ``LocalConfig.forward_weight``. Both ours, not the thesis's."""
+    drawn = 0 if in_batch else 1
     return O4AConfig(
         backbone=resnet,
         heads=heads,
         local=LocalConfig(
             batch_size=batch,
+            negatives_same_world=drawn,
+            negatives_any_world=drawn,
             margin_pos=1.0,
             margin_neg=10.0,
             negatives_temporal=1,
             augment=augment,
+            forward_weight=forward_weight,
+            negatives_in_batch=in_batch,
         ),
         local_fit=fits[0],
         dynamics_fit=fits[1],
@@ -799,41 +810,46 @@ def indoor_paper() -> IndoorNavExperiment:
     """The thesis's protocol (4.3.2) scaled to one H100, in stages of under 9 minutes each.
 
     The eight procedural scenes and the two real ones (``INDOOR_REAL_SCENES``), 60 trajectories x
-    500 steps each (30,000 observations per scene, 70/30
-    split), two 96x96 cameras, ResNet-18 + 1-D fusion in bfloat16, batch 512 with Fig. 4.6's
-    augmentations; h + f-dagger 5k steps (thesis 410k: one step is 5,120 images, anchors,
-    positives and three negatives through both cameras, 57 ms on an H200, 90k images/s, about
-    the JAX rate of REFERENCE.md's H100 anchor; 10k steps did not fit one call, 6,000 were done
-    after 437 s, ``indoor_paper_local_gpu.md``), f 100k and p+ 200k steps (thesis 330k each;
-    at 30k each, p+'s loss was still falling fast, and 30,000 steps took 3.4 s of f and 15 s
-    of p+ on an H200 after compiling, ``indoor_paper_heads_gpu.md``: about 2 minutes more in
-    the heads call, not yet measured), p+ targets from 256 Dijkstra sources per scene; 1,000
-    episodes per bin per scene, at most 500 steps.
+    500 steps each (30,000 observations per scene, 70/30 split), two 96x96 cameras, ResNet-18 +
+    1-D fusion in bfloat16, batch 512 with Fig. 4.6's augmentations.
+
+    - h + f-dagger: 9k steps (thesis 410k) with 16 in-batch negatives beside one temporal
+      negative and the forward term (``LocalConfig.negatives_in_batch``, ``forward_weight``;
+      ours): a step is 3,072 images (anchors, positives, negatives, two cameras), 36.3 ms on
+      an H200, and the 9,000 fit one call (465 s, ``indoor_paper_ibf_local_gpu.md``). The
+      thesis's three drawn negatives made a step of 5,120 images, 57.8 ms, and 5,000 steps a
+      call (``indoor_paper_local_5k_gpu.md``). On the quick preset the two options lifted what
+      the potential reaches with the oracle's STOP from 0.07 to 0.22 of the easy goals over 3
+      seeds (``indoor_quick_ibf_cpu.md``); on this preset navigation is not yet measured.
+    - Closures within d_h <= m+ (``closure_max_distance="margin"``; the thesis keeps all): the
+      setting both heads calls ran with, 467 s here (``indoor_paper_ibf_heads_gpu.md``).
+    - f 100k and p+ 200k steps (thesis 330k each), p+ targets from 256 Dijkstra sources per
+      scene; 1,000 episodes per bin per scene, at most 500 steps.
 
     Commands (one device call each, resuming from ``--out``): ``--stage local``, ``--stage
-    heads`` (exports the model), ``--stage eval --methods M`` once per method. Run once, seed 0
-    on an H200 with closures within d_h <= m+ and 300 episodes a bin
+    heads`` (exports the model), ``--stage eval --methods M`` once per method. The shipped
+    objective's run, seed 0 on an H200 with 300 episodes a bin
     (``experiments/results/indoor_paper_seed0_gpu.md``): O4A easy SR 0.03 against Random's
     0.50. A longer local stage: ``--set o4a.local_slices=N`` with N times the steps, one call
-    a slice.
+    a slice (the forward term's model g travels in the hand-off from slice to slice).
     What travels between the calls: the local stage's hand-off (``seed_S/checkpoints/local/
     handoff-*.safetensors``, ``handoff.json`` and ``inputs.json``: h and f-dagger in bfloat16,
-    22.5 MB), which ``--stage heads`` on a fresh machine resumes from without retraining. Its
+    23.3 MB), which ``--stage heads`` on a fresh machine resumes from without retraining. Its
     orbax checkpoints (optimizer state too, about 135 MB in hundreds of files) cannot come back
-    from a device call (8 files, 64 MiB), so the local stage must finish within one call. The
-    export (``seed_S/model``), which ``--stage eval`` on a fresh machine runs from, is in
-    bfloat16 too (f, p+ and r rounded as they are trained): about 34 MB (ResNet-18 22.5 MB, ten
-    256-wide p+ 1.05 MB each) against 69 MB in float32. ``experiments/jobs/indoor_paper_gpu.sh``
-    runs one stage a call.
+    from a device call (8 files, 64 MiB), so a local stage (or slice) must finish within one
+    call. The export (``seed_S/model``), which ``--stage eval`` on a fresh machine runs from,
+    is in bfloat16 too (f, p+ and r rounded as they are trained): 34.4 MB (ResNet-18 22.5 MB,
+    ten 256-wide p+ 1.05 MB each) against 69 MB in float32.
+    ``experiments/jobs/indoor_paper_gpu.sh`` runs one stage a call.
     Expected (thesis Table 4.3, O4A row): SR 0.95 / 0.93 / 0.90 / 0.85, SPL 0.65, CFT 0.96.
     """
     resnet = ResNetConfig(code_dim=256, compute_dtype="bfloat16")
     fits = (
-        FitConfig(5_000, 500, 0, 1_000),
+        FitConfig(9_000, 500, 0, 1_000),
         FitConfig(100_000, 10_000, 0, 50_000),
         FitConfig(200_000, 10_000, 0, 50_000),
     )
-    o4a = _indoor_o4a(resnet, HeadsConfig(), 512, fits, 1024, 1024, INDOOR_AUGMENT, 2048)
+    o4a = _indoor_o4a(resnet, HeadsConfig(), 512, fits, 1024, 1024, INDOOR_AUGMENT, 2048, 16, 1.0)
     scenes = INDOOR_SCENES + INDOOR_REAL_SCENES
     return IndoorNavExperiment(
         scenes=scenes,
@@ -843,7 +859,9 @@ def indoor_paper() -> IndoorNavExperiment:
         ),
         # the local stage's hand-off in bfloat16 (22.5 MB, against 45 MB in float32): what the
         # heads call carries beside the wheels within one device call's 64 MiB
-        o4a=dataclasses.replace(o4a, graph_max_goals=256, handoff_dtype="bfloat16"),
+        o4a=dataclasses.replace(
+            o4a, graph_max_goals=256, handoff_dtype="bfloat16", closure_max_distance="margin"
+        ),
         episodes=1000,
         max_steps=500,
     )
@@ -853,8 +871,14 @@ def indoor_quick() -> IndoorNavExperiment:
     """A CPU-sized run on the two smallest scenes: 32x32 cameras, a narrow ResNet (one block
     per stage), 3,000 observations per scene, 24 episodes per bin, 250 steps at most.
 
+    h + f-dagger with 16 in-batch negatives and the forward term, as on the paper preset: over
+    3 seeds the potential then reaches 0.22 / 0.13 of the easy / medium goals with the oracle's
+    STOP, against 0.07 / 0.02 with the thesis's drawn negatives and no term, and Random's 0.37
+    / 0.17 (``indoor_quick_ibf_cpu.md``); O4A's own STOP 0.05 / 0.02.
+
     Command: ``o4a indoor-nav --preset quick --out runs/indoor_quick`` (2 CPU cores).
-    Expected: O4A's SR on the easy and medium bins well above Random's (README has the table).
+    Expected: O4A's SR on the easy and medium bins well above Random's (README has the table;
+    not reached yet).
     """
     resnet = ResNetConfig(
         stage_widths=(16, 32, 64, 64),
@@ -876,7 +900,7 @@ def indoor_quick() -> IndoorNavExperiment:
         # f on the recorded transitions only: a short local stage leaves f-dagger's loop
         # closures too imprecise to label f's edges (as in the maze's quick preset)
         o4a=dataclasses.replace(
-            _indoor_o4a(resnet, heads, 32, fits, 256, 256, INDOOR_AUGMENT, 512),
+            _indoor_o4a(resnet, heads, 32, fits, 256, 256, INDOOR_AUGMENT, 512, 16, 1.0),
             dynamics_edges="chain",
         ),
         methods=("o4a", "random"),
