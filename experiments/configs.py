@@ -820,7 +820,10 @@ def indoor_paper() -> IndoorNavExperiment:
       thesis's three drawn negatives made a step of 5,120 images, 57.8 ms, and 5,000 steps a
       call (``indoor_paper_local_5k_gpu.md``). On the quick preset the two options lifted what
       the potential reaches with the oracle's STOP from 0.07 to 0.22 of the easy goals over 3
-      seeds (``indoor_quick_ibf_cpu.md``); on this preset navigation is not yet measured.
+      seeds (``indoor_quick_ibf_cpu.md``); on this preset, evaluated on the CPU on 4 of the 10
+      scenes (seed 0, ``indoor_paper_ibf_sweep4_cpu.md``), 0.52 / 0.29 / 0.12 / 0.08 with the
+      oracle's STOP against Random's 0.52 / 0.21 / 0.04 / 0.00, 0.19 / 0.04 / 0.10 / 0.04 with
+      its own.
     - Closures within d_h <= m+ (``closure_max_distance="margin"``; the thesis keeps all): the
       setting both heads calls ran with, 467 s here (``indoor_paper_ibf_heads_gpu.md``).
     - f 100k and p+ 200k steps (thesis 330k each), p+ targets from 256 Dijkstra sources per
