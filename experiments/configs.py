@@ -852,7 +852,10 @@ def indoor_paper() -> IndoorNavExperiment:
         FitConfig(100_000, 10_000, 0, 50_000),
         FitConfig(200_000, 10_000, 0, 50_000),
     )
-    o4a = _indoor_o4a(resnet, HeadsConfig(), 512, fits, 1024, 1024, INDOOR_AUGMENT, 2048, 16, 1.0)
+    o4a = _indoor_o4a(
+        resnet, HeadsConfig(), 512, fits, 1024, 1024, INDOOR_AUGMENT, 2048,
+        in_batch=16, forward_weight=1.0,
+    )  # fmt: skip
     scenes = INDOOR_SCENES + INDOOR_REAL_SCENES
     return IndoorNavExperiment(
         scenes=scenes,
@@ -860,7 +863,7 @@ def indoor_paper() -> IndoorNavExperiment:
         explore=IndoorExploreConfig(
             num_trajectories=len(scenes) * 60, steps=500, val_fraction=0.3, batch=120
         ),
-        # the local stage's hand-off in bfloat16 (22.5 MB, against 45 MB in float32): what the
+        # the local stage's hand-off in bfloat16 (23.3 MB, twice that in float32): what the
         # heads call carries beside the wheels within one device call's 64 MiB
         o4a=dataclasses.replace(
             o4a, graph_max_goals=256, handoff_dtype="bfloat16", closure_max_distance="margin"
@@ -903,7 +906,18 @@ def indoor_quick() -> IndoorNavExperiment:
         # f on the recorded transitions only: a short local stage leaves f-dagger's loop
         # closures too imprecise to label f's edges (as in the maze's quick preset)
         o4a=dataclasses.replace(
-            _indoor_o4a(resnet, heads, 32, fits, 256, 256, INDOOR_AUGMENT, 512, 16, 1.0),
+            _indoor_o4a(
+                resnet,
+                heads,
+                32,
+                fits,
+                256,
+                256,
+                INDOOR_AUGMENT,
+                512,
+                in_batch=16,
+                forward_weight=1.0,
+            ),
             dynamics_edges="chain",
         ),
         methods=("o4a", "random"),

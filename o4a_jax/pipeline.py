@@ -417,18 +417,15 @@ def local_handoff_steps(stage_dir: Path, fingerprint: str) -> int:
     return int(meta.get("num_steps", 0)) if meta.get("fingerprint") == fingerprint else 0
 
 
-def load_local_handoff(stage_dir: Path, fingerprint: str, num_steps: int, with_forward=False):
-    """(h's variables, f-dagger's params) from :func:`save_local_handoff`'s files in
-    ``stage_dir``, or None when there are none, or they were trained from other inputs or for
-    another step count (then the stage resumes from its orbax checkpoints, or trains). With
-    ``with_forward``, g's params (None if the hand-off holds none) come third."""
+def load_local_handoff(stage_dir: Path, fingerprint: str, num_steps: int):
+    """(h's variables, f-dagger's params, g's params or None) from :func:`save_local_handoff`'s
+    files in ``stage_dir``, or None when there are none, or they were trained from other inputs
+    or for another step count (then the stage resumes from its orbax checkpoints, or trains)."""
     if local_handoff_steps(stage_dir, fingerprint) != num_steps:
         return None
     tree = ckpt_lib.load_params(stage_dir / HANDOFF)
     backbone_vars = {"params": {}, "batch_stats": {}} | tree["backbone"]  # empty ones unsaved
-    if with_forward:
-        return backbone_vars, tree["head"], tree.get("forward")
-    return backbone_vars, tree["head"]
+    return backbone_vars, tree["head"], tree.get("forward")
 
 
 def _best_local(result: train.FitResult):
@@ -477,7 +474,7 @@ def _fit_local_slices(
         )
     forward_params = None
     if done:
-        vars_, head_params, forward_params = load_local_handoff(stage_dir, record, done, True)
+        vars_, head_params, forward_params = load_local_handoff(stage_dir, record, done)
         if forward is not None and forward_params is None:
             raise StaleCheckpointError(
                 f"{stage_dir}: its hand-off holds no forward model g, which this config's "
@@ -979,7 +976,7 @@ def run(
     if workdir is not None:
         handoff = load_local_handoff(workdir / "local", record, cfg.local_fit.num_steps)
     if handoff is not None:  # the finished stage, e.g. carried from another machine
-        backbone_vars, head_params = handoff
+        backbone_vars, head_params, _ = handoff  # g (a sliced stage's) only trains h further
         steps = float(cfg.local_fit.num_steps)
         report(cfg.local_fit.num_steps, {"local/resumed_from": steps, "local/from_handoff": 1.0})
     elif sliced:

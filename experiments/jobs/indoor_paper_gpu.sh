@@ -51,17 +51,14 @@ case $STAGE in
     mkdir -p "$s/model" && cp "$FROM"/o4a-*.safetensors "$FROM"/model.json "$s/model/" ;;
   *) echo "STAGE must be local, heads, eval or sweep, got $STAGE" >&2; exit 2 ;;
 esac
-methods=()
-[ "$STAGE" = eval ] && methods=(--methods ${METHODS:-o4a})
+# what runs: the pipeline's stage, or for sweep the nav-sweep tool with its own arguments
+program=(experiments.cli indoor-nav --stage "$STAGE" --no-progress)
+[ "$STAGE" = eval ] && program+=(--methods ${METHODS:-o4a})
+[ "$STAGE" = sweep ] && program=(experiments.indoor_nav_sweep ${TOOL_ARGS:-})
 set_items=()
 [ -n "$X" ] && set_items=(--set $X)
-if [ "$STAGE" = sweep ]; then
-  timeout "${LIMIT:-520}" python3 -m experiments.indoor_nav_sweep --preset "$PRESET" --seeds "$SEED" \
-    --out "$d" ${TOOL_ARGS:-} "${set_items[@]}" > "$OUT/log.txt" 2>&1
-else
-  timeout "${LIMIT:-520}" python3 -m experiments.cli indoor-nav --preset "$PRESET" --seeds "$SEED" \
-    --out "$d" --stage "$STAGE" --no-progress "${methods[@]}" "${set_items[@]}" > "$OUT/log.txt" 2>&1
-fi
+timeout "${LIMIT:-520}" python3 -m "${program[@]}" --preset "$PRESET" --seeds "$SEED" --out "$d" \
+  "${set_items[@]}" > "$OUT/log.txt" 2>&1
 rc=$?
 echo "stage=$STAGE rc=$rc wall=$(( $(date +%s) - t0 ))s" | tee -a "$OUT/card.txt"
 case $STAGE in
