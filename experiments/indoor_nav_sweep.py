@@ -10,10 +10,11 @@ needs its own. For the run exported in ``--out`` (``o4a indoor-nav ... --stage a
 The episodes are the baselines' validation episodes (``indoor_o4a.VALIDATION_FOLD``, drawn apart
 from the test episodes) unless ``--test-episodes``: a setting chosen here and reported on the
 test episodes is not chosen on them. ``--pick`` does that: the setting of best mean validation
-SR (then SPL) among those that call their own STOP (not ``oracle_stop``) is evaluated on the
-test episodes as well, beside Random's, as the baselines' free values are tuned; so is every
-``oracle_stop`` SPEC, which chooses nothing: what the potential reaches on the test episodes
-whatever the stop test, so a gap between the splits can be told from the stop test's.
+SR (then SPL) among those that call their own STOP with O4A's own f (not ``oracle_stop``, not
+``rendered``) is evaluated on the test episodes as well, beside Random's, as the baselines' free
+values are tuned; so is every ``oracle_stop`` or ``rendered`` SPEC, which chooses nothing: what
+the potential reaches on the test episodes whatever the stop test (or f), so a gap between the
+splits can be told from the stop test's.
 
     python -m experiments.indoor_nav_sweep --preset quick --out runs/indoor_quick --seeds 0 \\
         --nav radius=2 radius=2,stop=1.5 oracle_stop=1 --set ...   # the run's own --set
@@ -27,7 +28,10 @@ d_h: ``NavigationConfig.stop_on``), ``reach_stop`` (1: STOP when the reach head'
 place to test every heading for STOP when the stop test's distance is below ``scan``),
 ``patience`` (``NavigationConfig.stop_patience``: STOP once the test has held at that many
 consecutive steps), ``reversed`` (1: ``NavigationConfig.goal_reversed``, the stop test also
-against the goal image with its cameras swapped, the goal's place facing the other way) and
+against the goal image with its cameras swapped, the goal's place facing the other way),
+``rendered`` (1: f replaced by h of the views the simulator renders after each action,
+``indoor_oracle.RenderedO4A``: a perfect forward model, everything else the run's; with
+``oracle_stop=1`` what h and p+ reach whatever f and the stop test) and
 ``oracle_stop`` (1: the simulator ends an episode
 within the success distance, as for Random, and O4A's own STOP is never called, its threshold 0
 never undercut: what the potential reaches whatever the stop test). Writes
@@ -53,6 +57,8 @@ from experiments.indoor_o4a import (
     scene_inputs,
 )
 from experiments.indoor_oracle import (
+    RenderedLookahead,
+    RenderedO4A,
     oracle_table,
     run_world,
     tool_experiment,
@@ -78,6 +84,7 @@ NAV_KEYS = (
     "scan_steps",
     "patience",
     "reversed",
+    "rendered",
 )
 
 
@@ -86,6 +93,7 @@ def nav_settings(
 ) -> tuple[navigate.NavigationConfig, bool]:
     """(the run's navigation settings with a SPEC's fields replaced, whether the oracle stops)."""
     switches = ("repulsors", "attractor", "geodesic_stop", "reach_stop", "oracle_stop", "reversed")
+    switches += ("rendered",)  # read by sweep_run: which world and agent evaluate
     for key in switches:
         if spec.get(key, 0.0) not in (0.0, 1.0):
             raise ValueError(f"--nav {key} is a switch: 0 or 1, got {spec[key]}")
@@ -141,6 +149,7 @@ def sweep_run(
     parsed = [(s, parse_spec(s, NAV_KEYS, "--nav")) for s in specs]  # fail before any work
     settings = {"": (exp.o4a.navigation, False)}
     settings.update({s: nav_settings(exp.o4a.navigation, d) for s, d in parsed})
+    rendered = {"": False} | {s: bool(d.get("rendered", 0.0)) for s, d in parsed}
     exported = out / "model"
     if not (exported / "model.json").is_file():
         raise FileNotFoundError(
@@ -153,14 +162,18 @@ def sweep_run(
     timings = {}
     evaluators = {}  # settings that differ only in m_r and the stop threshold share a compile
 
-    def evaluator(nav: navigate.NavigationConfig, oracle_stop: bool):
+    def evaluator(nav: navigate.NavigationConfig, oracle_stop: bool, render: bool):
         shape = dataclasses.replace(nav, repulsor_radius=0.0, stop_threshold=0.0)
-        if (shape, oracle_stop) not in evaluators:
+        if (shape, oracle_stop, render) not in evaluators:
             agent = model.agent(navigation=shape, stop_action=STOP, scan_action=ROTATE_LEFT)
-            evaluators[shape, oracle_stop] = navigate.make_evaluate(
-                world, agent, exp.max_steps, oracle_stop=oracle_stop
+            if render:  # a perfect forward model: h of the views after each action
+                sim, agent = RenderedLookahead(world), RenderedO4A(agent)
+            else:
+                sim = world
+            evaluators[shape, oracle_stop, render] = navigate.make_evaluate(
+                sim, agent, exp.max_steps, oracle_stop=oracle_stop
             )
-        return evaluators[shape, oracle_stop]
+        return evaluators[shape, oracle_stop, render]
 
     def rows_of(tag: str | None, split: str) -> list[dict]:  # tag None: Random
         key = k_eval if split == "test" else jax.random.fold_in(k_eval, VALIDATION_FOLD)
@@ -174,7 +187,7 @@ def sweep_run(
             def params_for(name):
                 return model.agent_params(name).replace(settings=values)
 
-            evaluate = evaluator(nav, oracle_stop)
+            evaluate = evaluator(nav, oracle_stop, rendered[tag])
             rows = bin_rows(method, evaluate, params_for, world, params, names, exp, key)
         timings[f"eval_{method}_{split}_s"] = time.perf_counter() - t0
         return [dict(r, split=split) for r in rows]
@@ -183,12 +196,15 @@ def sweep_run(
     rows = [r for tag in [*settings, None] for r in rows_of(tag, split)]
     picked = None
     if pick:
-        own_stop = [{"spec": t} for t, (_, oracle_stop) in settings.items() if not oracle_stop]
+        own_stop = [  # a rendered setting reads the simulator's views: not O4A's to pick
+            {"spec": t} for t, (_, oracle_stop) in settings.items()
+            if not oracle_stop and not rendered[t]
+        ]  # fmt: skip
         chosen, _ = tune(
             own_stop, lambda v: [r for r in rows if r["method"] == method_name(v["spec"])], "val"
         )
         picked = chosen["spec"]
-        bounds = [t for t, (_, oracle_stop) in settings.items() if oracle_stop]
+        bounds = [t for t, (_, oracle_stop) in settings.items() if oracle_stop or rendered[t]]
         rows += [r for tag in [picked, *bounds, None] for r in rows_of(tag, "test")]
     return {"rows": rows, "timings_s": timings, "picked": picked}
 

@@ -202,7 +202,8 @@ class RenderedLookahead(GeodesicLookahead):
 @dataclasses.dataclass(frozen=True)
 class RenderedO4A:
     """Algorithm 1 with f replaced by h of the rendered next views (``RenderedLookahead``):
-    P(h(o_a), x_goal, B) for each action a; everything else as ``navigate.O4AAgent``."""
+    P(h(o_a), x_goal, B) for each action a; everything else (the stop test, its patience, the
+    scan) as ``navigate.O4AAgent.act_on``."""
 
     agent: navigate.O4AAgent
 
@@ -212,9 +213,7 @@ class RenderedO4A:
     def act(self, params, state, obs, free_actions):
         a = self.agent
         codes = a.backbone.apply(params.backbone, obs)  # (A, n): one image set per action
-        x = codes[a.stop_action]
-        state = a.visit(state, x)
-        return a.choose(params, state, x, a.potentials(params, state, codes), free_actions), state
+        return a.act_on(params, state, codes[a.stop_action], codes, free_actions)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -204,12 +204,15 @@ class O4AAgent:
 
         return jax.vmap(one)(x_next)
 
-    def candidate_potentials(self, params: O4AParams, state: O4AState, x: jax.Array):
-        """(A,) P(f(x, a), x_goal, B) for every action a (STOP's entry is meaningless)."""
-        x_next = jax.vmap(lambda a: self.dynamics.apply({"params": params.dynamics}, x, a))(
+    def next_codes(self, params: O4AParams, x: jax.Array) -> jax.Array:
+        """(A, n) f(x, a) for every action a (STOP's entry is meaningless)."""
+        return jax.vmap(lambda a: self.dynamics.apply({"params": params.dynamics}, x, a))(
             jnp.arange(self.num_actions)
         )
-        return self.potentials(params, state, x_next)
+
+    def candidate_potentials(self, params: O4AParams, state: O4AState, x: jax.Array):
+        """(A,) P(f(x, a), x_goal, B) for every action a (STOP's entry is meaningless)."""
+        return self.potentials(params, state, self.next_codes(params, x))
 
     def visit(self, state: O4AState, x: jax.Array) -> O4AState:
         """The state once code ``x`` is observed: x joins the visited buffer B."""
@@ -291,8 +294,20 @@ class O4AAgent:
 
     def act(self, params: O4AParams, state: O4AState, obs: jax.Array, free_actions: jax.Array):
         x = self.encode(params, obs)
+        return self.act_on(params, state, x, self.next_codes(params, x), free_actions)
+
+    def act_on(
+        self,
+        params: O4AParams,
+        state: O4AState,
+        x: jax.Array,
+        x_next: jax.Array,
+        free_actions: jax.Array,
+    ):
+        """(action, state) of Algorithm 1 at code ``x`` with the actions' next codes ``x_next``
+        (A, n): f's guesses in :meth:`act`; a diagnostic may pass h of the true next views."""
         state = self.visit(state, x)
-        p = self.candidate_potentials(params, state, x)
+        p = self.potentials(params, state, x_next)
         d = self.goal_distance(params, state, x)  # once a step: the STOP test and the scan's
         action, state = self.decide(state, d, p, free_actions, self.settings(params).stop_threshold)
         if self.config.scan_threshold > 0:

@@ -167,8 +167,10 @@ def test_tiny_preset_end_to_end_and_eval_from_the_export(tmp_path):
     # Algorithm 1's settings on the export, on validation episodes; with the oracle's STOP
     # every episode that reaches the goal succeeds; --pick passes over oracle_stop (it calls
     # no STOP of its own), so the run's settings go to the test episodes: the eval stage's rows;
-    # the oracle-STOP setting goes there too, as a bound
+    # the oracle-STOP setting goes there too, as a bound, and so does the perfect forward model
+    # (h of the rendered next views), whose own STOP is not O4A's to pick
     argv = ["--preset", "tiny", "--out", str(out), "--pick", "--nav", "oracle_stop=1"]
+    argv += ["rendered=1,oracle_stop=1"]
     assert indoor_nav_sweep.main(argv) == 0
     swept = json.loads((out / "nav_sweep.json").read_text())
     assert swept["picked"] == {"seed_0": ""}
@@ -177,7 +179,9 @@ def test_tiny_preset_end_to_end_and_eval_from_the_export(tmp_path):
     assert [r["split"] for r in oracle_stop] == ["validation"] * len(after) + ["test"] * len(after)
     assert all(r["sr"] == r["ssr"] for r in oracle_stop)
     test = [r for r in rows if r["split"] == "test"]
-    assert {r["method"] for r in test} == {"o4a", "o4a[oracle_stop=1]", "random"}
+    rendered = "o4a[rendered=1,oracle_stop=1]"
+    assert {r["method"] for r in test} == {"o4a", "o4a[oracle_stop=1]", rendered, "random"}
+    assert all(r["sr"] == r["ssr"] for r in test if r["method"] == rendered)
     own = [r for r in test if r["method"] == "o4a"]
     assert [(r["sr"], r["spl"], r["dtg"]) for r in own] == [
         (r["sr"], r["spl"], r["dtg"]) for r in after
@@ -1035,6 +1039,33 @@ def test_successor_views_are_the_views_after_each_action():
     np.testing.assert_array_equal(np.asarray(rendered), views)
 
 
+def test_rendered_agent_is_algorithm_1_on_h_of_the_views_after_each_action():
+    exp = configs.indoor_tiny()
+    model = untrained_model(exp)
+    patient = dataclasses.replace(
+        exp.o4a.navigation, stop_threshold=1e9, stop_patience=2
+    )  # always near: STOP on the second step
+    agent = model.agent(navigation=patient, stop_action=STOP)
+    params = model.agent_params(exp.scenes[0])
+    rng = np.random.default_rng(0)
+    views = rng.integers(0, 256, (len(ACTION_NAMES), *model.obs_shape), dtype=np.uint8)
+    free = jnp.array([True, False, True, True])
+    state = agent.init(params, views[STOP], None)
+    # O4A's step is act_on with f's guesses; the rendered agent's, with h of the views
+    x = agent.encode(params, views[STOP])
+    a_f, s_f = agent.act(params, state, views[STOP], free)
+    b_f, t_f = agent.act_on(params, state, x, agent.next_codes(params, x), free)
+    assert int(a_f) == int(b_f) and int(s_f.near_count) == int(t_f.near_count) == 1
+    rendered = indoor_oracle.RenderedO4A(agent)
+    a_r, s_r = rendered.act(params, state, views, free)
+    codes = agent.backbone.apply(params.backbone, views)
+    p = agent.potentials(params, agent.visit(state, codes[STOP]), codes)
+    assert int(a_r) == int(agent.best_move(p, free)) != STOP  # patience: not yet
+    np.testing.assert_allclose(s_r.buffer.codes[0], codes[STOP], rtol=1e-5, atol=1e-6)
+    a_r, _ = rendered.act(params, s_r, views, free)
+    assert int(a_r) == STOP  # the second near step: the stop test's patience holds
+
+
 def test_successor_dynamics_fits_f_to_every_moves_rendered_successor(tmp_path, monkeypatch):
     exp = configs.indoor_tiny()
     _, _, names, world, params = indoor_oracle.run_world(exp)
@@ -1141,6 +1172,7 @@ def test_nav_specs_replace_the_runs_settings_and_name_bad_values(tmp_path):
         ({"geodesic_stop": 1.0, "reach_stop": 1.0}, "pick one"),
         ({"oracle_stop": 1.0, "stop": 1.0}, "drop its stop"),
         ({"repulsors": 2.0}, "switch"),
+        ({"rendered": 0.5}, "switch"),
         ({"buffer": 2.5}, "whole number"),
         ({"radius": 0.0}, "radius"),
     ]:
