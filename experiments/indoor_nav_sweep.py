@@ -92,8 +92,10 @@ def nav_settings(
     nav: navigate.NavigationConfig, spec: dict[str, float]
 ) -> tuple[navigate.NavigationConfig, bool]:
     """(the run's navigation settings with a SPEC's fields replaced, whether the oracle stops)."""
-    switches = ("repulsors", "attractor", "geodesic_stop", "reach_stop", "oracle_stop", "reversed")
-    switches += ("rendered",)  # read by sweep_run: which world and agent evaluate
+    switches = (  # rendered is read by sweep_run: which world and agent evaluate
+        "repulsors", "attractor", "geodesic_stop", "reach_stop", "oracle_stop", "reversed",
+        "rendered",
+    )  # fmt: skip
     for key in switches:
         if spec.get(key, 0.0) not in (0.0, 1.0):
             raise ValueError(f"--nav {key} is a switch: 0 or 1, got {spec[key]}")
@@ -147,9 +149,10 @@ def sweep_run(
     if pick and test_episodes:
         raise ValueError("--pick chooses on the validation episodes: drop --test-episodes")
     parsed = [(s, parse_spec(s, NAV_KEYS, "--nav")) for s in specs]  # fail before any work
-    settings = {"": (exp.o4a.navigation, False)}
-    settings.update({s: nav_settings(exp.o4a.navigation, d) for s, d in parsed})
-    rendered = {"": False} | {s: bool(d.get("rendered", 0.0)) for s, d in parsed}
+    # tag -> (navigation settings, whether the oracle stops, whether f is the rendered views)
+    settings = {"": (exp.o4a.navigation, False, False)}
+    for s, d in parsed:
+        settings[s] = (*nav_settings(exp.o4a.navigation, d), bool(d.get("rendered", 0.0)))
     exported = out / "model"
     if not (exported / "model.json").is_file():
         raise FileNotFoundError(
@@ -181,13 +184,13 @@ def sweep_run(
         if tag is None:  # for scale: Random, oracle STOP, the same episodes
             method, rows = "random", evaluate_method("random", None, world, params, names, exp, key)
         else:
-            method, (nav, oracle_stop) = method_name(tag), settings[tag]
+            method, (nav, oracle_stop, render) = method_name(tag), settings[tag]
             values = navigate.NavigationSettings.of(nav)
 
             def params_for(name):
                 return model.agent_params(name).replace(settings=values)
 
-            evaluate = evaluator(nav, oracle_stop, rendered[tag])
+            evaluate = evaluator(nav, oracle_stop, render)
             rows = bin_rows(method, evaluate, params_for, world, params, names, exp, key)
         timings[f"eval_{method}_{split}_s"] = time.perf_counter() - t0
         return [dict(r, split=split) for r in rows]
@@ -196,15 +199,13 @@ def sweep_run(
     rows = [r for tag in [*settings, None] for r in rows_of(tag, split)]
     picked = None
     if pick:
-        own_stop = [  # a rendered setting reads the simulator's views: not O4A's to pick
-            {"spec": t} for t, (_, oracle_stop) in settings.items()
-            if not oracle_stop and not rendered[t]
-        ]  # fmt: skip
+        # a bound calls no STOP of its own, or reads the simulator's views: not O4A's to pick
+        bounds = [t for t, (_, oracle_stop, render) in settings.items() if oracle_stop or render]
+        own_stop = [{"spec": t} for t in settings if t not in bounds]
         chosen, _ = tune(
             own_stop, lambda v: [r for r in rows if r["method"] == method_name(v["spec"])], "val"
         )
         picked = chosen["spec"]
-        bounds = [t for t, (_, oracle_stop) in settings.items() if oracle_stop or rendered[t]]
         rows += [r for tag in [picked, *bounds, None] for r in rows_of(tag, "test")]
     return {"rows": rows, "timings_s": timings, "picked": picked}
 

@@ -234,20 +234,6 @@ class O4AAgent:
             return 1.0 - jax.nn.sigmoid(logit)
         return local_distance(x, x_goal)
 
-    def choose(
-        self,
-        params: O4AParams,
-        state: O4AState,
-        x: jax.Array,
-        p: jax.Array,
-        free_actions: jax.Array,
-    ):
-        """Algorithm 1's choice at code ``x`` from the actions' potentials ``p`` (A,): STOP
-        once the goal distance (:meth:`goal_distance`) is below the threshold, else the move
-        of least P (:meth:`best_move`)."""
-        at_goal = self.goal_distance(params, state, x) < self.settings(params).stop_threshold
-        return jnp.where(at_goal, jnp.int32(self.stop_action), self.best_move(p, free_actions))
-
     def best_move(self, p: jax.Array, free_actions: jax.Array) -> jax.Array:
         """() the move (not STOP) of least potential ``p`` (A,), actions outside A_free
         penalised by ``config.blocked_penalty``."""
@@ -266,7 +252,8 @@ class O4AAgent:
         """(action, state) from the goal distance ``d`` (:meth:`goal_distance`) and the
         actions' potentials ``p``: STOP once ``d`` has been below ``threshold`` (the stop
         threshold of :meth:`settings`) at ``config.stop_patience`` consecutive steps (this one
-        included; 1: Algorithm 1's :meth:`choose`), else the move of least P."""
+        included; 1: Algorithm 1's test, STOP at the first step below it), else the move of
+        least P."""
         count = jnp.where(d < threshold, state.near_count + 1, 0)
         count = count.astype(jnp.int32)
         stop = count >= self.config.stop_patience
