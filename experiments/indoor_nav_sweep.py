@@ -31,7 +31,10 @@ consecutive steps), ``reversed`` (1: ``NavigationConfig.goal_reversed``, the sto
 against the goal image with its cameras swapped, the goal's place facing the other way),
 ``rendered`` (1: f replaced by h of the views the simulator renders after each action,
 ``indoor_oracle.RenderedO4A``: a perfect forward model, everything else the run's; with
-``oracle_stop=1`` what h and p+ reach whatever f and the stop test) and
+``oracle_stop=1`` what h and p+ reach whatever f and the stop test), ``warp`` (a depth D in
+metres, 0 off: f replaced by h of the current views warped by each action's camera motion,
+``indoor_oracle.WarpO4A`` with ``view_warp`` at depth D: no training, no simulator, so O4A's
+own and pickable) and
 ``oracle_stop`` (1: the simulator ends an episode
 within the success distance, as for Random, and O4A's own STOP is never called, its threshold 0
 never undercut: what the potential reaches whatever the stop test). Writes
@@ -59,11 +62,13 @@ from experiments.indoor_o4a import (
 from experiments.indoor_oracle import (
     RenderedLookahead,
     RenderedO4A,
+    WarpO4A,
     oracle_table,
     run_world,
     tool_experiment,
     tool_parser,
     tool_record,
+    warp_config,
 )
 from experiments.indoor_rank import parse_spec
 from experiments.provenance import git_commit
@@ -85,6 +90,7 @@ NAV_KEYS = (
     "patience",
     "reversed",
     "rendered",
+    "warp",
 )
 
 
@@ -92,7 +98,7 @@ def nav_settings(
     nav: navigate.NavigationConfig, spec: dict[str, float]
 ) -> tuple[navigate.NavigationConfig, bool]:
     """(the run's navigation settings with a SPEC's fields replaced, whether the oracle stops)."""
-    switches = (  # rendered is read by sweep_run: which world and agent evaluate
+    switches = (  # rendered and warp are read by sweep_run: which world and agent evaluate
         "repulsors", "attractor", "geodesic_stop", "reach_stop", "oracle_stop", "reversed",
         "rendered",
     )  # fmt: skip
@@ -103,6 +109,10 @@ def nav_settings(
         raise ValueError(f"--nav buffer must be a whole number >= 1, got {spec['buffer']}")
     if spec.get("radius", 1.0) <= 0:
         raise ValueError(f"--nav radius must be > 0, got {spec['radius']}")
+    if spec.get("warp", 0.0) < 0:
+        raise ValueError(f"--nav warp is a depth in metres (0: off), got {spec['warp']}")
+    if spec.get("warp") and spec.get("rendered"):
+        raise ValueError("--nav warp= and rendered=1 are two forward models: pick one")
     if spec.get("geodesic_stop") and spec.get("reach_stop"):
         raise ValueError("--nav geodesic_stop=1 and reach_stop=1 are two stop tests: pick one")
     stop_on = nav.stop_on
@@ -149,10 +159,12 @@ def sweep_run(
     if pick and test_episodes:
         raise ValueError("--pick chooses on the validation episodes: drop --test-episodes")
     parsed = [(s, parse_spec(s, NAV_KEYS, "--nav")) for s in specs]  # fail before any work
-    # tag -> (navigation settings, whether the oracle stops, whether f is the rendered views)
-    settings = {"": (exp.o4a.navigation, False, False)}
+    # tag -> (navigation settings, whether the oracle stops, f's replacement: "" (none),
+    # "rendered" (the simulator's next views) or the warp's depth in metres)
+    settings = {"": (exp.o4a.navigation, False, "")}
     for s, d in parsed:
-        settings[s] = (*nav_settings(exp.o4a.navigation, d), bool(d.get("rendered", 0.0)))
+        forward = "rendered" if d.get("rendered") else d.get("warp", 0.0) or ""
+        settings[s] = (*nav_settings(exp.o4a.navigation, d), forward)
     exported = out / "model"
     if not (exported / "model.json").is_file():
         raise FileNotFoundError(
@@ -165,18 +177,19 @@ def sweep_run(
     timings = {}
     evaluators = {}  # settings that differ only in m_r and the stop threshold share a compile
 
-    def evaluator(nav: navigate.NavigationConfig, oracle_stop: bool, render: bool):
+    def evaluator(nav: navigate.NavigationConfig, oracle_stop: bool, forward: str | float):
         shape = dataclasses.replace(nav, repulsor_radius=0.0, stop_threshold=0.0)
-        if (shape, oracle_stop, render) not in evaluators:
+        if (shape, oracle_stop, forward) not in evaluators:
             agent = model.agent(navigation=shape, stop_action=STOP, scan_action=ROTATE_LEFT)
-            if render:  # a perfect forward model: h of the views after each action
+            sim = world
+            if forward == "rendered":  # a perfect forward model: h of the views after each action
                 sim, agent = RenderedLookahead(world), RenderedO4A(agent)
-            else:
-                sim = world
-            evaluators[shape, oracle_stop, render] = navigate.make_evaluate(
+            elif forward:  # the current views warped by each action's camera motion
+                agent = WarpO4A(agent, warp_config(world, params, forward))
+            evaluators[shape, oracle_stop, forward] = navigate.make_evaluate(
                 sim, agent, exp.max_steps, oracle_stop=oracle_stop
             )
-        return evaluators[shape, oracle_stop, render]
+        return evaluators[shape, oracle_stop, forward]
 
     def rows_of(tag: str | None, split: str) -> list[dict]:  # tag None: Random
         key = k_eval if split == "test" else jax.random.fold_in(k_eval, VALIDATION_FOLD)
@@ -184,13 +197,13 @@ def sweep_run(
         if tag is None:  # for scale: Random, oracle STOP, the same episodes
             method, rows = "random", evaluate_method("random", None, world, params, names, exp, key)
         else:
-            method, (nav, oracle_stop, render) = method_name(tag), settings[tag]
+            method, (nav, oracle_stop, forward) = method_name(tag), settings[tag]
             values = navigate.NavigationSettings.of(nav)
 
             def params_for(name):
                 return model.agent_params(name).replace(settings=values)
 
-            evaluate = evaluator(nav, oracle_stop, render)
+            evaluate = evaluator(nav, oracle_stop, forward)
             rows = bin_rows(method, evaluate, params_for, world, params, names, exp, key)
         timings[f"eval_{method}_{split}_s"] = time.perf_counter() - t0
         return [dict(r, split=split) for r in rows]
@@ -200,7 +213,7 @@ def sweep_run(
     picked = None
     if pick:
         # a bound calls no STOP of its own, or reads the simulator's views: not O4A's to pick
-        bounds = [t for t, (_, oracle_stop, render) in settings.items() if oracle_stop or render]
+        bounds = [t for t, (_, stop, forward) in settings.items() if stop or forward == "rendered"]
         own_stop = [{"spec": t} for t in settings if t not in bounds]
         chosen, _ = tune(
             own_stop, lambda v: [r for r in rows if r["method"] == method_name(v["spec"])], "val"

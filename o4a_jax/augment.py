@@ -96,17 +96,20 @@ def warp(
     matrix: jax.Array,
     out_hw: tuple[int, int],
     labels: jax.Array | None = None,
-    fill: float = 0.0,
+    fill: float | None = 0.0,
     label_fill: int = LABEL_FILL,
 ):
     """Resamples ``image`` (bilinear) and ``labels`` (nearest) through an output -> source map.
 
     Args:
       image: (H, W, C) uint8 or float.
-      matrix: (3, 3) maps output (row, col, 1) to source coordinates (pixel centres at +0.5).
+      matrix: (3, 3) maps output (row, col, 1) to homogeneous source coordinates (pixel
+        centres at +0.5), divided by the third: an affine map's last row is (0, 0, 1), a
+        homography's need not be (``view_warp``'s camera rotations).
       out_hw: (rows, cols) of the output.
       labels: optional (H, W) int labels.
-      fill: image value (in [0, 1]) where the source point is outside the image.
+      fill: image value (in [0, 1]) where the source point is outside the image; None: the
+        nearest border pixel's (the edge repeated).
       label_fill: label there.
 
     Returns:
@@ -117,7 +120,12 @@ def warp(
     cols = jnp.arange(out_hw[1], dtype=jnp.float32) + 0.5
     r, c = jnp.meshgrid(rows, cols, indexing="ij")
     src = jnp.einsum("ij,jhw->ihw", matrix, jnp.stack([r, c, jnp.ones_like(r)]))
+    src = src[:2] / src[2:]
     y, x = src[0] - 0.5, src[1] - 0.5  # continuous pixel indices
+    if fill is None:  # the edge repeated: every point samples the nearest inside one
+        y, x = jnp.clip(y, 0.0, h - 1.0), jnp.clip(x, 0.0, w - 1.0)
+        src = jnp.stack([y, x]) + 0.5
+        fill = 0.0  # never read: every bilinear tap is inside
     inside = (y > -1) & (y < h) & (x > -1) & (x < w)
     img = to_float(image)
     y0, x0 = jnp.floor(y), jnp.floor(x)

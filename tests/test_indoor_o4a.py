@@ -5,6 +5,7 @@ aggregation against numpy, the scene list, map errors, the augmentation hook."""
 import dataclasses
 import functools
 import json
+import math
 import shutil
 
 import chex
@@ -31,10 +32,18 @@ from o4a_jax import checkpoint as ckpt_lib
 from o4a_jax import data as data_lib
 from o4a_jax import graph as graph_lib
 from o4a_jax import navigate as nav_lib
-from o4a_jax import pipeline, train
+from o4a_jax import pipeline, train, view_warp
 from o4a_jax.augment import AugmentConfig
 from o4a_jax.nets import HeadsConfig, ResNetConfig, make_backbone, make_locomotion_head
-from sims.indoor import ACTION_NAMES, STOP, load_scene, make_indoor
+from sims.indoor import (
+    ACTION_NAMES,
+    FORWARD,
+    ROTATE_LEFT,
+    ROTATE_RIGHT,
+    STOP,
+    load_scene,
+    make_indoor,
+)
 from sims.maze import env as maze_env
 from sims.maze import explore as maze_explore
 from sims.maze import layout
@@ -170,7 +179,7 @@ def test_tiny_preset_end_to_end_and_eval_from_the_export(tmp_path):
     # the oracle-STOP setting goes there too, as a bound, and so does the perfect forward model
     # (h of the rendered next views), whose own STOP is not O4A's to pick
     argv = ["--preset", "tiny", "--out", str(out), "--pick", "--nav", "oracle_stop=1"]
-    argv += ["rendered=1,oracle_stop=1"]
+    argv += ["rendered=1,oracle_stop=1", "warp=2,oracle_stop=1"]
     assert indoor_nav_sweep.main(argv) == 0
     swept = json.loads((out / "nav_sweep.json").read_text())
     assert swept["picked"] == {"seed_0": ""}
@@ -179,9 +188,9 @@ def test_tiny_preset_end_to_end_and_eval_from_the_export(tmp_path):
     assert [r["split"] for r in oracle_stop] == ["validation"] * len(after) + ["test"] * len(after)
     assert all(r["sr"] == r["ssr"] for r in oracle_stop)
     test = [r for r in rows if r["split"] == "test"]
-    rendered = "o4a[rendered=1,oracle_stop=1]"
-    assert {r["method"] for r in test} == {"o4a", "o4a[oracle_stop=1]", rendered, "random"}
-    assert all(r["sr"] == r["ssr"] for r in test if r["method"] == rendered)
+    rendered, warp = "o4a[rendered=1,oracle_stop=1]", "o4a[warp=2,oracle_stop=1]"
+    assert {r["method"] for r in test} == {"o4a", "o4a[oracle_stop=1]", rendered, warp, "random"}
+    assert all(r["sr"] == r["ssr"] for r in test if r["method"] in (rendered, warp))
     own = [r for r in test if r["method"] == "o4a"]
     assert [(r["sr"], r["spl"], r["dtg"]) for r in own] == [
         (r["sr"], r["spl"], r["dtg"]) for r in after
@@ -1066,6 +1075,29 @@ def test_rendered_agent_is_algorithm_1_on_h_of_the_views_after_each_action():
     assert int(a_r) == STOP  # the second near step: the stop test's patience holds
 
 
+def test_warp_agent_is_algorithm_1_on_h_of_the_warped_views():
+    exp = configs.indoor_tiny()
+    scenes, _ = nav.load_scenes(list(exp.scenes)[:1], [], exp.map_resolution)
+    world, world_params = make_indoor(scenes, exp.world)
+    warp = indoor_oracle.warp_config(world, world_params, depth=2.0)
+    turn = float(world_params.robot.turn_rad)
+    assert warp.motions[STOP] == (0.0, 0.0) and warp.motions[FORWARD] == (0.25, 0.0)
+    assert warp.motions[ROTATE_LEFT] == (0.0, turn) == (0.0, -warp.motions[ROTATE_RIGHT][1])
+    assert warp.camera_yaws == (0.0, math.pi) and warp.hfov_deg == exp.world.image.hfov_deg
+    model = untrained_model(exp)
+    agent = model.agent(navigation=exp.o4a.navigation, stop_action=STOP)
+    params = model.agent_params(exp.scenes[0])
+    obs = np.random.default_rng(0).integers(0, 256, model.obs_shape, dtype=np.uint8)
+    free = jnp.array([True, True, False, True])
+    state = agent.init(params, obs, None)
+    a_w, s_w = indoor_oracle.WarpO4A(agent, warp).act(params, state, obs, free)
+    views = view_warp.next_views(jnp.asarray(obs), warp).at[STOP].set(obs)
+    codes = agent.backbone.apply(params.backbone, views)
+    a, s = agent.act_on(params, state, codes[STOP], codes, free)
+    assert int(a_w) == int(a)
+    np.testing.assert_allclose(s_w.buffer.codes[0], s.buffer.codes[0], rtol=1e-5, atol=1e-6)
+
+
 def test_successor_dynamics_fits_f_to_every_moves_rendered_successor(tmp_path, monkeypatch):
     exp = configs.indoor_tiny()
     _, _, names, world, params = indoor_oracle.run_world(exp)
@@ -1173,6 +1205,8 @@ def test_nav_specs_replace_the_runs_settings_and_name_bad_values(tmp_path):
         ({"oracle_stop": 1.0, "stop": 1.0}, "drop its stop"),
         ({"repulsors": 2.0}, "switch"),
         ({"rendered": 0.5}, "switch"),
+        ({"warp": -1.0}, "depth in metres"),
+        ({"warp": 2.0, "rendered": 1.0}, "two forward models"),
         ({"buffer": 2.5}, "whole number"),
         ({"radius": 0.0}, "radius"),
     ]:
