@@ -98,7 +98,7 @@ def nav_settings(
     nav: navigate.NavigationConfig, spec: dict[str, float]
 ) -> tuple[navigate.NavigationConfig, bool]:
     """(the run's navigation settings with a SPEC's fields replaced, whether the oracle stops)."""
-    switches = (  # rendered and warp are read by sweep_run: which world and agent evaluate
+    switches = (  # rendered (and warp's depth) are read by sweep_run: which world and agent
         "repulsors", "attractor", "geodesic_stop", "reach_stop", "oracle_stop", "reversed",
         "rendered",
     )  # fmt: skip

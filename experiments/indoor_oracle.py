@@ -235,22 +235,16 @@ def warp_config(world, params, depth: float) -> view_warp.ViewWarpConfig:
 
 
 @dataclasses.dataclass(frozen=True)
-class WarpO4A:
+class WarpO4A(RenderedO4A):
     """Algorithm 1 with f replaced by h of the current views warped by each action's camera
     motion (``view_warp.next_views``: a forward model from camera geometry, no training, no
-    simulator); everything else as ``navigate.O4AAgent.act_on``."""
+    simulator), STOP's the current views; then as ``RenderedO4A`` on those view sets."""
 
-    agent: navigate.O4AAgent
     warp: view_warp.ViewWarpConfig
 
-    def init(self, params, goal_obs, key):
-        return self.agent.init(params, goal_obs, key)
-
     def act(self, params, state, obs, free_actions):
-        a = self.agent
-        views = view_warp.next_views(obs, self.warp).at[a.stop_action].set(obs)  # STOP: these
-        codes = a.backbone.apply(params.backbone, views)  # (A, n): one image set per action
-        return a.act_on(params, state, codes[a.stop_action], codes, free_actions)
+        views = view_warp.next_views(obs, self.warp).at[self.agent.stop_action].set(obs)
+        return super().act(params, state, views, free_actions)
 
 
 @dataclasses.dataclass(frozen=True)
