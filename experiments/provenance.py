@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 import platform
+import subprocess
 from pathlib import Path
 
 import jax
@@ -22,6 +23,11 @@ def git_commit(repo: Path = REPO) -> str | None:
     at the end of a long run must not name a commit made while it ran); for another ``repo``,
     the one checked out now.
 
+    A commit whose working tree had uncommitted changes (to tracked files, or new files git
+    does not ignore) is named ``<sha>-dirty``, as ``git describe --dirty`` does: the code that
+    ran is then not the commit named. Where git cannot tell (no git, no repository) the bare
+    commit is named.
+
     ``O4A_GIT_COMMIT`` in the environment wins: a working tree copied to another machine may
     carry a stale .git, so a remote run is told its commit by whoever sends it.
     """
@@ -29,7 +35,28 @@ def git_commit(repo: Path = REPO) -> str | None:
         return os.environ["O4A_GIT_COMMIT"]
     if Path(repo).resolve() == REPO:
         return _COMMIT_AT_IMPORT
-    return read_head(repo)
+    return _described(repo)
+
+
+def tree_dirty(repo: Path) -> bool | None:
+    """Whether ``repo``'s working tree differs from its HEAD (``git status --porcelain``:
+    changed tracked files or untracked files not ignored); None where git cannot tell."""
+    try:
+        done = subprocess.run(
+            ["git", "-C", str(repo), "status", "--porcelain"],
+            capture_output=True, text=True, timeout=30, check=False,
+        )  # fmt: skip
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return bool(done.stdout.strip()) if done.returncode == 0 else None
+
+
+def _described(repo: Path) -> str | None:
+    """``repo``'s HEAD commit, with ``-dirty`` appended when its tree has uncommitted changes."""
+    commit = read_head(repo)
+    if commit is not None and tree_dirty(repo):
+        return commit + "-dirty"
+    return commit
 
 
 def read_head(repo: Path) -> str | None:
@@ -57,7 +84,7 @@ def read_head(repo: Path) -> str | None:
     return None
 
 
-_COMMIT_AT_IMPORT = read_head(REPO)
+_COMMIT_AT_IMPORT = _described(REPO)
 
 
 def device_name(label: str = "auto") -> str:

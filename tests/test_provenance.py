@@ -1,6 +1,10 @@
 """Provenance: a results file names the commit its process started from."""
 
+import shutil
+import subprocess
 from pathlib import Path
+
+import pytest
 
 from experiments import provenance
 
@@ -26,6 +30,37 @@ def test_commit_is_read_at_start_not_at_the_end_of_a_run(tmp_path, monkeypatch):
     assert provenance.git_commit(tmp_path) == "b" * 40
     monkeypatch.setenv("O4A_GIT_COMMIT", "c" * 40)
     assert provenance.git_commit() == "c" * 40 == provenance.git_commit(tmp_path)
+
+
+@pytest.mark.skipif(shutil.which("git") is None, reason="needs the git command")
+def test_a_tree_with_uncommitted_changes_is_named_dirty(tmp_path, monkeypatch):
+    monkeypatch.delenv("O4A_GIT_COMMIT", raising=False)
+    monkeypatch.setenv("GIT_CEILING_DIRECTORIES", str(tmp_path))  # git looks no further up
+    repo = tmp_path / "repo"
+    repo.mkdir()
+
+    def git(*args):
+        subprocess.run(["git", "-C", str(repo), *args], check=True, capture_output=True)
+
+    git("init", "-q")
+    (repo / ".gitignore").write_text("runs/\n")
+    (repo / "code.py").write_text("x = 1\n")
+    git("add", ".")
+    git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-q", "-m", "c")
+    head = provenance.read_head(repo)
+    assert head and len(head) == 40 and provenance.git_commit(repo) == head
+    (repo / "runs").mkdir()
+    (repo / "runs" / "out.json").write_text("{}")  # ignored output leaves the tree clean
+    assert provenance.tree_dirty(repo) is False and provenance.git_commit(repo) == head
+    (repo / "code.py").write_text("x = 2\n")  # a changed tracked file
+    assert provenance.git_commit(repo) == head + "-dirty"
+    git("checkout", "-q", "code.py")
+    (repo / "new.py").write_text("")  # a new file git would commit
+    assert provenance.git_commit(repo) == head + "-dirty"
+    # not a repository git knows: it cannot tell, and the bare commit read from .git is named
+    _fake_repo(tmp_path / "fake", "d" * 40)
+    assert provenance.tree_dirty(tmp_path / "fake") is None
+    assert provenance.git_commit(tmp_path / "fake") == "d" * 40
 
 
 def test_result_paths_keep_dotted_names():
