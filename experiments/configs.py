@@ -680,7 +680,7 @@ INDOOR_REAL_SCENES = (
     "willow_offices",  # 82.2 m^2
     "willow_core",  # 93.1
 )
-INDOOR_METHODS = (
+TABLE_4_3_METHODS = (  # the thesis's rows, the default of IndoorNavExperiment.methods
     "o4a",
     "o4a_no_repulsors",
     "o4a_no_attractor",
@@ -689,6 +689,10 @@ INDOOR_METHODS = (
     "sptm",
     "ving",
 )
+# every row ``--methods`` takes; appended after the thesis's, since a learned baseline's
+# training key folds in its index here. o4a_warp: O4A with ``view_warp`` in f's place (not the
+# thesis's: a forward model from camera geometry; IndoorNavExperiment.warp_depth)
+INDOOR_METHODS = (*TABLE_4_3_METHODS, "o4a_warp")
 
 # Fig. 4.6's augmentations for navigation images: small crops and shifts, colour jitter, blur;
 # no mirror (it would swap the rotations) and no rotation (the cameras stay level).
@@ -724,12 +728,16 @@ class IndoorNavExperiment:
       scene: how the plans become scenes (wall height, the rooms' paints, wall features).
       explore: exploration data (thesis: 30,000 observations per scene, 70/30 split).
       o4a: the O4A pipeline's settings (ResNet backbone, margins, schedules, navigation).
-      methods: rows of the table, among ``INDOOR_METHODS``.
+      methods: rows of the table, among ``INDOOR_METHODS`` (default: the thesis's,
+        ``TABLE_4_3_METHODS``).
       bins: difficulty bins (name, min m, max m or None) by geodesic start-goal distance.
       episodes: episodes per bin per scene (thesis: 1,000).
       max_steps: the step cap of an episode (thesis: 500).
       map_resolution: cell size map_server maps are downsampled to, metres.
       seed: the run's seed (data, initialisation, episodes).
+      warp_depth: the scene depth, metres, that ``o4a_warp``'s FORWARD zoom assumes
+        (``view_warp.ViewWarpConfig.depth``; 2 m chosen on pixel errors,
+        ``experiments/results/indoor_quick_warp_check_cpu.md``).
     """
 
     scenes: tuple[str, ...] = INDOOR_SCENES
@@ -737,7 +745,7 @@ class IndoorNavExperiment:
     scene: SceneConfig = SceneConfig()
     explore: IndoorExploreConfig = IndoorExploreConfig()
     o4a: O4AConfig = O4AConfig()
-    methods: tuple[str, ...] = INDOOR_METHODS
+    methods: tuple[str, ...] = TABLE_4_3_METHODS
     bins: tuple[tuple[str, float, float | None], ...] = tuple(
         (name, lo, hi) for name, (lo, hi) in DIFFICULTY_BINS.items()
     )
@@ -745,11 +753,16 @@ class IndoorNavExperiment:
     max_steps: int = 500
     map_resolution: float = 0.1
     seed: int = 0
+    warp_depth: float = 2.0
 
     def __post_init__(self):
         bad = set(self.methods) - set(INDOOR_METHODS)
         if bad or not self.methods:
             raise ValueError(f"methods must be among {INDOOR_METHODS}, got {self.methods}")
+        if not self.warp_depth > 0:
+            raise ValueError(
+                f"warp_depth is the depth o4a_warp assumes, > 0 m; got {self.warp_depth}"
+            )
         if self.episodes < 1 or self.max_steps < 1:
             raise ValueError("episodes and max_steps must be positive")
         if not isinstance(self.o4a.backbone, ResNetConfig):

@@ -33,7 +33,7 @@ against the goal image with its cameras swapped, the goal's place facing the oth
 ``indoor_oracle.RenderedO4A``: a perfect forward model, everything else the run's; with
 ``oracle_stop=1`` what h and p+ reach whatever f and the stop test), ``warp`` (a depth D in
 metres, 0 off: f replaced by h of the current views warped by each action's camera motion,
-``indoor_oracle.WarpO4A`` with ``view_warp`` at depth D: no training, no simulator, so O4A's
+``view_warp.WarpAgent`` at depth D: no training, no simulator, so O4A's
 own and pickable) and
 ``oracle_stop`` (1: the simulator ends an episode
 within the success distance, as for Random, and O4A's own STOP is never called, its threshold 0
@@ -58,21 +58,20 @@ from experiments.indoor_o4a import (
     evaluate_method,
     load_model,
     scene_inputs,
+    warp_config,
 )
 from experiments.indoor_oracle import (
     RenderedLookahead,
     RenderedO4A,
-    WarpO4A,
     oracle_table,
     run_world,
     tool_experiment,
     tool_parser,
     tool_record,
-    warp_config,
 )
 from experiments.indoor_rank import parse_spec
 from experiments.provenance import git_commit
-from o4a_jax import navigate
+from o4a_jax import navigate, view_warp
 from o4a_jax.checkpoint import write_json_atomic, write_text_atomic
 from sims.indoor import ROTATE_LEFT, STOP
 
@@ -185,7 +184,7 @@ def sweep_run(
             if forward == "rendered":  # a perfect forward model: h of the views after each action
                 sim, agent = RenderedLookahead(world), RenderedO4A(agent)
             elif forward:  # the current views warped by each action's camera motion
-                agent = WarpO4A(agent, warp_config(world, params, forward))
+                agent = view_warp.WarpAgent(agent, warp_config(world, params, forward))
             evaluators[shape, oracle_stop, forward] = navigate.make_evaluate(
                 sim, agent, exp.max_steps, oracle_stop=oracle_stop
             )

@@ -51,11 +51,13 @@ from experiments.indoor_probe import probe_model, probe_table, radius_table
 from experiments.maze import use_compile_cache
 from experiments.provenance import device_name, git_commit
 from o4a_jax import data as data_lib
-from o4a_jax import metrics, navigate, pipeline
+from o4a_jax import metrics, navigate, pipeline, view_warp
 from o4a_jax.baselines.random_agent import RandomAgent
 from o4a_jax.checkpoint import load_params, save_params, write_json_atomic, write_text_atomic
 from sims.indoor import (
+    FORWARD,
     ROTATE_LEFT,
+    ROTATE_RIGHT,
     STOP,
     FloorPlanError,
     Scene,
@@ -64,6 +66,7 @@ from sims.indoor import (
     load_scene,
     make_indoor,
 )
+from sims.indoor.camera import CAMERA_YAWS
 
 METRIC_KEYS = ("sr", "ssr", "spl", "soft_spl", "cft", "dtg", "mean_steps", "stop_rate")
 STAGES = ("local", "heads", "eval", "all", "probe")
@@ -129,8 +132,28 @@ def group_by_world(ds: data_lib.Dataset) -> data_lib.Dataset:
     return data_lib.Dataset(**arrays, action_names=ds.action_names, world_names=ds.world_names)
 
 
-def agent_for(method: str, model: pipeline.O4AModel | None):
-    """(agent, oracle_stop) of a method; the ablations change the potential only."""
+def warp_config(world, params, depth: float) -> view_warp.ViewWarpConfig:
+    """The indoor robot's camera geometry and actions for ``view_warp`` at an assumed
+    ``depth`` (metres): its cameras' field of view and yaws, FORWARD's distance and the turns'
+    angle, in the world's action order."""
+    forward, turn = float(params.robot.forward_m), float(params.robot.turn_rad)
+    motions = [(0.0, 0.0)] * len(world.action_names)
+    motions[FORWARD], motions[ROTATE_LEFT], motions[ROTATE_RIGHT] = (
+        (forward, 0.0), (0.0, turn), (0.0, -turn)
+    )  # fmt: skip
+    return view_warp.ViewWarpConfig(
+        hfov_deg=world.config.image.hfov_deg,
+        camera_yaws=tuple(CAMERA_YAWS[c] for c in world.config.cameras),
+        motions=tuple(motions),
+        depth=depth,
+    )
+
+
+def agent_for(
+    method: str, model: pipeline.O4AModel | None, warp: view_warp.ViewWarpConfig | None = None
+):
+    """(agent, oracle_stop) of a method; the ablations change the potential only, ``o4a_warp``
+    the forward model only (``view_warp.WarpAgent`` with ``warp``, which it needs)."""
     if method == "random":
         return RandomAgent(stop_action=STOP), True
     nav = model.config.navigation
@@ -138,7 +161,12 @@ def agent_for(method: str, model: pipeline.O4AModel | None):
         nav = dataclasses.replace(nav, use_repulsors=False)
     elif method == "o4a_no_attractor":
         nav = dataclasses.replace(nav, use_attractor=False)
-    return model.agent(navigation=nav, stop_action=STOP, scan_action=ROTATE_LEFT), False
+    agent = model.agent(navigation=nav, stop_action=STOP, scan_action=ROTATE_LEFT)
+    if method == "o4a_warp":
+        if warp is None:
+            raise ValueError("o4a_warp needs the cameras' warp config (warp_config)")
+        agent = view_warp.WarpAgent(agent, warp)
+    return agent, False
 
 
 def episodes_by_bin(
@@ -180,8 +208,10 @@ def evaluate_method(
     exp: configs.IndoorNavExperiment,
     key: jax.Array,
 ) -> list[dict]:
-    """Rows (scene, difficulty) of O4A, an ablation or Random (see :func:`bin_rows`)."""
-    agent, oracle_stop = agent_for(method, model)
+    """Rows (scene, difficulty) of O4A, an ablation, O4A with the warp (at ``exp.warp_depth``)
+    or Random (see :func:`bin_rows`)."""
+    warp = warp_config(world, params, exp.warp_depth) if method == "o4a_warp" else None
+    agent, oracle_stop = agent_for(method, model, warp)
     evaluate = navigate.make_evaluate(world, agent, exp.max_steps, oracle_stop=oracle_stop)
     params_for = (lambda name: None) if method == "random" else model.agent_params
     return bin_rows(method, evaluate, params_for, world, params, names, exp, key)

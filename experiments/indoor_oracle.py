@@ -62,11 +62,10 @@ from experiments.indoor_o4a import (
 from experiments.provenance import cpu_model, device_name, git_commit
 from o4a_jax import data as data_lib
 from o4a_jax import graph as graph_lib
-from o4a_jax import navigate, pipeline, train, view_warp
+from o4a_jax import navigate, pipeline, train
 from o4a_jax import potential as pot
 from o4a_jax.checkpoint import write_json_atomic, write_text_atomic
-from sims.indoor import FORWARD, ROTATE_LEFT, ROTATE_RIGHT, STOP, Goal, Start, explore, make_indoor
-from sims.indoor.camera import CAMERA_YAWS
+from sims.indoor import STOP, Goal, Start, explore, make_indoor
 
 METHODS = (
     "o4a",
@@ -211,40 +210,8 @@ class RenderedO4A:
     def init(self, params, goal_obs, key):
         return self.agent.init(params, goal_obs, key)
 
-    def act(self, params, state, obs, free_actions):
-        a = self.agent
-        codes = a.backbone.apply(params.backbone, obs)  # (A, n): one image set per action
-        return a.act_on(params, state, codes[a.stop_action], codes, free_actions)
-
-
-def warp_config(world, params, depth: float) -> view_warp.ViewWarpConfig:
-    """The indoor robot's camera geometry and actions for ``view_warp`` at an assumed
-    ``depth`` (metres): its cameras' field of view and yaws, FORWARD's distance and the turns'
-    angle, in the world's action order."""
-    forward, turn = float(params.robot.forward_m), float(params.robot.turn_rad)
-    motions = [(0.0, 0.0)] * len(world.action_names)
-    motions[FORWARD], motions[ROTATE_LEFT], motions[ROTATE_RIGHT] = (
-        (forward, 0.0), (0.0, turn), (0.0, -turn)
-    )  # fmt: skip
-    return view_warp.ViewWarpConfig(
-        hfov_deg=world.config.image.hfov_deg,
-        camera_yaws=tuple(CAMERA_YAWS[c] for c in world.config.cameras),
-        motions=tuple(motions),
-        depth=depth,
-    )
-
-
-@dataclasses.dataclass(frozen=True)
-class WarpO4A(RenderedO4A):
-    """Algorithm 1 with f replaced by h of the current views warped by each action's camera
-    motion (``view_warp.next_views``: a forward model from camera geometry, no training, no
-    simulator), STOP's the current views; then as ``RenderedO4A`` on those view sets."""
-
-    warp: view_warp.ViewWarpConfig
-
-    def act(self, params, state, obs, free_actions):
-        views = view_warp.next_views(obs, self.warp).at[self.agent.stop_action].set(obs)
-        return super().act(params, state, views, free_actions)
+    def act(self, params, state, obs, free_actions):  # obs: (A, ...) one view set per action
+        return self.agent.act_on_views(params, state, obs, free_actions)
 
 
 @dataclasses.dataclass(frozen=True)

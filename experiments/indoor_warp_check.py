@@ -22,8 +22,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from experiments import configs
-from experiments.indoor_o4a import bin_episodes
-from experiments.indoor_oracle import run_world, tool_record, warp_config
+from experiments.indoor_o4a import bin_episodes, warp_config
+from experiments.indoor_oracle import run_world, tool_record
 from experiments.provenance import git_commit
 from o4a_jax import view_warp
 from o4a_jax.checkpoint import write_json_atomic, write_text_atomic

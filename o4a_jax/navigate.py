@@ -283,6 +283,15 @@ class O4AAgent:
         x = self.encode(params, obs)
         return self.act_on(params, state, x, self.next_codes(params, x), free_actions)
 
+    def act_on_views(
+        self, params: O4AParams, state: O4AState, views: jax.Array, free_actions: jax.Array
+    ):
+        """(action, state) of Algorithm 1 on h of one view set per action, ``views`` (A, ...obs):
+        the guessed (``view_warp.WarpAgent``) or rendered next views, STOP's the current ones;
+        in place of f's guesses, h's codes of the views (:meth:`act_on`)."""
+        codes = self.backbone.apply(params.backbone, views)  # (A, n)
+        return self.act_on(params, state, codes[self.stop_action], codes, free_actions)
+
     def act_on(
         self,
         params: O4AParams,

@@ -11,13 +11,15 @@ cameras, a parallax error for side ones). Only the intrinsics (the horizontal fi
 the cameras' yaws and each action's (distance, turn) enter: what a real robot knows of itself.
 
 :func:`next_views` is one example's (K, H, W, C) images -> (A, K, H, W, C), one set per action;
-vmap it over a batch. ``navigate`` compares h's codes of these where O4A compares f's guesses.
+vmap it over a batch. :class:`WarpAgent` is Algorithm 1 (``navigate.O4AAgent``) on h's codes of
+these in place of f's guesses.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -102,3 +104,23 @@ def next_views(images: jax.Array, config: ViewWarpConfig) -> jax.Array:
 
     per_camera = jax.vmap(one, in_axes=(None, 0, 0))  # the K cameras of one action
     return jax.vmap(per_camera, in_axes=(0, None, None))(motions, yaws, images)
+
+
+@dataclasses.dataclass(frozen=True)
+class WarpAgent:
+    """Algorithm 1 with f replaced by h of the warped views: each action's next views guessed
+    by :func:`next_views` (STOP's are the current views), then
+    ``navigate.O4AAgent.act_on_views``: h's codes of them in Algorithm 1 (the potential,
+    A_free, the stop test and its patience, the scan). The world's observation must be
+    (K, H, W, C) in ``warp``'s camera order; vmap over episodes as any agent
+    (``navigate.evaluate``)."""
+
+    agent: Any  # navigate.O4AAgent
+    warp: ViewWarpConfig
+
+    def init(self, params, goal_obs, key):
+        return self.agent.init(params, goal_obs, key)
+
+    def act(self, params, state, obs, free_actions):
+        views = next_views(obs, self.warp).at[self.agent.stop_action].set(obs)
+        return self.agent.act_on_views(params, state, views, free_actions)

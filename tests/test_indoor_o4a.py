@@ -1079,7 +1079,7 @@ def test_warp_agent_is_algorithm_1_on_h_of_the_warped_views():
     exp = configs.indoor_tiny()
     scenes, _ = nav.load_scenes(list(exp.scenes)[:1], [], exp.map_resolution)
     world, world_params = make_indoor(scenes, exp.world)
-    warp = indoor_oracle.warp_config(world, world_params, depth=2.0)
+    warp = nav.warp_config(world, world_params, depth=2.0)
     turn = float(world_params.robot.turn_rad)
     assert warp.motions[STOP] == (0.0, 0.0) and warp.motions[FORWARD] == (0.25, 0.0)
     assert warp.motions[ROTATE_LEFT] == (0.0, turn) == (0.0, -warp.motions[ROTATE_RIGHT][1])
@@ -1090,12 +1090,39 @@ def test_warp_agent_is_algorithm_1_on_h_of_the_warped_views():
     obs = np.random.default_rng(0).integers(0, 256, model.obs_shape, dtype=np.uint8)
     free = jnp.array([True, True, False, True])
     state = agent.init(params, obs, None)
-    a_w, s_w = indoor_oracle.WarpO4A(agent, warp).act(params, state, obs, free)
+    a_w, s_w = view_warp.WarpAgent(agent, warp).act(params, state, obs, free)
     views = view_warp.next_views(jnp.asarray(obs), warp).at[STOP].set(obs)
     codes = agent.backbone.apply(params.backbone, views)
     a, s = agent.act_on(params, state, codes[STOP], codes, free)
     assert int(a_w) == int(a)
     np.testing.assert_allclose(s_w.buffer.codes[0], s.buffer.codes[0], rtol=1e-5, atol=1e-6)
+
+
+def test_o4a_warp_rows_are_the_warp_agent_at_the_experiments_depth():
+    exp = dataclasses.replace(configs.indoor_tiny(), warp_depth=3.0, methods=("o4a", "o4a_warp"))
+    default = {f.name: f.default for f in dataclasses.fields(configs.IndoorNavExperiment)}
+    assert default["methods"] == configs.TABLE_4_3_METHODS  # the thesis's rows, not o4a_warp
+    assert configs.INDOOR_METHODS[: len(default["methods"])] == default["methods"]  # keys kept
+    with pytest.raises(ValueError, match="warp_depth"):
+        dataclasses.replace(exp, warp_depth=0.0)
+    names = list(exp.scenes)[:1]
+    scenes, _ = nav.load_scenes(names, [], exp.map_resolution)
+    world, params = make_indoor(scenes, exp.world)
+    model = untrained_model(exp)
+    with pytest.raises(ValueError, match="warp config"):
+        nav.agent_for("o4a_warp", model)
+    warp = nav.warp_config(world, params, exp.warp_depth)
+    agent, oracle_stop = nav.agent_for("o4a_warp", model, warp)
+    assert isinstance(agent, view_warp.WarpAgent) and agent.warp.depth == 3.0 and not oracle_stop
+    assert agent.agent.config == model.config.navigation  # O4A's own settings, its own STOP
+    # the eval's rows are the warp agent's at exp.warp_depth on the same episodes and keys
+    key = jax.random.key(3)
+    rows = nav.evaluate_method("o4a_warp", model, world, params, names, exp, key)
+    evaluate = nav_lib.make_evaluate(world, agent, exp.max_steps)
+    want = nav.bin_rows("o4a_warp", evaluate, model.agent_params, world, params, names, exp, key)
+    keys = ("sr", "spl", "dtg", "mean_steps", "stop_rate", "cft")
+    assert [r["difficulty"] for r in rows] == [r["difficulty"] for r in want] and rows
+    assert [[r[k] for k in keys] for r in rows] == [[r[k] for k in keys] for r in want]
 
 
 def test_successor_dynamics_fits_f_to_every_moves_rendered_successor(tmp_path, monkeypatch):
