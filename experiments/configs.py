@@ -891,9 +891,12 @@ def indoor_quick() -> IndoorNavExperiment:
     per stage), 3,000 observations per scene, 24 episodes per bin, 250 steps at most.
 
     h + f-dagger with 16 in-batch negatives and the forward term, as on the paper preset: over
-    3 seeds the potential then reaches 0.22 / 0.13 of the easy / medium goals with the oracle's
-    STOP, against 0.07 / 0.02 with the thesis's drawn negatives and no term, and Random's 0.37
-    / 0.17 (``indoor_quick_ibf_cpu.md``); O4A's own STOP 0.05 / 0.02.
+    3 seeds (round 19, exports trained on an AMD EPYC of family 26) the potential then reaches
+    0.22 / 0.13 of the easy / medium goals with the oracle's STOP, against 0.07 / 0.02 with the
+    thesis's drawn negatives and no term, and Random's 0.37 / 0.17 (``indoor_quick_ibf_cpu.md``);
+    O4A's own STOP 0.05 / 0.02. On three exports retrained on a family-23 EPYC (round 21,
+    ``indoor_quick_warp_cpu.md``): f's guesses with the oracle's STOP 0.17 / 0.09, ``o4a_warp``
+    (``view_warp`` in f's place) 0.44 / 0.21 with the oracle's STOP and 0.11 / 0.06 with its own.
 
     Command: ``o4a indoor-nav --preset quick --out runs/indoor_quick`` (2 CPU cores).
     Expected: O4A's SR on the easy and medium bins well above Random's (README has the table;
