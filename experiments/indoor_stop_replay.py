@@ -8,7 +8,8 @@ of every such setting: it stops at the first step where the setting's test holds
 (``navigate.replay_stop``; exact, ``tests/test_navigate.py``). For the run exported in ``--out``
 (``o4a indoor-nav ... --stage all`` or ``heads``, same preset and ``--set``) this rolls O4A out
 once per bin with the run's motion settings, ``--nav`` replacing m_r (``radius``), |B|
-(``buffer``) or dropping a term (``repulsors``, ``attractor``), its own STOP never called, keeps
+(``buffer``), dropping a term (``repulsors``, ``attractor``) or f's guesses (``warp=D``: the
+warp agent, ``view_warp.WarpAgent`` at depth D, as ``o4a_warp``), its own STOP never called, keeps
 every step's images, and scores each ``--stop SPEC`` on them; one rollout instead of one per
 setting, which is what a sweep of stop tests costs with ``experiments.indoor_nav_sweep`` (whose
 rows for the same settings these equal). A scan (``scan_threshold``) turns the robot, so it is
@@ -48,6 +49,7 @@ from experiments.indoor_o4a import (
     evaluate_method,
     load_model,
     scene_inputs,
+    warp_config,
 )
 from experiments.indoor_oracle import (
     oracle_table,
@@ -58,11 +60,11 @@ from experiments.indoor_oracle import (
 )
 from experiments.indoor_rank import parse_spec
 from experiments.provenance import git_commit
-from o4a_jax import metrics, navigate, pipeline
+from o4a_jax import metrics, navigate, pipeline, view_warp
 from o4a_jax.checkpoint import write_json_atomic, write_text_atomic
 from sims.indoor import ROTATE_LEFT, STOP
 
-MOTION_KEYS = ("radius", "buffer", "repulsors", "attractor")
+MOTION_KEYS = ("radius", "buffer", "repulsors", "attractor", "warp")
 STOP_KEYS = ("stop", "patience", "geodesic_stop", "reach_stop", "reversed")
 
 
@@ -132,6 +134,9 @@ def replay_run(
             f"steps), over --max-gb {max_gb}: pass fewer --episodes"
         )
     agent = model.agent(navigation=mover, stop_action=STOP, scan_action=ROTATE_LEFT)
+    mover_agent = agent  # what moves the robot: O4A, or the warp agent on its codes
+    if motion_spec.get("warp"):
+        mover_agent = view_warp.WarpAgent(agent, warp_config(world, params, motion_spec["warp"]))
     backbone = model.networks()[0]
     k_eval = jax.random.split(jax.random.key(exp.seed), 3)[2]  # the run's evaluation key
     split = "test" if test_episodes else "validation"
@@ -147,7 +152,7 @@ def replay_run(
                 navigate.trace_jit(
                     world=world,
                     world_params=params,
-                    agent=agent,
+                    agent=mover_agent,
                     params=agent_params,
                     starts=starts,
                     goals=goals,

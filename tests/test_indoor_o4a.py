@@ -202,11 +202,11 @@ def test_tiny_preset_end_to_end_and_eval_from_the_export(tmp_path):
     replayed = json.loads((out / "stop_replay.json").read_text())["rows"]
     keys = ("sr", "ssr", "spl", "soft_spl", "cft", "dtg", "mean_steps", "stop_rate")
 
-    def by_bin(rows, method):
+    def by_bin(rows, method, split="validation"):
         return {
             (r["scene"], r["difficulty"]): [r[k] for k in keys]
             for r in rows
-            if r["method"] == method and r["split"] == "validation"
+            if r["method"] == method and r["split"] == split
         }
 
     for mine, theirs in [("o4a", "o4a"), ("oracle", "o4a[oracle_stop=1]"), ("random", "random")]:
@@ -216,6 +216,16 @@ def test_tiny_preset_end_to_end_and_eval_from_the_export(tmp_path):
             np.testing.assert_allclose(got[b], want[b], rtol=1e-6, err_msg=f"{mine} {b}")
     always = [r for r in replayed if r["method"] == "o4a[stop=1e9]"]  # STOP at the first step
     assert always and all(r["mean_steps"] == 1 and r["stop_rate"] == 1 for r in always)
+    # the warp agent's trajectories replayed: the oracle's STOP on them is the sweep's warp row
+    # (test episodes here, as the sweep's bound rows)
+    argv = ["--preset", "tiny", "--out", str(out), "--nav", "warp=2", "--test-episodes"]
+    assert indoor_stop_replay.main(argv + ["--stop", "stop=1e9"]) == 0
+    replayed = json.loads((out / "stop_replay.json").read_text())["rows"]
+    assert {r["split"] for r in replayed} == {"test"}
+    got, want = by_bin(replayed, "oracle", "test"), by_bin(rows, warp, "test")
+    assert got.keys() == want.keys() and got
+    for b in want:
+        np.testing.assert_allclose(got[b], want[b], rtol=1e-6, err_msg=f"warp oracle {b}")
 
 
 def test_probe_metrics_tell_truth_from_noise():
