@@ -20,7 +20,7 @@ import jax
 import numpy as np
 
 from experiments import configs, figures, maze_baselines, progress
-from experiments.provenance import device_name, git_commit, result_paths
+from experiments.provenance import device_name, git_commit, result_paths, short_commit
 from o4a_jax import data as data_lib
 from o4a_jax import graph as graph_lib
 from o4a_jax import metrics, navigate, pipeline, sharding
@@ -322,7 +322,8 @@ def merge_runs(run_dirs: list[Path], out: Path) -> dict:
     write_json_atomic(json_path, record)
     md = results_table(rows, f"O4A on the mazes ({record['preset']} preset, {record['device']})")
     md += "\nMerged from one run per call: " + "; ".join(
-        f"seeds {m['seeds']} at {m['git_commit'][:7]} on {m['device']}, {m['wall_clock_s']:.0f} s"
+        f"seeds {m['seeds']} at {short_commit(m['git_commit'])} on {m['device']}, "
+        f"{m['wall_clock_s']:.0f} s"
         for m in record["merged_from"]
     )
     write_text_atomic(md_path, md + ".\n")

@@ -12,7 +12,7 @@ import jax
 
 from o4a_jax.checkpoint import write_text_atomic
 
-__all__ = ["device_name", "git_commit", "write_text_atomic"]
+__all__ = ["device_name", "git_commit", "short_commit", "write_text_atomic"]
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -36,6 +36,15 @@ def git_commit(repo: Path = REPO) -> str | None:
     if Path(repo).resolve() == REPO:
         return _COMMIT_AT_IMPORT
     return _described(repo)
+
+
+def short_commit(commit: str | None) -> str:
+    """``git_commit``'s name shortened for prose: the sha's first 7 characters, keeping a
+    ``-dirty`` mark; ``"unknown"`` where no commit could be read."""
+    if commit is None:
+        return "unknown"
+    sha, dirty, _ = commit.partition("-dirty")
+    return sha[:7] + dirty
 
 
 def tree_dirty(repo: Path) -> bool | None:

@@ -57,6 +57,8 @@ def test_a_tree_with_uncommitted_changes_is_named_dirty(tmp_path, monkeypatch):
     git("checkout", "-q", "code.py")
     (repo / "new.py").write_text("")  # a new file git would commit
     assert provenance.git_commit(repo) == head + "-dirty"
+    assert provenance.short_commit(head + "-dirty") == head[:7] + "-dirty"  # prose keeps the mark
+    assert provenance.short_commit(head) == head[:7] and provenance.short_commit(None) == "unknown"
     # not a repository git knows: it cannot tell, and the bare commit read from .git is named
     _fake_repo(tmp_path / "fake", "d" * 40)
     assert provenance.tree_dirty(tmp_path / "fake") is None
