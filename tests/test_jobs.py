@@ -61,5 +61,9 @@ def test_paper_job_stages_resume_from_what_each_call_returns(tmp_path):
     assert {r["method"] for r in record["rows"]} == {"o4a", "o4a[oracle_stop=1]", "random"}
     assert {r["split"] for r in record["rows"]} == {"test"}
     assert record["command"].endswith(f"--set {sliced}")
+    replayed = stage("replay", FROM=str(heads), TOOL_ARGS="--nav warp=2 --stop stop=3", X=sliced)
+    record = json.loads((replayed / "stop_replay.json").read_text())
+    assert {r["method"] for r in record["rows"]} == {"o4a", "o4a[stop=3]", "oracle", "random"}
+    assert {r["split"] for r in record["rows"]} == {"validation"}
     with pytest.raises(AssertionError, match="STAGE must be"):
         stage("probe")

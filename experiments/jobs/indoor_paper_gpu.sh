@@ -17,6 +17,9 @@
 #                TOOL_ARGS (its own arguments, e.g. "--test-episodes --nav oracle_stop=1": O4A
 #                with the run's settings, with the oracle's STOP, and Random, on the same
 #                episodes); back: nav_sweep.{json,md}.
+#   STAGE=replay needs the export in $FROM too; runs experiments.indoor_stop_replay on it with
+#                TOOL_ARGS (e.g. "--nav warp=2 --episodes 50 --stop stop=3 stop=3.5,patience=2":
+#                stop settings scored on one rollout a bin); back: stop_replay.{json,md}.
 # The exploration data are regenerated from the seed in every call that trains (on the device,
 # seconds). Environment: STAGE, SEED (default 0), FROM, METHODS, TOOL_ARGS, X (more --set
 # items), LIMIT, PRESET (default paper; PRESET=tiny walks the stages on a CPU in a minute
@@ -27,7 +30,7 @@
 #   STAGE=heads bash experiments/jobs/indoor_paper_gpu.sh
 set -u
 . experiments/jobs/_setup.sh  # wheels, PYTHONPATH, OUT, $OUT/card.txt
-STAGE=${STAGE:?STAGE=local, heads, eval or sweep}
+STAGE=${STAGE:?STAGE=local, heads, eval, sweep or replay}
 SEED=${SEED:-0}
 PRESET=${PRESET:-paper}
 X=${X:-}
@@ -45,16 +48,17 @@ case $STAGE in
     FROM=${FROM:-runs/paper_handoff}
     ls "$FROM"/handoff-*.safetensors "$FROM"/handoff.json "$FROM"/inputs.json > /dev/null || exit 2
     mkdir -p "$s/checkpoints/local" && cp "$FROM"/handoff* "$FROM"/inputs.json "$s/checkpoints/local/" ;;
-  eval|sweep)
+  eval|sweep|replay)
     FROM=${FROM:-runs/paper_model}
     ls "$FROM"/o4a-*.safetensors "$FROM"/model.json > /dev/null || exit 2
     mkdir -p "$s/model" && cp "$FROM"/o4a-*.safetensors "$FROM"/model.json "$s/model/" ;;
-  *) echo "STAGE must be local, heads, eval or sweep, got $STAGE" >&2; exit 2 ;;
+  *) echo "STAGE must be local, heads, eval, sweep or replay, got $STAGE" >&2; exit 2 ;;
 esac
-# what runs: the pipeline's stage, or for sweep the nav-sweep tool with its own arguments
+# what runs: the pipeline's stage, or for sweep / replay the tool with its own arguments
 program=(experiments.cli indoor-nav --stage "$STAGE" --no-progress)
 [ "$STAGE" = eval ] && program+=(--methods ${METHODS:-o4a})
 [ "$STAGE" = sweep ] && program=(experiments.indoor_nav_sweep ${TOOL_ARGS:-})
+[ "$STAGE" = replay ] && program=(experiments.indoor_stop_replay ${TOOL_ARGS:-})
 set_items=()
 [ -n "$X" ] && set_items=(--set $X)
 timeout "${LIMIT:-520}" python3 -m "${program[@]}" --preset "$PRESET" --seeds "$SEED" --out "$d" \
@@ -66,6 +70,7 @@ case $STAGE in
   heads) cp "$s"/model/* "$OUT"/ ;;
   eval) cp "$d"/results.json "$d"/results.md "$s"/eval_*.json "$OUT"/ ;;
   sweep) cp "$d"/nav_sweep.json "$d"/nav_sweep.md "$OUT"/ ;;
+  replay) cp "$d"/stop_replay.json "$d"/stop_replay.md "$OUT"/ ;;
 esac
 cp "$s/train_$STAGE.json" "$s/metrics.jsonl" "$OUT"/ 2>/dev/null  # metrics: the step rate, even after a timeout
 grep -v -i "warn\|warp" "$OUT/log.txt" | tail -15
