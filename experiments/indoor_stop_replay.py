@@ -20,7 +20,10 @@ SPEC: comma-separated ``key=value`` of ``stop`` (the threshold), ``patience``, `
 against the goal image with its cameras swapped), as ``indoor_nav_sweep``'s ``--nav``. Rows
 ``o4a[SPEC]`` (``o4a`` for the run's own stop settings), ``oracle``: the simulator's STOP on the
 same trajectories (their first step inside the success distance: what any stop test reaches
-here), and ``random`` (Random with the oracle's STOP, as in Table 4.3, for scale). The
+here), and ``random`` (Random with the oracle's STOP, as in Table 4.3, for scale). Beside
+them, the run's own stop test profiled on the same steps (``stop_profile``): quantiles of its
+distance inside the success distance by the heading's difference from the goal's, and outside
+it by the geodesic distance to the goal, which shows where no threshold separates the two. The
 episodes are the validation episodes unless ``--test-episodes``. Every image of a bin is kept
 (episodes x max_steps observations; the tool refuses more than ``--max-gb``): a tool for the
 CPU presets, or for ``--episodes`` a bin on the paper preset.
@@ -85,8 +88,9 @@ def replay_rows(
     params: navigate.O4AParams,
     key: jax.Array,
 ) -> dict[str, dict]:
-    """method -> metrics of every stop setting (``o4a[SPEC]``) and of the oracle's STOP on
-    one bin's never-stopping trace ``tr`` and its codes (T, E, n)."""
+    """(method -> metrics of every stop setting (``o4a[SPEC]``) and of the oracle's STOP on
+    one bin's never-stopping trace ``tr`` and its codes (T, E, n), (T, E) the run's own stop
+    test's distance (the ``""`` setting's))."""
     out = {"oracle": metrics.summarize(navigate.replay_stop(tr, tr.at_goal))}
     distances = {}  # settings that differ only in threshold and patience share a distance
     for tag, nav in settings.items():
@@ -96,7 +100,63 @@ def replay_rows(
             distances[test] = stop_distances(agent, params, jnp.asarray(codes), tr.goal_obs, key)
         fires = navigate.held_for(distances[test] < nav.stop_threshold, nav.stop_patience)
         out[method_name(tag)] = metrics.summarize(navigate.replay_stop(tr, fires))
-    return out
+    base = settings[""]
+    return out, np.asarray(distances[(base.stop_on, base.goal_reversed)])
+
+
+HEADING_EDGES = (0.0, 15.0, 45.0, 90.0, 135.0, 180.0)  # degrees, inside the success distance
+GEODESIC_EDGES = (1.0, 2.0, 3.0, 5.0, np.inf)  # metres, outside it
+PROFILE_QUANTILES = (0.01, 0.05, 0.1, 0.5)
+
+
+def profile_classes(tr: navigate.Trace, goal_yaw: np.ndarray) -> np.ndarray:
+    """(T, E) int: each active step's class for :func:`stop_profile` (-1: inactive or beyond
+    every edge). Classes 0..4: inside the success distance (``tr.at_goal``), by the heading's
+    absolute difference from the goal's (``HEADING_EDGES``); 5..8: outside it, by the geodesic
+    distance to the goal (``GEODESIC_EDGES``; a step inside 1 m but outside the success
+    distance falls in no class)."""
+    yaw = np.asarray(tr.pose)[:-1, :, 2]  # the pose each step's code was seen at
+    diff = np.degrees(np.abs((yaw - goal_yaw[None] + np.pi) % (2 * np.pi) - np.pi))
+    at = np.asarray(tr.at_goal)
+    heading = np.clip(np.searchsorted(HEADING_EDGES, diff, side="right") - 1, 0, 4)
+    far = np.searchsorted(GEODESIC_EDGES, np.asarray(tr.distance), side="right") - 1
+    far = np.where((far >= 0) & (far < len(GEODESIC_EDGES) - 1), 5 + far, -1)
+    return np.where(np.asarray(tr.active), np.where(at, heading, far), -1)
+
+
+def profile_labels() -> list[str]:
+    """:func:`profile_classes`'s classes, in order."""
+    head = HEADING_EDGES
+    pairs = zip(head[:-1], head[1:], strict=True)
+    inside = [f"at goal, heading off {a:.0f}-{b:.0f} deg" for a, b in pairs]
+    geo = GEODESIC_EDGES
+    outside = [f"{a:g}-{b:g} m from goal" for a, b in zip(geo[:-1], geo[1:], strict=True)]
+    return inside + [o.replace("-inf m", "+ m") for o in outside]
+
+
+def stop_profile(distances: list[np.ndarray], classes: list[np.ndarray]) -> list[dict]:
+    """Rows (class, steps, quantiles of the stop test's distance) over every bin's
+    ``distances`` and ``classes`` (:func:`profile_classes`), steps pooled."""
+    d = np.concatenate([x.ravel() for x in distances])
+    c = np.concatenate([x.ravel() for x in classes])
+    rows = []
+    for i, label in enumerate(profile_labels()):
+        mine = d[c == i]
+        row = {"class": label, "steps": int(mine.size)}
+        for q in PROFILE_QUANTILES:
+            row[f"q{round(q * 100):02d}"] = float(np.quantile(mine, q)) if mine.size else None
+        rows.append(row)
+    return rows
+
+
+def profile_table(profile: list[dict]) -> str:
+    """Markdown of :func:`stop_profile`'s rows."""
+    qs = [f"q{round(q * 100):02d}" for q in PROFILE_QUANTILES]
+    lines = ["| steps where | count | " + " | ".join(qs) + " |", "|---|---:|" + "---:|" * len(qs)]
+    for r in profile:
+        cells = ["–" if r[q] is None else f"{r[q]:.2f}" for q in qs]
+        lines.append(f"| {r['class']} | {r['steps']:,} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
 
 
 def replay_run(
@@ -142,6 +202,7 @@ def replay_run(
     split = "test" if test_episodes else "validation"
     key = k_eval if test_episodes else jax.random.fold_in(k_eval, VALIDATION_FOLD)
     rows, timings = [], {"rollout_s": 0.0, "replay_s": 0.0}
+    own, classes = [], []  # the run's own stop test's distances and their steps' classes
     for s, name in enumerate(names):
         agent_params = model.agent_params(name).replace(
             settings=navigate.NavigationSettings.of(mover)
@@ -166,10 +227,13 @@ def replay_run(
             codes = pipeline.encode(backbone, model.backbone, flat, exp.o4a.encode_batch)
             t1 = time.perf_counter()
             timings["rollout_s"] += t1 - t0
-            found = replay_rows(
-                tr.replace(obs=None), codes.reshape(*obs.shape[:2], -1), settings, model,
-                agent_params, k,
-            )  # fmt: skip
+            tr = tr.replace(obs=None)
+            found, distance = replay_rows(
+                tr, codes.reshape(*obs.shape[:2], -1), settings, model, agent_params, k
+            )
+            goal_yaw = np.asarray(jax.vmap(lambda g: world.goal_pose(g, params))(goals))[:, 2]
+            own.append(distance)
+            classes.append(profile_classes(tr, goal_yaw))
             timings["replay_s"] += time.perf_counter() - t1
             for method, m in found.items():
                 rows.append(
@@ -180,7 +244,7 @@ def replay_run(
     random_rows = evaluate_method("random", None, world, params, names, exp, key)
     timings["eval_random_s"] = time.perf_counter() - t0
     rows += [dict(r, split=split) for r in random_rows]
-    return {"rows": rows, "timings_s": timings}
+    return {"rows": rows, "timings_s": timings, "profile": stop_profile(own, classes)}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -197,7 +261,7 @@ def main(argv: list[str] | None = None) -> int:
     exp = tool_experiment(args)
     if args.episodes is not None:
         exp = dataclasses.replace(exp, episodes=args.episodes)
-    rows, timings = [], {}
+    rows, timings, profiles = [], {}, {}
     commit = git_commit()
     for seed in args.seeds:
         result = replay_run(
@@ -210,9 +274,17 @@ def main(argv: list[str] | None = None) -> int:
         )
         rows += result["rows"]
         timings[f"seed_{seed}"] = result["timings_s"]
+        profiles[f"seed_{seed}"] = result["profile"]
     episodes = "test" if args.test_episodes else "validation"
     record = tool_record(
-        "indoor_stop_replay", argv, args, commit, rows=rows, timings=timings, episodes=episodes
+        "indoor_stop_replay",
+        argv,
+        args,
+        commit,
+        rows=rows,
+        timings=timings,
+        episodes=episodes,
+        profile=profiles,
     )
     command = record["command"]
     write_json_atomic(args.out / "stop_replay.json", record)
@@ -226,6 +298,12 @@ def main(argv: list[str] | None = None) -> int:
         "trajectories; `random`: Random with the oracle's STOP, for scale.\n\n"
         f"{episodes.capitalize()} episodes:\n\n" + oracle_table(rows, bins)
     )
+    for seed, profile in profiles.items():
+        text += (
+            f"\nThe run's own stop test's distance on these steps ({seed}, every bin; the "
+            "heading's difference from the goal's inside the success distance, the geodesic "
+            "distance outside it):\n\n" + profile_table(profile)
+        )
     write_text_atomic(args.out / "stop_replay.md", text)
     print(text)
     return 0
