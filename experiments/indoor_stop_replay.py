@@ -135,14 +135,17 @@ def profile_labels() -> list[str]:
 
 
 def stop_profile(distances: list[np.ndarray], classes: list[np.ndarray]) -> list[dict]:
-    """Rows (class, steps, quantiles of the stop test's distance) over every bin's
-    ``distances`` and ``classes`` (:func:`profile_classes`), steps pooled."""
+    """Rows (class, steps, episodes, quantiles of the stop test's distance) over every bin's
+    ``distances`` and ``classes`` (T, E) (:func:`profile_classes`), steps pooled (a robot that
+    stays where it is, turning into a wall, repeats its step: ``episodes`` counts the episodes
+    with a step in the class)."""
     d = np.concatenate([x.ravel() for x in distances])
     c = np.concatenate([x.ravel() for x in classes])
     rows = []
     for i, label in enumerate(profile_labels()):
         mine = d[c == i]
-        row = {"class": label, "steps": int(mine.size)}
+        episodes = sum(int(np.any(x == i, axis=0).sum()) for x in classes)
+        row = {"class": label, "steps": int(mine.size), "episodes": episodes}
         for q in PROFILE_QUANTILES:
             row[f"q{round(q * 100):02d}"] = float(np.quantile(mine, q)) if mine.size else None
         rows.append(row)
@@ -152,10 +155,13 @@ def stop_profile(distances: list[np.ndarray], classes: list[np.ndarray]) -> list
 def profile_table(profile: list[dict]) -> str:
     """Markdown of :func:`stop_profile`'s rows."""
     qs = [f"q{round(q * 100):02d}" for q in PROFILE_QUANTILES]
-    lines = ["| steps where | count | " + " | ".join(qs) + " |", "|---|---:|" + "---:|" * len(qs)]
+    head = "| steps where | steps | episodes | " + " | ".join(qs) + " |"
+    lines = [head, "|---|---:|---:|" + "---:|" * len(qs)]
     for r in profile:
         cells = ["–" if r[q] is None else f"{r[q]:.2f}" for q in qs]
-        lines.append(f"| {r['class']} | {r['steps']:,} | " + " | ".join(cells) + " |")
+        lines.append(
+            f"| {r['class']} | {r['steps']:,} | {r['episodes']:,} | " + " | ".join(cells) + " |"
+        )
     return "\n".join(lines) + "\n"
 
 

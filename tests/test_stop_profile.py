@@ -26,6 +26,10 @@ def test_profile_classes_split_steps_by_heading_at_goal_and_by_distance_elsewher
     assert [r["class"] for r in rows] == replay.profile_labels()
     assert by_class["at goal, heading off 0-15 deg"]["q50"] == 0.1
     assert by_class["1-2 m from goal"]["steps"] == 1 and by_class["1-2 m from goal"]["q01"] == 0.5
+    assert by_class["1-2 m from goal"]["episodes"] == 1
     assert by_class["5+ m from goal"]["steps"] == 0  # the inactive step is not counted
     assert by_class["5+ m from goal"]["q50"] is None
-    assert "| 1-2 m from goal | 1 | 0.50 |" in replay.profile_table(rows)
+    assert "| 1-2 m from goal | 1 | 1 | 0.50 |" in replay.profile_table(rows)
+    # one episode's step repeated in a second bin: twice the steps, two episodes
+    twice = {r["class"]: r for r in replay.stop_profile([d, d], [classes, classes])}
+    assert twice["1-2 m from goal"]["steps"] == 2 and twice["1-2 m from goal"]["episodes"] == 2
