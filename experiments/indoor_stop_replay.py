@@ -67,6 +67,7 @@ from o4a_jax import metrics, navigate, pipeline, view_warp
 from o4a_jax.checkpoint import write_json_atomic, write_text_atomic
 from sims.indoor import ROTATE_LEFT, STOP
 
+PARTIAL = "stop_replay.partial.json"  # in the seed's folder: the rows of the bins done so far
 MOTION_KEYS = ("radius", "buffer", "repulsors", "attractor", "warp")
 STOP_KEYS = ("stop", "patience", "geodesic_stop", "reach_stop", "reversed")
 
@@ -246,6 +247,13 @@ def replay_run(
                     dict(m, method=method, scene=name, difficulty=difficulty, seed=exp.seed,
                          split=split)
                 )  # fmt: skip
+            # a call cut short (a device job's time limit) still leaves the bins done so far
+            write_json_atomic(out / PARTIAL, {"rows": rows, "timings_s": timings})
+            print(
+                f"seed {exp.seed} {name} {difficulty}: {time.perf_counter() - t0:.1f} s "
+                f"({len(starts.pose)} episodes)",
+                flush=True,
+            )
     t0 = time.perf_counter()
     random_rows = evaluate_method("random", None, world, params, names, exp, key)
     timings["eval_random_s"] = time.perf_counter() - t0

@@ -65,5 +65,10 @@ def test_paper_job_stages_resume_from_what_each_call_returns(tmp_path):
     record = json.loads((replayed / "stop_replay.json").read_text())
     assert {r["method"] for r in record["rows"]} == {"o4a", "o4a[stop=3]", "oracle", "random"}
     assert {r["split"] for r in record["rows"]} == {"validation"}
+    # the bins done so far, written after each: what a call cut short would return instead
+    partial = json.loads(
+        (tmp_path / "work_replay" / "seed_0" / "stop_replay.partial.json").read_text()
+    )
+    assert partial["rows"] == [r for r in record["rows"] if r["method"] != "random"]
     with pytest.raises(AssertionError, match="STAGE must be"):
         stage("probe")

@@ -19,7 +19,8 @@
 #                episodes); back: nav_sweep.{json,md}.
 #   STAGE=replay needs the export in $FROM too; runs experiments.indoor_stop_replay on it with
 #                TOOL_ARGS (e.g. "--nav warp=2 --episodes 50 --stop stop=3 stop=3.5,patience=2":
-#                stop settings scored on one rollout a bin); back: stop_replay.{json,md}.
+#                stop settings scored on one rollout a bin); back: stop_replay.{json,md}, or
+#                stop_replay.partial.json (the bins done) when LIMIT cut it short.
 # The exploration data are regenerated from the seed in every call that trains (on the device,
 # seconds). Environment: STAGE, SEED (default 0), FROM, METHODS, TOOL_ARGS, X (more --set
 # items), LIMIT, PRESET (default paper; PRESET=tiny walks the stages on a CPU in a minute
@@ -70,7 +71,7 @@ case $STAGE in
   heads) cp "$s"/model/* "$OUT"/ ;;
   eval) cp "$d"/results.json "$d"/results.md "$s"/eval_*.json "$OUT"/ ;;
   sweep) cp "$d"/nav_sweep.json "$d"/nav_sweep.md "$OUT"/ ;;
-  replay) cp "$d"/stop_replay.json "$d"/stop_replay.md "$OUT"/ ;;
+  replay) cp "$d"/stop_replay.json "$d"/stop_replay.md "$OUT"/ || cp "$s"/stop_replay.partial.json "$OUT"/ ;;
 esac
 cp "$s/train_$STAGE.json" "$s/metrics.jsonl" "$OUT"/ 2>/dev/null  # metrics: the step rate, even after a timeout
 grep -v -i "warn\|warp" "$OUT/log.txt" | tail -15
