@@ -88,7 +88,7 @@ def replay_rows(
     model: pipeline.O4AModel,
     params: navigate.O4AParams,
     key: jax.Array,
-) -> dict[str, dict]:
+) -> tuple[dict[str, dict], np.ndarray]:
     """(method -> metrics of every stop setting (``o4a[SPEC]``) and of the oracle's STOP on
     one bin's never-stopping trace ``tr`` and its codes (T, E, n), (T, E) the run's own stop
     test's distance (the ``""`` setting's))."""
@@ -108,20 +108,22 @@ def replay_rows(
 HEADING_EDGES = (0.0, 15.0, 45.0, 90.0, 135.0, 180.0)  # degrees, inside the success distance
 GEODESIC_EDGES = (1.0, 2.0, 3.0, 5.0, np.inf)  # metres, outside it
 PROFILE_QUANTILES = (0.01, 0.05, 0.1, 0.5)
+PROFILE_KEYS = tuple(f"q{round(q * 100):02d}" for q in PROFILE_QUANTILES)  # the rows' fields
 
 
 def profile_classes(tr: navigate.Trace, goal_yaw: np.ndarray) -> np.ndarray:
     """(T, E) int: each active step's class for :func:`stop_profile` (-1: inactive or beyond
-    every edge). Classes 0..4: inside the success distance (``tr.at_goal``), by the heading's
-    absolute difference from the goal's (``HEADING_EDGES``); 5..8: outside it, by the geodesic
-    distance to the goal (``GEODESIC_EDGES``; a step inside 1 m but outside the success
+    every edge). First inside the success distance (``tr.at_goal``), by the heading's
+    absolute difference from the goal's (``HEADING_EDGES``: 0..4); then outside it, by the
+    geodesic distance to the goal (``GEODESIC_EDGES``; a step inside 1 m but outside the success
     distance falls in no class)."""
     yaw = np.asarray(tr.pose)[:-1, :, 2]  # the pose each step's code was seen at
     diff = np.degrees(np.abs((yaw - goal_yaw[None] + np.pi) % (2 * np.pi) - np.pi))
     at = np.asarray(tr.at_goal)
-    heading = np.clip(np.searchsorted(HEADING_EDGES, diff, side="right") - 1, 0, 4)
+    num_heading = len(HEADING_EDGES) - 1
+    heading = np.clip(np.searchsorted(HEADING_EDGES, diff, side="right") - 1, 0, num_heading - 1)
     far = np.searchsorted(GEODESIC_EDGES, np.asarray(tr.distance), side="right") - 1
-    far = np.where((far >= 0) & (far < len(GEODESIC_EDGES) - 1), 5 + far, -1)
+    far = np.where((far >= 0) & (far < len(GEODESIC_EDGES) - 1), num_heading + far, -1)
     return np.where(np.asarray(tr.active), np.where(at, heading, far), -1)
 
 
@@ -138,7 +140,7 @@ def profile_labels() -> list[str]:
 def stop_profile(distances: list[np.ndarray], classes: list[np.ndarray]) -> list[dict]:
     """Rows (class, steps, episodes, quantiles of the stop test's distance) over every bin's
     ``distances`` and ``classes`` (T, E) (:func:`profile_classes`), steps pooled (a robot that
-    stays where it is, turning into a wall, repeats its step: ``episodes`` counts the episodes
+    stays where it is, blocked by a wall, repeats its step: ``episodes`` counts the episodes
     with a step in the class)."""
     d = np.concatenate([x.ravel() for x in distances])
     c = np.concatenate([x.ravel() for x in classes])
@@ -147,15 +149,15 @@ def stop_profile(distances: list[np.ndarray], classes: list[np.ndarray]) -> list
         mine = d[c == i]
         episodes = sum(int(np.any(x == i, axis=0).sum()) for x in classes)
         row = {"class": label, "steps": int(mine.size), "episodes": episodes}
-        for q in PROFILE_QUANTILES:
-            row[f"q{round(q * 100):02d}"] = float(np.quantile(mine, q)) if mine.size else None
+        for q, name in zip(PROFILE_QUANTILES, PROFILE_KEYS, strict=True):
+            row[name] = float(np.quantile(mine, q)) if mine.size else None
         rows.append(row)
     return rows
 
 
 def profile_table(profile: list[dict]) -> str:
     """Markdown of :func:`stop_profile`'s rows."""
-    qs = [f"q{round(q * 100):02d}" for q in PROFILE_QUANTILES]
+    qs = PROFILE_KEYS
     head = "| steps where | steps | episodes | " + " | ".join(qs) + " |"
     lines = [head, "|---|---:|---:|" + "---:|" * len(qs)]
     for r in profile:
@@ -238,9 +240,8 @@ def replay_run(
             found, distance = replay_rows(
                 tr, codes.reshape(*obs.shape[:2], -1), settings, model, agent_params, k
             )
-            goal_yaw = np.asarray(jax.vmap(lambda g: world.goal_pose(g, params))(goals))[:, 2]
             own.append(distance)
-            classes.append(profile_classes(tr, goal_yaw))
+            classes.append(profile_classes(tr, np.asarray(goals.yaw)))  # the goal images' yaw
             timings["replay_s"] += time.perf_counter() - t1
             for method, m in found.items():
                 rows.append(
